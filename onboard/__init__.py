@@ -1,0 +1,1 @@
+"""v2c2v onboard: the vehicle side (estimation, detection, runtime)."""

@@ -1,0 +1,114 @@
+"""Pipeline configuration: one TOML file, every key checked.
+
+Sections ``[runtime]``, ``[estimator]``, ``[observer]``, ``[detector]``,
+``[roughness]``; any key not listed in the dataclasses is refused with its
+dotted name.  ``onboard/defaults/pipeline.toml`` documents every key.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from onboard.detection.algorithm31 import DetectorConfig
+from onboard.errors import ConfigError
+from onboard.estimation.base import EstimatorConfig
+from onboard.tomlschema import load_toml
+
+
+@dataclass(frozen=True)
+class RuntimeConfig:
+    vehicle_id: str = "veh-0001"
+    period_s: float = 0.01               # loop period (100 Hz)
+    stale_periods: float = 3.0           # a message is stale after this many cycle times without a frame
+    warmup_s: float = 2.0                # detection waits this long after a (re)start of the estimator
+    gps_wait_s: float = 15.0             # a report waits this long for a later GPS fix before dead reckoning
+
+
+@dataclass(frozen=True)
+class ObserverConfig:
+    gamma: float = 60.0                  # γ of (3.5); bandwidth (γ+1)/2 rad/s for P = I
+
+
+@dataclass(frozen=True)
+class RoughnessConfig:
+    segment_m: float = 100.0
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
+    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+    observer: ObserverConfig = field(default_factory=ObserverConfig)
+    detector: DetectorConfig = field(default_factory=DetectorConfig)
+    roughness: RoughnessConfig = field(default_factory=RoughnessConfig)
+
+    def with_estimator(self, kind: str) -> "PipelineConfig":
+        return dataclasses.replace(self, estimator=dataclasses.replace(self.estimator, kind=kind))
+
+
+def _build(cls: type, data: Any, where: str) -> Any:
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where}: expected a table")
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    kwargs: dict[str, Any] = {}
+    for key, value in data.items():
+        if key not in fields:
+            raise ConfigError(f"{where}.{key}: unknown key")
+        default = getattr(cls(), key)
+        kwargs[key] = _coerce(value, default, f"{where}.{key}")
+    try:
+        return cls(**kwargs)
+    except ConfigError:
+        raise
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"{where}: {exc}") from None
+
+
+def _coerce(value: Any, default: Any, where: str) -> Any:
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where}: expected true/false, got {value!r}")
+        return value
+    if isinstance(default, float):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{where}: expected a number, got {value!r}")
+        return float(value)
+    if isinstance(default, int):
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{where}: expected an integer, got {value!r}")
+        return value
+    if isinstance(default, str):
+        if not isinstance(value, str):
+            raise ConfigError(f"{where}: expected a string, got {value!r}")
+        return value
+    if isinstance(default, tuple):
+        if not isinstance(value, list) or any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in value):
+            raise ConfigError(f"{where}: expected a list of numbers, got {value!r}")
+        return tuple(float(v) for v in value)
+    if isinstance(default, dict):
+        if not isinstance(value, dict):
+            raise ConfigError(f"{where}: expected a table, got {value!r}")
+        return {k: _coerce(v, 0.0, f"{where}.{k}") for k, v in value.items()}
+    raise ConfigError(f"{where}: unsupported value {value!r}")
+
+
+SECTIONS = {"runtime": RuntimeConfig, "estimator": EstimatorConfig, "observer": ObserverConfig,
+            "detector": DetectorConfig, "roughness": RoughnessConfig}
+
+
+def parse_config(data: dict[str, Any], source: str = "config") -> PipelineConfig:
+    parts: dict[str, Any] = {}
+    for key, value in data.items():
+        if key not in SECTIONS:
+            raise ConfigError(f"{source}: [{key}]: unknown section (one of {', '.join(SECTIONS)})")
+        parts[key] = _build(SECTIONS[key], value, f"{source}: {key}")
+    return PipelineConfig(**parts)
+
+
+def load_config(path: str | Path | None) -> PipelineConfig:
+    """Load a pipeline config; ``None`` gives the built-in defaults."""
+    if path is None:
+        return PipelineConfig()
+    return parse_config(load_toml(path), str(path))

@@ -1,0 +1,255 @@
+"""Road anomaly detection and labelling, thesis Algorithm 3.1.
+
+The estimated road velocity inputs ``ŵ = [v̂₁, v̂₂]`` (left, right front wheel)
+are cut into *events*: an event opens when ``max(|v̂₁|, |v̂₂|)`` exceeds
+``open_fraction·th₂(v)`` and closes when it has stayed below
+``release_fraction·th₂(v)`` for ``quiet_s`` seconds and ``quiet_m`` metres
+(so the two edges of one long pothole are one event).  Over the event window,
+``v̂₁``/``v̂₂`` are the largest magnitudes and ``v̄`` the mean speed, and
+Algorithm 3.1 labels it::
+
+    large   if v̂₁ > th₁(v̄) or v̂₂ > th₁(v̄);  small if > th₂(v̄); else nothing
+    both sides alike (|v̂₁ − v̂₂| < th_perc·min(v̂₁, v̂₂))  → speed bump / road joint
+    else the larger side                                  → left / right pothole
+
+Choices where the thesis is loose (errata, chapter 3):
+
+* The ratio test is written ``|v̂₁ − v̂₂| < th_perc·min(v̂₁, v̂₂)``, the thesis's
+  ``|v̂₁ − v̂₂|/min(v̂₁, v̂₂) < th_perc`` without the division: with ``min = 0``
+  (one side flat) it is false, i.e. a one-sided event, as it should be.
+* Repeated pattern (lines 1–2): the thesis compares ``t_p2p`` with ``L/v̄``,
+  its text with ``L/v_min``.  Both approximate "the car has travelled one
+  wheelbase since the front met it".  We test that directly on the odometer:
+  an event whose onset lies ``wheelbase ± (echo_tolerance_m + previous event
+  length)`` after a reported event's onset is the rear axle's echo and is not
+  reported.  This is exact under speed changes, and unlike a blanking interval
+  of ``L/v`` it does not hide a second anomaly met shortly after the first.
+* An event that does not go quiet within ``max_event_m`` is closed there; it
+  is reported only if its peak passes th₁ (else it is rough road); thresholds also rise with the recent RMS of ŵ
+  (``th = max(th(v̄), roughness_k·rms)``) so a rough stretch does not trigger
+  a storm of reports.
+* The report time is the front axle's arrival at the leading edge: the first
+  sample of the event buffer whose magnitude reaches ``onset_fraction`` of the
+  peak, less ``onset_delay_s`` (the observer's lag, calibrated in simulation).
+
+Pure: samples in, :class:`Detection` out; no clock, no I/O.
+"""
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from onboard.errors import ConfigError
+
+LABELS = ("large_pothole_left", "large_pothole_right", "small_pothole_left", "small_pothole_right",
+          "speed_bump", "road_joint")
+
+
+@dataclass(frozen=True)
+class DetectorConfig:
+    """Parameters of Algorithm 3.1 (calibrated defaults; see docs/calibration.md)."""
+
+    speeds_mps: tuple[float, ...] = (5.0, 10.0, 15.0, 20.0, 25.0)
+    th1_mps: tuple[float, ...] = (0.55, 0.45, 0.40, 0.33, 0.30)
+    th2_mps: tuple[float, ...] = (0.15, 0.16, 0.17, 0.18, 0.19)
+    th_perc: float = 0.3
+    open_fraction: float = 0.9
+    release_fraction: float = 0.6
+    quiet_s: float = 0.1
+    quiet_m: float = 0.8
+    max_event_m: float = 4.0
+    echo_tolerance_m: float = 0.8
+    roughness_window_m: float = 40.0
+    roughness_k: float = 3.5
+    onset_fraction: float = 0.3
+    onset_delay_s: float = 0.0
+    min_speed_mps: float = 2.0
+
+    def __post_init__(self) -> None:
+        n = len(self.speeds_mps)
+        if n == 0 or len(self.th1_mps) != n or len(self.th2_mps) != n:
+            raise ConfigError("detector: speeds_mps, th1_mps and th2_mps must be non-empty and of equal length")
+        if any(b <= a for a, b in zip(self.speeds_mps, self.speeds_mps[1:])):
+            raise ConfigError("detector.speeds_mps: must increase strictly")
+        for a, b in zip(self.th1_mps, self.th2_mps):
+            if not 0 < b < a:
+                raise ConfigError(f"detector: need 0 < th2 < th1 at every speed, got th2={b}, th1={a}")
+        for name in ("th_perc", "open_fraction", "release_fraction", "quiet_m", "max_event_m",
+                     "roughness_window_m", "onset_fraction"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"detector.{name}: must be > 0, got {getattr(self, name)}")
+        for name in ("quiet_s", "echo_tolerance_m", "roughness_k", "onset_delay_s", "min_speed_mps"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"detector.{name}: must be >= 0, got {getattr(self, name)}")
+        if not self.release_fraction <= self.open_fraction:
+            raise ConfigError("detector: release_fraction must be <= open_fraction")
+
+    def th1(self, v: float) -> float:
+        return float(np.interp(v, self.speeds_mps, self.th1_mps))
+
+    def th2(self, v: float) -> float:
+        return float(np.interp(v, self.speeds_mps, self.th2_mps))
+
+
+def classify(v1: float, v2: float, th1: float, th2: float, th_perc: float) -> str | None:
+    """Algorithm 3.1 lines 4–19 for window maxima ``v1``, ``v2`` ≥ 0; ``None`` = no anomaly."""
+    alike = abs(v1 - v2) < th_perc * min(v1, v2)
+    if v1 > th1 or v2 > th1:
+        if alike:
+            return "speed_bump"
+        return "large_pothole_left" if v1 > v2 else "large_pothole_right"
+    if v1 > th2 or v2 > th2:
+        if alike:
+            return "road_joint"
+        return "small_pothole_left" if v1 > v2 else "small_pothole_right"
+    return None
+
+
+@dataclass(frozen=True)
+class Detection:
+    """One labelled anomaly (what becomes a report once located)."""
+
+    label: str
+    t_onset: float           # estimated time the front axle reached the leading edge
+    s_onset: float           # odometer (m) at that time
+    t_end: float
+    peak_left_mps: float
+    peak_right_mps: float
+    speed_mps: float         # mean speed over the event window
+
+
+@dataclass
+class DetectorStats:
+    events: int = 0
+    reported: int = 0
+    below_threshold: int = 0
+    echoes_suppressed: int = 0
+    rough_dropped: int = 0
+
+
+@dataclass
+class _Event:
+    samples: list = field(default_factory=list)      # (t, s, v, w1, w2)
+    quiet_since_t: float | None = None
+    quiet_since_s: float | None = None
+
+
+class AnomalyDetector:
+    """Streaming Algorithm 3.1: call :meth:`step` once per tick.
+
+    ``wheelbase_m`` comes from the vehicle file (the rear axle's echo distance).
+    """
+
+    def __init__(self, cfg: DetectorConfig, wheelbase_m: float) -> None:
+        if not wheelbase_m > 0:
+            raise ConfigError(f"wheelbase must be > 0, got {wheelbase_m}")
+        self.cfg = cfg
+        self.wheelbase_m = wheelbase_m
+        self.stats = DetectorStats()
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the current event and history (e.g. after a sensor outage)."""
+        self._event: _Event | None = None
+        self._history: deque = deque()           # (t, s, v, w1, w2) over the last few metres
+        self._rough: deque = deque()              # (s, w1², w2²) over roughness_window_m
+        self._rough_sum = 0.0
+        self._reported: deque = deque(maxlen=16)  # (s_onset, length_m) of reported events
+
+    def _rms(self) -> float:
+        n = len(self._rough)
+        return math.sqrt(max(self._rough_sum, 0.0) / (2 * n)) if n else 0.0
+
+    def step(self, t: float, s: float, v: float, w1: float, w2: float) -> list[Detection]:
+        """Feed one sample (time, odometer, speed, v̂₁, v̂₂); return the detections it closes."""
+        cfg = self.cfg
+        sample = (t, s, v, w1, w2)
+        self._history.append(sample)
+        while self._history and self._history[0][1] < s - 8.0 and len(self._history) > 400:
+            self._history.popleft()
+        mag = max(abs(w1), abs(w2))
+        out: list[Detection] = []
+        if v < cfg.min_speed_mps:
+            if self._event is not None:
+                out += self._close(self._event)
+                self._event = None
+            return out
+        rms = self._rms()
+        th2 = max(cfg.th2(v), cfg.roughness_k * rms)
+        ev = self._event
+        if ev is None:
+            # rough-road statistic from samples outside events only
+            self._rough.append((s, w1 * w1, w2 * w2))
+            self._rough_sum += w1 * w1 + w2 * w2
+            while self._rough and self._rough[0][0] < s - cfg.roughness_window_m:
+                _, a, b = self._rough.popleft()
+                self._rough_sum -= a + b
+            if mag > cfg.open_fraction * th2:
+                ev = self._event = _Event()
+                # include the lead-in (for the onset search)
+                lead = [h for h in self._history if h[1] >= s - 2.0]
+                ev.samples.extend(lead)
+            return out
+        ev.samples.append(sample)
+        if mag < cfg.release_fraction * th2:
+            if ev.quiet_since_t is None:
+                ev.quiet_since_t, ev.quiet_since_s = t, s
+            if t - ev.quiet_since_t >= cfg.quiet_s and s - ev.quiet_since_s >= cfg.quiet_m:
+                out += self._close(ev)
+                self._event = None
+        else:
+            ev.quiet_since_t = ev.quiet_since_s = None
+        if self._event is not None and s - ev.samples[-1][1] + (ev.samples[-1][1] - ev.samples[0][1]) > cfg.max_event_m + 2.0:
+            # never quiet: close it here; _close judges it on its onset and peak
+            out += self._close(ev, forced=True)
+            self._event = None
+        return out
+
+    def flush(self) -> list[Detection]:
+        """Close an open event at the end of the data."""
+        if self._event is None:
+            return []
+        ev, self._event = self._event, None
+        return self._close(ev)
+
+    def _close(self, ev: _Event, forced: bool = False) -> list[Detection]:
+        cfg = self.cfg
+        self.stats.events += 1
+        arr = np.asarray(ev.samples, float)
+        t, s, v, w1, w2 = arr.T
+        a1, a2 = np.abs(w1), np.abs(w2)
+        mag = np.maximum(a1, a2)
+        ipk = int(np.argmax(mag))
+        peak = mag[ipk]
+        # onset: first sample reaching onset_fraction·peak, searched back from the peak
+        i0 = ipk
+        while i0 > 0 and mag[i0 - 1] >= cfg.onset_fraction * peak:
+            i0 -= 1
+        # window for the maxima: from the onset to the end
+        v1, v2 = float(a1[i0:].max()), float(a2[i0:].max())
+        vbar = float(v[i0:].mean())
+        rms = self._rms()
+        th1 = max(cfg.th1(vbar), cfg.roughness_k * rms * cfg.th1(vbar) / cfg.th2(vbar))
+        th2 = max(cfg.th2(vbar), cfg.roughness_k * rms)
+        t_on = float(t[i0] - cfg.onset_delay_s)
+        s_on = float(np.interp(t_on, t, s)) if t_on >= t[0] else float(s[i0] - cfg.onset_delay_s * vbar)
+        length = float(s[-1] - s[i0])
+        # repeated pattern: the rear axle meets what the front met one wheelbase earlier
+        for s_prev, len_prev in self._reported:
+            if abs(s_on - (s_prev + self.wheelbase_m)) <= cfg.echo_tolerance_m + len_prev:
+                self.stats.echoes_suppressed += 1
+                return []
+        if forced and peak < cfg.th1(vbar):
+            # a long stretch above threshold without a large peak: rough road, not an anomaly
+            self.stats.rough_dropped += 1
+            return []
+        label = classify(v1, v2, th1, th2, cfg.th_perc)
+        if label is None:
+            self.stats.below_threshold += 1
+            return []
+        self.stats.reported += 1
+        self._reported.append((s_on, min(length, 2.0)))
+        return [Detection(label, t_on, s_on, float(t[-1]), v1, v2, vbar)]

@@ -1,0 +1,131 @@
+"""Common interface and configuration of the state estimators.
+
+Both estimators work on the front half-car (3.1)–(3.3) augmented, where the
+vehicle has those sensors, with a constant-plus-random-walk bias on
+``BodyAccelZ`` and ``RollRate``.  The thesis model has none (errata, chapter 3:
+with Table 3.1 one pole of ``A + FC`` sits near −0.0014 rad/s, so an
+accelerometer bias of 0.02 m/s² grows into a large heave-velocity error);
+estimating the bias as a state keeps the estimates from drifting.  The bias
+states are observable: ``A`` is non-singular (k_s > 0), so the only
+eigenvalue-0 modes are the biases themselves and they reach ``y`` directly.
+
+One discrete filter per damping mode is precomputed (the gain depends on c_s);
+:meth:`StateEstimator.step` takes the mode in force each tick and switches.
+"""
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from onboard.errors import ConfigError
+from onboard.halfcar import HalfCarModel, build_halfcar
+from onboard.vehicle import Vehicle
+
+BIASED_OUTPUTS = ("BodyAccelZ", "RollRate")
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """Estimator parameters; defaults from thesis Table 3.1 and §3.3.2 (with the errata)."""
+
+    kind: str = "jdp"                      # "jdp" (Theorem 3.1) or "kf" (filterpy baseline)
+    mu_eta: tuple[float, float] = (1.0, 1.0)      # μ_η, mean jump size
+    sigma_eta: float = 5.0                 # Σ_η = sigma_eta · I₂
+    sigma_zeta: float = 10.0               # σ_ζ = sigma_zeta · I₂
+    sigma_xi: float = 0.01                 # σ_ξ = sigma_xi · I_p (errata: I₃, not I₂), D₂ = I
+    lam: float = 0.01                      # λ, jump rate
+    kf_w: float = 10.0                     # KF: W = kf_w · I₄ (process noise intensity)
+    kf_v: float = 1e-4                     # KF: V = kf_v · I_p (measurement noise covariance)
+    bias_states: bool = True               # estimate BodyAccelZ / RollRate bias as states
+    bias_walk: dict[str, float] = field(default_factory=lambda: {"BodyAccelZ": 0.5, "RollRate": 0.05})
+    apply_mean_jump: bool = True           # the (Γ + FD)λμ_η term of (3.8)
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("jdp", "kf"):
+            raise ConfigError(f"estimator.kind: must be 'jdp' or 'kf', got {self.kind!r}")
+        for name in ("sigma_eta", "sigma_zeta", "sigma_xi", "kf_w", "kf_v"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"estimator.{name}: must be > 0, got {getattr(self, name)}")
+        if self.lam < 0:
+            raise ConfigError(f"estimator.lam: must be >= 0, got {self.lam}")
+        for k, v in self.bias_walk.items():
+            if k not in BIASED_OUTPUTS:
+                raise ConfigError(f"estimator.bias_walk.{k}: unknown signal (one of {', '.join(BIASED_OUTPUTS)})")
+            if not v > 0:
+                raise ConfigError(f"estimator.bias_walk.{k}: must be > 0, got {v}")
+
+
+@dataclass(frozen=True)
+class AugmentedModel:
+    """The half-car (3.3) with bias states appended: x_e = [x; b], w_e = [w; n_b]."""
+
+    base: HalfCarModel
+    A: np.ndarray
+    Gamma: np.ndarray          # n_e × 2 (road inputs only)
+    Gamma_b: np.ndarray        # n_e × n_b (bias random walks)
+    C: np.ndarray
+    D: np.ndarray
+    bias_outputs: tuple[str, ...]
+
+
+def augment(model: HalfCarModel, cfg: EstimatorConfig) -> AugmentedModel:
+    """Append one random-walk bias state per biased output the model measures."""
+    biased = [o for o in model.outputs if cfg.bias_states and o in BIASED_OUTPUTS]
+    n, nb = model.n, len(biased)
+    A = np.zeros((n + nb, n + nb)); A[:n, :n] = model.A
+    G = np.zeros((n + nb, 2)); G[:n] = model.Gamma
+    Gb = np.zeros((n + nb, nb))
+    C = np.zeros((model.p, n + nb)); C[:, :n] = model.C
+    for j, name in enumerate(biased):
+        Gb[n + j, j] = cfg.bias_walk.get(name, 1e-3)
+        C[model.outputs.index(name), n + j] = 1.0
+    return AugmentedModel(model, A, G, Gb, C, model.D.copy(), tuple(biased))
+
+
+class StateEstimator(ABC):
+    """A discrete-time estimator of the half-car states at a fixed period.
+
+    ``step(y, mode)`` takes the measurement vector of this tick (ordered as
+    :attr:`outputs`) and the damping mode in force and returns the estimate of
+    ``x = [q1, q2, ż, θ̇]``.  ``bias`` gives the current bias estimates.
+    """
+
+    def __init__(self, vehicle: Vehicle, cfg: EstimatorConfig, period_s: float) -> None:
+        if not period_s > 0:
+            raise ConfigError(f"estimator period must be > 0, got {period_s}")
+        self.vehicle = vehicle
+        self.cfg = cfg
+        self.period_s = period_s
+        self.models = [augment(build_halfcar(vehicle, m), cfg) for m in range(vehicle.n_modes)]
+        self.outputs = self.models[0].base.outputs
+        self.n = 4
+        self.reset()
+
+    @abstractmethod
+    def reset(self) -> None:
+        """Return to the initial estimate (zero states, zero bias)."""
+
+    @abstractmethod
+    def step(self, y: np.ndarray, mode: int) -> np.ndarray:
+        """Advance one period with measurement ``y`` under damping ``mode``; return x̂ (4,)."""
+
+    @property
+    @abstractmethod
+    def bias(self) -> dict[str, float]:
+        """Current bias estimate per biased output."""
+
+    @property
+    @abstractmethod
+    def covariance(self) -> np.ndarray:
+        """Steady or current error covariance of x̂ (4 × 4)."""
+
+
+def make_estimator(vehicle: Vehicle, cfg: EstimatorConfig, period_s: float) -> StateEstimator:
+    """Build the estimator ``cfg.kind`` names."""
+    if cfg.kind == "jdp":
+        from onboard.estimation.jdp import JDPEstimator
+        return JDPEstimator(vehicle, cfg, period_s)
+    from onboard.estimation.kf import KalmanEstimator
+    return KalmanEstimator(vehicle, cfg, period_s)

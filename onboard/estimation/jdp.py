@@ -1,0 +1,98 @@
+"""JDP-based state estimator, thesis eq. (3.8) with the gain of Theorem 3.1.
+
+For the road input modelled as a jump-diffusion ``w = η̇ + σ_ζ ζ̇`` (3.7)::
+
+    dx̂/dt = A x̂ + F (C x̂ − y) + (Γ + F D) λ μ_η                         (3.8)
+    F = −(Γ Σ̄ Dᵀ + Q Cᵀ) V₂⁻¹                                           (3.12)
+    Ā Q + Q Āᵀ + V₁ − Q Cᵀ V₂⁻¹ C Q = 0,  Ā = A − Γ Σ̄ Dᵀ V₂⁻¹ C            (3.13)
+    V₁ = Γ Σ̄ Γᵀ − Γ Σ̄ Dᵀ V₂⁻¹ D Σ̄ Γᵀ,  V₂ = D₂σ_ξσ_ξᵀD₂ᵀ + D Σ̄ Dᵀ,
+    Σ̄ = σ_ζσ_ζᵀ + λ μ_η μ_ηᵀ + λ Σ_η.
+
+(3.13) is solved with ``scipy.linalg.solve_continuous_are(Āᵀ, Cᵀ, V₁, V₂)``
+(errata).  Departures from the printed text, per ``errata.md``: σ_ξ is
+``0.01·I_p`` with ``D₂ = I_p`` (Table 3.1's ``I₂`` makes ``D₂D₂ᵀ`` singular for
+three outputs); the model carries bias states for ``BodyAccelZ``/``RollRate``
+(see :mod:`onboard.estimation.base`), driven by their own unit-intensity noise
+with ``Σ̄`` extended block-diagonally and no jumps.
+
+Discretisation: the closed-loop ODE ``dx̂/dt = (A + FC) x̂ − F y + c`` is
+discretised exactly for the loop period with a first-order hold on ``y``
+(:func:`onboard.estimation.discretize.foh`): ``x̂[k+1]`` uses the measurements
+of ticks k and k+1.  One gain and one discrete filter per damping mode.
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.linalg import solve_continuous_are
+
+from onboard.estimation.base import AugmentedModel, EstimatorConfig, StateEstimator
+from onboard.estimation.discretize import foh
+
+
+def jdp_gain(m: AugmentedModel, cfg: EstimatorConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Return ``(F, Q)`` of Theorem 3.1 for the augmented model ``m``."""
+    mu = np.asarray(cfg.mu_eta, float)
+    sig_bar_w = (cfg.sigma_zeta**2) * np.eye(2) + cfg.lam * np.outer(mu, mu) + cfg.lam * cfg.sigma_eta * np.eye(2)
+    nb = m.Gamma_b.shape[1]
+    G = np.hstack([m.Gamma, m.Gamma_b])
+    Sb = np.zeros((2 + nb, 2 + nb)); Sb[:2, :2] = sig_bar_w; Sb[2:, 2:] = np.eye(nb)
+    D = np.hstack([m.D, np.zeros((m.D.shape[0], nb))])
+    C = m.C
+    p = C.shape[0]
+    V2 = (cfg.sigma_xi**2) * np.eye(p) + D @ Sb @ D.T
+    V2i = np.linalg.inv(V2)
+    S = G @ Sb @ D.T                      # process/measurement cross term ΓΣ̄Dᵀ
+    V1 = G @ Sb @ G.T - S @ V2i @ S.T
+    V1 = 0.5 * (V1 + V1.T)
+    Abar = m.A - S @ V2i @ C
+    Q = solve_continuous_are(Abar.T, C.T, V1, V2)
+    F = -(S + Q @ C.T) @ V2i
+    return F, Q
+
+
+class JDPEstimator(StateEstimator):
+    """Steady-gain JDP estimator (3.8), one discrete filter per damping mode."""
+
+    def __init__(self, vehicle, cfg: EstimatorConfig, period_s: float) -> None:
+        self._filters: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+        self.gains: list[np.ndarray] = []
+        self._covs: list[np.ndarray] = []
+        super().__init__(vehicle, cfg, period_s)
+        mu = np.asarray(cfg.mu_eta, float)
+        for m in self.models:
+            F, Q = jdp_gain(m, cfg)
+            Acl = m.A + F @ m.C
+            if np.max(np.linalg.eigvals(Acl).real) >= 0:
+                raise RuntimeError("JDP gain does not stabilise A + FC")
+            c = (m.Gamma + F @ m.D) @ (cfg.lam * mu) if cfg.apply_mean_jump else np.zeros(m.A.shape[0])
+            B = np.hstack([-F, c[:, None]])
+            Phi, G0, G1 = foh(Acl, B, period_s)
+            self._filters.append((Phi, G0, G1, c))
+            self.gains.append(F)
+            self._covs.append(Q[:4, :4])
+        self._ne = self.models[0].A.shape[0]
+        self.reset()
+
+    def reset(self) -> None:
+        self._x = np.zeros(getattr(self, "_ne", 4 + 2))
+        self._u_prev: np.ndarray | None = None
+
+    def step(self, y: np.ndarray, mode: int) -> np.ndarray:
+        Phi, G0, G1, _ = self._filters[mode]
+        u = np.empty(len(y) + 1)
+        u[:-1] = y
+        u[-1] = 1.0
+        if self._u_prev is None:
+            self._u_prev = u
+        self._x = Phi @ self._x + G0 @ self._u_prev + G1 @ (u - self._u_prev)
+        self._u_prev = u
+        return self._x[:4]
+
+    @property
+    def bias(self) -> dict[str, float]:
+        names = self.models[0].bias_outputs
+        return {n: float(self._x[4 + i]) for i, n in enumerate(names)}
+
+    @property
+    def covariance(self) -> np.ndarray:
+        return self._covs[self.vehicle.default_mode]

@@ -1,0 +1,62 @@
+"""Multi-input observer of the road velocity inputs, thesis eq. (3.5), corrected.
+
+Printed (3.5) has ``γ S A x``; it must be ``γ S K A x`` (errata, chapter 3)::
+
+    ε̇ = −γ S ε + γ S K A x + (γ S)² K x,     ŵ = −ε + γ S K x,
+
+with ``S = ½ I + P/(2γ)``, ``K = (ΓᵀΓ)⁻¹Γᵀ``.  Then ``dŵ/dt = γ S (w − ŵ)``
+exactly (using ``ẋ = A x + Γ w`` and ``KΓ = I``): for ``P = I`` a first-order
+low-pass of the true input with bandwidth ``(γ + 1)/2`` rad/s.  The observer
+is fed the state estimate x̂ and discretised exactly with a first-order hold
+on x̂; ``A`` (and so ``K A``) follows the damping mode in force.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from onboard.estimation.discretize import foh
+from onboard.halfcar import build_halfcar
+from onboard.vehicle import Vehicle
+
+
+class InputObserver:
+    """Road velocity input observer (3.5) giving ŵ = [v̂₁, v̂₂]."""
+
+    def __init__(self, vehicle: Vehicle, gamma: float, period_s: float, P: np.ndarray | None = None) -> None:
+        if not gamma > 0.5:
+            raise ValueError(f"observer gamma must be > 1/2 (thesis 3.5), got {gamma}")
+        P = np.eye(2) if P is None else np.asarray(P, float)
+        self.gamma = gamma
+        self.S = 0.5 * np.eye(2) + P / (2.0 * gamma)
+        gS = gamma * self.S
+        self._steps = []
+        for mode in range(vehicle.n_modes):
+            m = build_halfcar(vehicle, mode, check=False)
+            K = np.linalg.solve(m.Gamma.T @ m.Gamma, m.Gamma.T)
+            B = gS @ K @ m.A + gS @ gS @ K
+            Phi, G0, G1 = foh(-gS, B, period_s)
+            self._steps.append((Phi, G0, G1, gS @ K))
+        self.reset()
+
+    @property
+    def bandwidth_rad_s(self) -> float:
+        """Bandwidth of the equivalent low-pass ``dŵ/dt = γS(w − ŵ)`` (smallest eigenvalue of γS)."""
+        return float(np.min(np.linalg.eigvalsh(self.gamma * self.S)))
+
+    def reset(self) -> None:
+        self._eps = np.zeros(2)
+        self._x_prev: np.ndarray | None = None
+        self._w = np.zeros(2)
+
+    def step(self, x_hat: np.ndarray, mode: int) -> np.ndarray:
+        """Advance one period with the state estimate of this tick; return ŵ = [v̂₁, v̂₂]."""
+        Phi, G0, G1, gSK = self._steps[mode]
+        x = np.asarray(x_hat, float)
+        if self._x_prev is None:
+            # start as if the input had been ŵ = 0 so far: ε = γSK x
+            self._eps = gSK @ x
+            self._x_prev = x
+        self._eps = Phi @ self._eps + G0 @ self._x_prev + G1 @ (x - self._x_prev)
+        self._x_prev = x
+        self._w = -self._eps + gSK @ x
+        return self._w

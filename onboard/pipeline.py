@@ -1,0 +1,207 @@
+"""The onboard step: snapshot → estimator → observer → Algorithm 3.1 → located reports.
+
+:class:`OnboardPipeline` is the code that runs on every tick, live or on a
+log.  It takes the tick time from its caller and never reads a clock, so a
+replay is deterministic and the live runtime shares this path.
+
+Per tick:
+
+1. the tracker's :class:`~onboard.signals.Snapshot` (latest value and age of
+   each signal);
+2. if a required signal (the model's outputs and ``VehicleSpeed``) is stale
+   or missing, detection pauses (an open event is dropped, the roughness
+   integral restarts); when they are all back, the estimator and observer
+   restart and detection resumes after ``warmup_s``;
+3. the damping mode in force (``DampingModeActual``; the vehicle's
+   ``default_mode`` until the damper ECU reports one) selects gain and c_s;
+4. x̂ (JDP or KF), ŵ = [v̂₁, v̂₂] (observer 3.5), the odometer and GPS track;
+5. Algorithm 3.1 and the roughness accumulator; detections wait for a GPS fix
+   after them (at most ``gps_wait_s``) and become reports.
+"""
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from onboard.config import PipelineConfig
+from onboard.detection.algorithm31 import AnomalyDetector, Detection
+from onboard.detection.roughness import RoughnessAccumulator, RoughnessSegment
+from onboard.estimation import InputObserver, make_estimator
+from onboard.positioning import GpsTrack, Odometer
+from onboard.reports import Report, make_report_id
+from onboard.signals import Snapshot
+from onboard.vehicle import Vehicle
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class TickOutput:
+    """What one tick produced (for recording and plotting)."""
+
+    t: float
+    active: bool
+    x_hat: np.ndarray | None = None
+    w_hat: np.ndarray | None = None
+    mode: int = 0
+    reports: list[Report] = field(default_factory=list)
+    segments: list[RoughnessSegment] = field(default_factory=list)
+
+
+@dataclass
+class PipelineStats:
+    ticks: int = 0
+    active_ticks: int = 0
+    paused_ticks: int = 0
+    pauses: int = 0
+    restarts: int = 0
+    detections: int = 0
+    reports: int = 0
+    unlocated: int = 0
+    dead_reckoned: int = 0
+    by_label: dict[str, int] = field(default_factory=dict)
+
+
+class OnboardPipeline:
+    """Estimation and detection for one vehicle at a fixed tick period."""
+
+    def __init__(self, vehicle: Vehicle, cfg: PipelineConfig) -> None:
+        self.vehicle = vehicle
+        self.cfg = cfg
+        T = cfg.runtime.period_s
+        self.estimator = make_estimator(vehicle, cfg.estimator, T)
+        self.observer = InputObserver(vehicle, cfg.observer.gamma, T)
+        self.detector = AnomalyDetector(cfg.detector, vehicle.wheelbase_m)
+        self.roughness = RoughnessAccumulator(cfg.roughness.segment_m)
+        self.odometer = Odometer()
+        self.gps = GpsTrack()
+        self.outputs = self.estimator.outputs
+        self.required = tuple(self.outputs) + ("VehicleSpeed",)
+        self.stats = PipelineStats()
+        self._active = False
+        self._warm_until = -math.inf
+        self._pending: list[Detection] = []
+        self._last_fix_age_key: float | None = None
+        self._mode = vehicle.default_mode
+        self._y = np.zeros(len(self.outputs))
+
+    @staticmethod
+    def wanted_signals(vehicle: Vehicle) -> list[str]:
+        """Contract signals the pipeline reads for ``vehicle``."""
+        from onboard.halfcar import build_halfcar
+        outs = list(build_halfcar(vehicle).outputs)
+        return outs + ["VehicleSpeed", "GpsLatitude", "GpsLongitude", "GpsFixValid", "DampingModeActual"]
+
+    # ------------------------------------------------------------------
+    def step(self, snap: Snapshot) -> TickOutput:
+        t = snap.t
+        st = self.stats
+        st.ticks += 1
+        out = TickOutput(t=t, active=False, mode=self._mode)
+        self._update_mode(snap)
+        speed_ok = snap.valid("VehicleSpeed")
+        if speed_ok:
+            self.odometer.update(t, max(snap.value("VehicleSpeed"), 0.0))
+        self._update_gps(snap)
+        missing = [n for n in self.required if not snap.valid(n)]
+        if missing:
+            if self._active:
+                log.warning("t=%.2f: detection paused, stale or missing: %s", t, ", ".join(missing))
+                st.pauses += 1
+                self.detector.reset()
+                self.roughness.gap()
+            self._active = False
+            st.paused_ticks += 1
+            out.reports = self._resolve(t, final=False)
+            return out
+        if not self._active:
+            if st.active_ticks or st.pauses:
+                st.restarts += 1
+                log.info("t=%.2f: signals back, estimator restarted", t)
+            self.estimator.reset()
+            self.observer.reset()
+            self.detector.reset()
+            self._warm_until = t + self.cfg.runtime.warmup_s
+            self._active = True
+        st.active_ticks += 1
+        for i, name in enumerate(self.outputs):
+            self._y[i] = snap.value(name)
+        x_hat = self.estimator.step(self._y, self._mode)
+        w_hat = self.observer.step(x_hat, self._mode)
+        out.active = True
+        out.x_hat = x_hat.copy()
+        out.w_hat = w_hat.copy()
+        out.mode = self._mode
+        if t >= self._warm_until:
+            s = self.odometer.now
+            v = snap.value("VehicleSpeed")
+            w1, w2 = float(w_hat[0]), float(w_hat[1])
+            dets = self.detector.step(t, s, v, w1, w2)
+            if dets:
+                st.detections += len(dets)
+                self._pending.extend(dets)
+            out.segments = self.roughness.step(t, s, v, w1, w2)
+        out.reports = self._resolve(t, final=False)
+        return out
+
+    def finish(self, t: float) -> TickOutput:
+        """End of data: close the open event and the last segment, locate what is pending."""
+        out = TickOutput(t=t, active=False, mode=self._mode)
+        dets = self.detector.flush()
+        self.stats.detections += len(dets)
+        self._pending.extend(dets)
+        out.segments = self.roughness.flush()
+        out.reports = self._resolve(t, final=True)
+        return out
+
+    # ------------------------------------------------------------------
+    def _update_mode(self, snap: Snapshot) -> None:
+        if snap.valid("DampingModeActual"):
+            m = int(round(snap.value("DampingModeActual")))
+            if 0 <= m < self.vehicle.n_modes and m != self._mode:
+                log.info("t=%.2f: damping mode %d -> %d", snap.t, self._mode, m)
+                self._mode = m
+
+    def _update_gps(self, snap: Snapshot) -> None:
+        if not (snap.valid("GpsFixValid") and snap.valid("GpsLatitude") and snap.valid("GpsLongitude")):
+            return
+        if snap.value("GpsFixValid") < 0.5:
+            return
+        lat_sv = snap["GpsLatitude"]
+        t_fix = snap.t - lat_sv.age_s
+        if self._last_fix_age_key is not None and t_fix <= self._last_fix_age_key:
+            return
+        lat, lon = lat_sv.value, snap.value("GpsLongitude")
+        if lat == 0.0 and lon == 0.0:
+            return
+        self._last_fix_age_key = t_fix
+        self.gps.add_fix(self.odometer.at(t_fix), lat, lon)
+
+    def _resolve(self, t: float, final: bool) -> list[Report]:
+        if not self._pending:
+            return []
+        done: list[Report] = []
+        keep: list[Detection] = []
+        for d in self._pending:
+            waited = t - d.t_end
+            if not (self.gps.resolvable(d.s_onset) or final or waited >= self.cfg.runtime.gps_wait_s):
+                keep.append(d)
+                continue
+            pos = self.gps.position(d.s_onset)
+            if pos is None:
+                self.stats.unlocated += 1
+                log.info("t=%.2f: %s not reported: no GPS fix to locate it", d.t_onset, d.label)
+                continue
+            if pos.method == "dead_reckoning":
+                self.stats.dead_reckoned += 1
+            rid = make_report_id(self.cfg.runtime.vehicle_id, d.t_onset, d.label)
+            rep = Report(rid, self.cfg.runtime.vehicle_id, d.t_onset, pos.lat, pos.lon, d.label, d.speed_mps,
+                         d.peak_left_mps, d.peak_right_mps, pos.method)
+            self.stats.reports += 1
+            self.stats.by_label[d.label] = self.stats.by_label.get(d.label, 0) + 1
+            done.append(rep)
+        self._pending = keep
+        return done

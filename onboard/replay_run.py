@@ -1,0 +1,133 @@
+"""Offline replay of a CAN log through the onboard pipeline.
+
+Frames are applied in log order; ticks fall on a fixed grid ``t₀ + k·T`` from
+the first frame's timestamp, and every frame stamped at or before a tick is
+applied before it — the live runtime's order, with time from the log, so a
+replay is deterministic.
+"""
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Iterable
+
+import can
+import cantools
+import numpy as np
+
+from dbc import DBC_PATH
+from onboard.config import PipelineConfig
+from onboard.detection.roughness import RoughnessSegment
+from onboard.pipeline import OnboardPipeline, PipelineStats
+from onboard.reports import Report
+from onboard.signalmap import SignalMap
+from onboard.signals import SignalTracker, TrackerStats, load_dbc
+from onboard.vehicle import Vehicle
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class ReplayResult:
+    reports: list[Report]
+    segments: list[RoughnessSegment]
+    pipeline: PipelineStats
+    signals: TrackerStats
+    frames: int
+    duration_s: float
+    traces: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def summary(self) -> dict:
+        return {"frames": self.frames, "log_duration_s": round(self.duration_s, 3),
+                "decode_errors": self.signals.decode_errors, "unknown_id_frames": self.signals.unknown_id,
+                "counter_jumps": self.signals.counter_jump, "stale_periods": self.signals.stale_periods,
+                "paused_ticks": self.pipeline.paused_ticks, "reports": len(self.reports),
+                "unlocated_detections": self.pipeline.unlocated,
+                "reports_by_label": dict(sorted(self.pipeline.by_label.items())),
+                "roughness_segments": len(self.segments)}
+
+
+def make_tracker(vehicle: Vehicle, cfg: PipelineConfig, db: cantools.database.Database | None = None,
+                 signal_map: SignalMap | None = None) -> SignalTracker:
+    """The tracker for the project's DBC, or for a foreign DBC through a signal map."""
+    wanted = OnboardPipeline.wanted_signals(vehicle)
+    if signal_map is None:
+        db = db or load_dbc(DBC_PATH)
+        return SignalTracker(db, wanted, stale_periods=cfg.runtime.stale_periods)
+    if db is None:
+        raise ValueError("a signal map needs the foreign DBC (--dbc)")
+    conv = {k: v for k, v in signal_map.conversions.items() if k in wanted}
+    for m_name, cyc in signal_map.cycle_ms.items():
+        try:
+            db.get_message_by_name(m_name).cycle_time = int(cyc)
+        except KeyError:
+            raise ValueError(f"signal map: message {m_name!r} not in the DBC") from None
+    missing = [s for s in OnboardPipeline.wanted_signals(vehicle)[:-4] if s not in conv]
+    if missing:
+        raise ValueError(f"signal map {signal_map.name!r} lacks {', '.join(missing)}, which vehicle "
+                         f"{vehicle.name!r} needs")
+    return SignalTracker(db, conv, stale_periods=cfg.runtime.stale_periods)
+
+
+def replay_frames(frames: Iterable[can.Message], vehicle: Vehicle, cfg: PipelineConfig,
+                  tracker: SignalTracker, keep_traces: bool = False,
+                  progress: Callable[[float], None] | None = None) -> ReplayResult:
+    """Run the pipeline over ``frames`` (time order); return reports, segments and counts."""
+    pipe = OnboardPipeline(vehicle, cfg)
+    T = cfg.runtime.period_s
+    reports: list[Report] = []
+    segments: list[RoughnessSegment] = []
+    tr: dict[str, list] = {"t": [], "x": [], "w": [], "mode": []} if keep_traces else {}
+    next_tick = None
+    t_first = t_last = None
+    n = 0
+
+    def tick(t: float) -> None:
+        out = pipe.step(tracker.snapshot(t))
+        reports.extend(out.reports)
+        segments.extend(out.segments)
+        if keep_traces:
+            tr["t"].append(t)
+            tr["x"].append(out.x_hat if out.x_hat is not None else np.full(4, np.nan))
+            tr["w"].append(out.w_hat if out.w_hat is not None else np.full(2, np.nan))
+            tr["mode"].append(out.mode)
+
+    for msg in frames:
+        n += 1
+        ts = msg.timestamp
+        if not math.isfinite(ts):
+            tracker.stats.decode_error += 1
+            continue
+        if next_tick is None:
+            t_first = ts
+            next_tick = ts + T
+        elif ts < t_last - 1.0:
+            tracker.stats.out_of_order += 1
+            continue
+        while ts > next_tick + 1e-9:
+            tick(next_tick)
+            next_tick += T
+            if progress is not None and (round((next_tick - t_first) / T) % 500 == 0):
+                progress(next_tick - t_first)
+        tracker.update(ts, msg.arbitration_id, msg.data, is_extended=msg.is_extended_id,
+                       is_remote=msg.is_remote_frame, is_error=msg.is_error_frame)
+        t_last = ts if t_last is None else max(t_last, ts)
+    if next_tick is not None:
+        tick(next_tick)
+        out = pipe.finish(next_tick)
+        reports.extend(out.reports)
+        segments.extend(out.segments)
+    traces = {k: np.asarray(v) for k, v in tr.items()} if keep_traces else {}
+    return ReplayResult(reports, segments, pipe.stats, tracker.stats, n,
+                        (t_last - t_first) if t_first is not None else 0.0, traces)
+
+
+def replay_file(path: str | Path, vehicle: Vehicle, cfg: PipelineConfig, *, dbc_path: str | Path | None = None,
+                signal_map: SignalMap | None = None, keep_traces: bool = False,
+                progress: Callable[[float], None] | None = None) -> ReplayResult:
+    from replay.logs import read_log
+    db = load_dbc(dbc_path) if dbc_path is not None else None
+    tracker = make_tracker(vehicle, cfg, db, signal_map)
+    return replay_frames(read_log(path), vehicle, cfg, tracker, keep_traces, progress)

@@ -1,0 +1,270 @@
+"""CAN frames → decoded signals → one snapshot per loop tick.
+
+:class:`SignalTracker` is the project's frame parser, modelled on opendbc's
+``can/parser.py``: one state per message (last receive time, rolling counter,
+counts of errors), time always given by the caller (the frame's own timestamp
+in replay, the bus timestamp live), so replay is deterministic.  Nothing here
+raises on a bad frame: wrong DLC, undecodable payload, a value out of the DBC
+range or NaN, an unknown ID, a counter jump are counted (and logged once in a
+while), and the frame's values are not used.
+
+A signal is *stale* when its message has not been received for
+``stale_periods`` (3) cycle times; :meth:`SignalTracker.snapshot` gives the
+latest value, its age and validity of every tracked signal at a tick.
+"""
+from __future__ import annotations
+
+import logging
+import math
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Callable, Iterable, Mapping
+
+import cantools
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class Conversion:
+    """How one contract signal is computed from a decoded source signal: ``value·scale + offset``."""
+
+    source_message: str
+    source_signal: str
+    scale: float = 1.0
+    offset: float = 0.0
+    remove_gravity: bool = False      # subtract 9.80665 m/s² after scaling (accelerometers that report g)
+
+
+@dataclass
+class MessageState:
+    """Per-message bookkeeping (opendbc-style)."""
+
+    name: str
+    frame_id: int
+    cycle_s: float
+    dlc: int
+    counter_signal: str | None
+    last_t: float | None = None
+    last_counter: int | None = None
+    frames: int = 0
+    errors: Counter = field(default_factory=Counter)
+    stale_since: float | None = None
+
+
+@dataclass(frozen=True)
+class SignalValue:
+    value: float
+    age_s: float
+    valid: bool
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """Latest value and age of every tracked signal at time ``t``."""
+
+    t: float
+    values: Mapping[str, SignalValue]
+
+    def __getitem__(self, name: str) -> SignalValue:
+        return self.values[name]
+
+    def value(self, name: str, default: float = math.nan) -> float:
+        sv = self.values.get(name)
+        return sv.value if sv is not None and sv.valid else default
+
+    def valid(self, name: str) -> bool:
+        sv = self.values.get(name)
+        return bool(sv is not None and sv.valid)
+
+
+@dataclass
+class TrackerStats:
+    frames: int = 0
+    unknown_id: int = 0
+    bad_dlc: int = 0
+    decode_error: int = 0
+    out_of_range: int = 0
+    nan: int = 0
+    counter_jump: int = 0
+    counter_repeat: int = 0
+    out_of_order: int = 0
+    stale_periods: int = 0
+    remote_or_error_frames: int = 0
+
+    @property
+    def decode_errors(self) -> int:
+        return self.bad_dlc + self.decode_error + self.out_of_range + self.nan
+
+    def as_dict(self) -> dict[str, int]:
+        return {k: getattr(self, k) for k in self.__dataclass_fields__}
+
+
+class SignalTracker:
+    """Decode frames with a DBC and keep the latest valid value of each wanted signal.
+
+    ``wanted`` maps output signal names to a :class:`Conversion` (for a foreign
+    DBC through a signal map) or is a list of names decoded directly from the
+    DBC (the project's own).
+    """
+
+    def __init__(self, db: cantools.database.Database, wanted: Iterable[str] | Mapping[str, Conversion],
+                 stale_periods: float = 3.0, default_cycle_s: float = 0.01) -> None:
+        self.db = db
+        self.stale_periods = stale_periods
+        if isinstance(wanted, Mapping):
+            conv = dict(wanted)
+        else:
+            conv = {}
+            for name in wanted:
+                msg = _message_of(db, name)
+                conv[name] = Conversion(msg.name, name)
+        self.conversions = conv
+        self.stats = TrackerStats()
+        self._by_id: dict[int, tuple[MessageState, list[tuple[str, Conversion]], cantools.database.Message]] = {}
+        for out, c in conv.items():
+            try:
+                msg = db.get_message_by_name(c.source_message)
+            except KeyError:
+                raise ValueError(f"signal {out!r}: message {c.source_message!r} not in the DBC") from None
+            if c.source_signal not in [s.name for s in msg.signals]:
+                raise ValueError(f"signal {out!r}: {c.source_signal!r} not in message {msg.name}")
+            if msg.frame_id not in self._by_id:
+                cycle = (msg.cycle_time or 0) / 1000.0 or default_cycle_s
+                counter = next((s.name for s in msg.signals if s.name.endswith("Counter") and s.length == 4), None)
+                self._by_id[msg.frame_id] = (MessageState(msg.name, msg.frame_id, cycle, msg.length, counter), [], msg)
+            self._by_id[msg.frame_id][1].append((out, c))
+        self._ranges = {}
+        for fid, (_, outs, msg) in self._by_id.items():
+            for out, c in outs:
+                s = msg.get_signal_by_name(c.source_signal)
+                self._ranges[out] = (s.minimum, s.maximum)
+        self._latest: dict[str, tuple[float, float]] = {}    # name -> (value, t)
+        self._unknown_logged: set[int] = set()
+        self._warn_budget = 50
+
+    # ------------------------------------------------------------------ input
+    @property
+    def message_states(self) -> list[MessageState]:
+        return [st for st, _, _ in self._by_id.values()]
+
+    def _warn(self, msg: str, *args: object) -> None:
+        if self._warn_budget > 0:
+            self._warn_budget -= 1
+            log.warning(msg + ("" if self._warn_budget else " (further warnings suppressed)"), *args)
+
+    def update(self, t: float, arbitration_id: int, data: bytes | bytearray, *,
+               is_extended: bool = False, is_remote: bool = False, is_error: bool = False) -> None:
+        """Apply one frame received at time ``t``."""
+        self.stats.frames += 1
+        if is_remote or is_error:
+            self.stats.remote_or_error_frames += 1
+            return
+        entry = self._by_id.get(arbitration_id) if not is_extended else None
+        if entry is None:
+            self.stats.unknown_id += 1
+            if arbitration_id not in self._unknown_logged and len(self._unknown_logged) < 20:
+                self._unknown_logged.add(arbitration_id)
+                log.debug("ignoring frames with unknown ID 0x%X", arbitration_id)
+            return
+        st, outs, msg = entry
+        if not math.isfinite(t):
+            self.stats.decode_error += 1
+            return
+        if st.last_t is not None and t < st.last_t:
+            self.stats.out_of_order += 1
+            st.errors["out_of_order"] += 1
+            return
+        if len(data) != st.dlc:
+            self.stats.bad_dlc += 1
+            st.errors["bad_dlc"] += 1
+            self._warn("0x%X %s: DLC %d, expected %d; frame ignored", arbitration_id, st.name, len(data), st.dlc)
+            return
+        try:
+            decoded = msg.decode(bytes(data), decode_choices=False)
+        except Exception as exc:  # cantools raises several types on bad payloads
+            self.stats.decode_error += 1
+            st.errors["decode_error"] += 1
+            self._warn("0x%X %s: cannot decode (%s); frame ignored", arbitration_id, st.name, exc)
+            return
+        if st.counter_signal is not None:
+            cnt = int(decoded[st.counter_signal])
+            if st.last_counter is not None:
+                delta = (cnt - st.last_counter) % 16
+                if delta == 0:
+                    self.stats.counter_repeat += 1
+                    st.errors["counter_repeat"] += 1
+                    return            # a repeated frame carries nothing new
+                if delta != 1:
+                    self.stats.counter_jump += 1
+                    st.errors["counter_jump"] += 1
+            st.last_counter = cnt
+        values: list[tuple[str, float]] = []
+        for out, c in outs:
+            raw = decoded[c.source_signal]
+            try:
+                raw = float(raw)
+            except (TypeError, ValueError):
+                self.stats.decode_error += 1
+                return
+            if math.isnan(raw):
+                self.stats.nan += 1
+                st.errors["nan"] += 1
+                return
+            lo, hi = self._ranges[out]
+            if (lo is not None and raw < lo - 1e-9) or (hi is not None and raw > hi + 1e-9):
+                self.stats.out_of_range += 1
+                st.errors["out_of_range"] += 1
+                self._warn("0x%X %s.%s = %g outside [%s, %s]; frame ignored", arbitration_id, st.name,
+                           c.source_signal, raw, lo, hi)
+                return
+            val = raw * c.scale + c.offset
+            if c.remove_gravity:
+                val -= 9.80665
+            values.append((out, val))
+        for out, val in values:
+            self._latest[out] = (val, t)
+        st.last_t = t
+        st.frames += 1
+        if st.stale_since is not None:
+            log.info("%s back after %.2f s", st.name, t - st.stale_since)
+            st.stale_since = None
+
+    # ----------------------------------------------------------------- output
+    def snapshot(self, t: float) -> Snapshot:
+        """Latest value, age and validity of each signal at tick time ``t``."""
+        out: dict[str, SignalValue] = {}
+        for fid, (st, outs, _) in self._by_id.items():
+            stale = st.last_t is None or (t - st.last_t) > self.stale_periods * st.cycle_s + 1e-9
+            if stale and st.last_t is not None and st.stale_since is None:
+                st.stale_since = st.last_t
+                self.stats.stale_periods += 1
+                log.warning("%s (0x%X) stale: no frame for %.3f s", st.name, fid, t - st.last_t)
+            for name, _ in outs:
+                v = self._latest.get(name)
+                if v is None:
+                    out[name] = SignalValue(math.nan, math.inf, False)
+                else:
+                    out[name] = SignalValue(v[0], t - v[1], not stale)
+        return Snapshot(t, out)
+
+
+def _message_of(db: cantools.database.Database, signal: str) -> cantools.database.Message:
+    for m in db.messages:
+        if any(s.name == signal for s in m.signals):
+            return m
+    raise ValueError(f"signal {signal!r} is in no message of the DBC")
+
+
+def load_dbc(path) -> cantools.database.Database:
+    """Load a DBC non-strictly (foreign DBCs often overlap signals); a bad file raises ValueError."""
+    try:
+        return cantools.database.load_file(str(path), strict=False)
+    except FileNotFoundError:
+        raise ValueError(f"{path}: DBC file not found") from None
+    except Exception as exc:
+        raise ValueError(f"{path}: cannot load DBC: {exc}") from None
+
+
+#: type of a frame source in replay: yields (t, id, data, is_extended, is_remote, is_error)
+FrameSource = Callable[[], Iterable[tuple[float, int, bytes, bool, bool, bool]]]

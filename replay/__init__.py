@@ -1,0 +1,1 @@
+"""v2c2v replay: log readers/writers and the vehicle-and-road simulator."""

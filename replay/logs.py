@@ -1,0 +1,163 @@
+"""CAN log files: read any python-can format, write simulated drives.
+
+Reading goes through python-can's readers: candump ``.log`` (also ``.candump``
+and ``.txt``; 2–6 decimals, with or without the direction flag), ``.asc``,
+``.blf``.  Writing uses python-can's writers for the same formats.  Frames are
+yielded as :class:`can.Message`.
+"""
+from __future__ import annotations
+
+import logging
+import re
+from pathlib import Path
+from typing import Iterator
+
+import can
+import cantools
+import numpy as np
+
+from dbc import DBC_PATH
+from onboard.errors import LogFormatError
+
+log = logging.getLogger(__name__)
+
+CANDUMP_SUFFIXES = {".log", ".candump", ".txt"}
+
+
+def read_log(path: str | Path) -> Iterator[can.Message]:
+    """Yield the frames of a log file; an unknown or unreadable file raises :class:`LogFormatError`.
+
+    A corrupt line in a candump file raises in python-can's reader; we catch
+    that, log it with the line, and skip it, so one bad line loses nothing else.
+    """
+    p = Path(path)
+    if not p.exists():
+        raise LogFormatError(f"{p}: log file not found")
+    suffix = p.suffix.lower()
+    if suffix in CANDUMP_SUFFIXES:
+        yield from _read_candump(p)
+        return
+    try:
+        reader = can.LogReader(str(p))
+    except ValueError as exc:
+        raise LogFormatError(f"{p}: {exc}") from None
+    try:
+        yield from reader
+    except Exception as exc:
+        raise LogFormatError(f"{p}: cannot read: {exc}") from None
+    finally:
+        try:
+            reader.stop()
+        except Exception:
+            pass
+
+
+_CANDUMP_LINE = re.compile(
+    r"^\(\d+(?:\.\d*)?\)\s+\S+\s+[0-9A-Fa-f]{1,8}#(?:#[0-9A-Fa-f])?(?:(?:[0-9A-Fa-f]{2})*|[Rr]\d*)(?:\s+[RrTt])?$")
+
+
+class _FilteredLines:
+    """The lines of a candump file that python-can's parser can take; the rest counted and logged."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.bad = 0
+        self._fh = path.open("r", errors="replace")
+
+    def __iter__(self) -> Iterator[str]:
+        for lineno, line in enumerate(self._fh, 1):
+            text = line.strip()
+            if not text or text.startswith("#"):
+                continue
+            if _CANDUMP_LINE.match(text):
+                yield text
+            else:
+                self.bad += 1
+                if self.bad <= 10:
+                    log.warning("%s:%d: not a candump frame, skipped: %r", self.path, lineno, text[:80])
+
+    def close(self) -> None:
+        self._fh.close()
+
+
+def _read_candump(p: Path) -> Iterator[can.Message]:
+    """python-can's candump reader behind a line filter: one bad line loses nothing else."""
+    lines = _FilteredLines(p)
+    try:
+        yield from can.CanutilsLogReader(lines)   # type: ignore[arg-type]
+    finally:
+        lines.close()
+        if lines.bad:
+            log.warning("%s: %d malformed line(s) skipped", p, lines.bad)
+
+
+def drive_frames(result, db: cantools.database.Database | None = None, rng_seed: int = 0) -> list[can.Message]:
+    """The CAN frames of a simulated drive, encoded through the DBC by signal name.
+
+    Messages go out at their cycle times with a fixed phase per message and a
+    small timing jitter; rolling counters increment per frame.
+    """
+    db = db or cantools.database.load_file(str(DBC_PATH))
+    rng = np.random.default_rng(rng_seed)
+    sig = result.signals
+    frames: list[can.Message] = []
+
+    def emit(msg_name: str, t: float, values: dict[str, float], counter: dict[str, int]) -> None:
+        msg = db.get_message_by_name(msg_name)
+        cname = next((s.name for s in msg.signals if s.name.endswith("Counter")), None)
+        if cname is not None:
+            values[cname] = counter[msg_name] % 16
+            counter[msg_name] += 1
+        data = msg.encode(values, strict=True)
+        frames.append(can.Message(timestamp=float(t), arbitration_id=msg.frame_id, is_extended_id=False,
+                                  data=data, dlc=msg.length, channel="vcan0"))
+
+    counters: dict[str, int] = {m.name: int(rng.integers(0, 16)) for m in db.messages}
+    phase = {"BodyMotion": 0.0002, "VehicleMotion": 0.0004, "SuspensionDeflection": 0.0006,
+             "WheelSpeeds": 0.0008, "DampingModeStatus": 0.0010}
+    K = len(result.t)
+    jitter = rng.uniform(0, 0.0001, (K, 5))
+    for k in range(K):
+        t = result.t[k]
+        emit("BodyMotion", t + phase["BodyMotion"] + jitter[k, 0],
+             {"BodyAccelZ": _q(sig["BodyAccelZ"][k], 0.002), "RollRate": _q(sig["RollRate"][k], 0.0002)}, counters)
+        emit("VehicleMotion", t + phase["VehicleMotion"] + jitter[k, 1],
+             {"VehicleSpeed": _q(sig["VehicleSpeed"][k], 0.01)}, counters)
+        emit("SuspensionDeflection", t + phase["SuspensionDeflection"] + jitter[k, 2],
+             {f"SuspDefl{c}": _q(sig[f"SuspDefl{c}"][k], 5e-5) for c in ("FL", "FR", "RL", "RR")}, counters)
+        emit("WheelSpeeds", t + phase["WheelSpeeds"] + jitter[k, 3],
+             {f"WheelSpeed{c}": _q(sig[f"WheelSpeed{c}"][k], 0.01) for c in ("FL", "FR", "RL", "RR")}, counters)
+        if k % 10 == 0:
+            emit("DampingModeStatus", t + phase["DampingModeStatus"] + jitter[k, 4],
+                 {"DampingModeActual": int(sig["DampingModeActual"][k])}, counters)
+    for g in range(len(result.gps_t)):
+        t = result.gps_t[g] + 0.0003
+        emit("GpsPosition", t, {"GpsLatitude": float(result.gps["GpsLatitude"][g]),
+                                "GpsLongitude": float(result.gps["GpsLongitude"][g])}, counters)
+        emit("GpsStatus", t + 0.0001, {"GpsFixValid": int(result.gps["GpsFixValid"][g])}, counters)
+    frames.sort(key=lambda m: m.timestamp)
+    return frames
+
+
+def _q(x: float, res: float) -> float:
+    """Round to the DBC resolution (what the encoder does) as a plain float."""
+    return float(np.round(x / res) * res)
+
+
+def write_log(frames: list[can.Message], path: str | Path) -> None:
+    """Write frames with python-can's writer for the file's suffix (.log/.candump, .asc, .blf)."""
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    suffix = p.suffix.lower()
+    if suffix in CANDUMP_SUFFIXES:
+        writer = can.CanutilsLogWriter(str(p), channel="vcan0")
+    else:
+        try:
+            writer = can.Logger(str(p))
+        except ValueError as exc:
+            raise LogFormatError(f"{p}: {exc}") from None
+    try:
+        for m in frames:
+            writer.on_message_received(m)
+    finally:
+        writer.stop()

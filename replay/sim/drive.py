@@ -1,0 +1,252 @@
+"""Simulated drives: a road with anomalies, a speed profile, the full-car plant,
+sensors with bias/noise, GPS with error and outages, encoded as CAN frames
+through the project's DBC by signal name, with ground truth.
+
+The numerical part (:func:`simulate_drive`) is pure; :mod:`replay.sim.write`
+turns its result into log files.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from onboard.vehicle import Vehicle
+from replay.sim.plant import FullCarPlant
+from replay.sim.road import Feature, Road, add_feature, envelope, iso8608_profile
+
+EARTH_R = 6_378_137.0
+
+#: relative frequency of each feature kind in generated drives
+DEFAULT_MIX = {
+    "large_pothole": 2.0, "small_pothole": 2.0, "speed_bump": 1.0, "road_joint": 1.0,
+    "manhole": 1.0, "rough_patch": 0.5,
+}
+
+
+@dataclass
+class DriveSpec:
+    """What to simulate.  Every random choice comes from ``seed``."""
+
+    duration_s: float = 120.0
+    speed_range_mps: tuple[float, float] = (6.0, 20.0)
+    road_class: str = "B"
+    feature_spacing_m: tuple[float, float] = (35.0, 70.0)
+    mix: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_MIX))
+    features: list[Feature] | None = None     # explicit features instead of random ones
+    speed_mps: float | None = None            # constant speed instead of a profile
+    seed: int = 0
+    sim_dt: float = 0.001
+    sample_period_s: float = 0.01
+    start_time: float = 1_765_523_000.0
+    origin_latlon: tuple[float, float] = (42.3001, -83.2101)
+    accel_bias_mps2: float | None = None      # None: random in ±0.3
+    roll_bias_rps: float | None = None        # None: random in ±0.01
+    accel_noise: float = 0.03
+    roll_noise: float = 0.002
+    defl_noise: float = 0.0003
+    gps_sigma_m: float = 1.5                  # slowly varying GPS error (Gauss–Markov, τ = 20 s)
+    gps_white_m: float = 0.5
+    gps_outages: int | None = None            # None: random 0..2
+    damping_mode: int | None = None           # None: the vehicle's default
+
+
+@dataclass
+class DriveResult:
+    """Sampled sensor signals at the sample period plus ground truth."""
+
+    t: np.ndarray                  # (K,) sample times (epoch s)
+    signals: dict[str, np.ndarray]  # contract signal name -> (K,) values at the sample period
+    gps_t: np.ndarray              # (G,) GPS sample times
+    gps: dict[str, np.ndarray]     # GpsLatitude, GpsLongitude, GpsFixValid at 10 Hz
+    truth_features: list[dict]     # one dict per feature (anomalies and confounders)
+    truth_traces: dict[str, np.ndarray]   # half-car truth at the sample period
+    road: Road
+    plant_vehicle: Vehicle
+    mode: int
+
+
+def speed_profile(spec: DriveSpec, rng: np.random.Generator, n: int, dt: float) -> np.ndarray:
+    """Speed at every simulation step: constant, or random targets with |a| ≤ 1.2 m/s²."""
+    if spec.speed_mps is not None:
+        return np.full(n, float(spec.speed_mps))
+    lo, hi = spec.speed_range_mps
+    v = np.empty(n)
+    cur = rng.uniform(lo, hi)
+    target = cur
+    hold = 0
+    for k in range(n):
+        if hold <= 0:
+            target = rng.uniform(lo, hi)
+            hold = int(rng.uniform(8.0, 20.0) / dt)
+        hold -= 1
+        step = np.clip(target - cur, -1.2 * dt, 1.2 * dt)
+        cur += step
+        v[k] = cur
+    return v
+
+
+def random_features(spec: DriveSpec, length_m: float, rng: np.random.Generator, start_m: float = 30.0
+                    ) -> list[Feature]:
+    """Features spaced along the road, kinds drawn from ``spec.mix``."""
+    kinds = list(spec.mix)
+    w = np.array([spec.mix[k] for k in kinds], float)
+    w /= w.sum()
+    out: list[Feature] = []
+    x = start_m
+    while True:
+        x += rng.uniform(*spec.feature_spacing_m)
+        if x > length_m - 40.0:
+            break
+        kind = kinds[rng.choice(len(kinds), p=w)]
+        side = rng.choice(["left", "right"])
+        if kind == "large_pothole":
+            out.append(Feature(f"large_pothole_{side}", x, rng.uniform(0.6, 1.4), side, -rng.uniform(0.05, 0.10),
+                               {"edge_m": rng.uniform(0.02, 0.05)}))
+        elif kind == "small_pothole":
+            out.append(Feature(f"small_pothole_{side}", x, rng.uniform(0.2, 0.45), side, -rng.uniform(0.025, 0.045),
+                               {"edge_m": rng.uniform(0.01, 0.03)}))
+        elif kind == "speed_bump":
+            out.append(Feature("speed_bump", x, rng.uniform(0.3, 0.9), "both", rng.uniform(0.04, 0.08)))
+        elif kind == "road_joint":
+            out.append(Feature("road_joint", x, rng.uniform(0.03, 0.08), "both", -rng.uniform(0.01, 0.025),
+                               {"step_m": rng.uniform(-0.012, 0.012)}))
+        elif kind == "manhole":
+            out.append(Feature("manhole", x, rng.uniform(0.6, 0.8), side, -rng.uniform(0.005, 0.012),
+                               {"edge_m": rng.uniform(0.1, 0.2)}))
+        elif kind == "rough_patch":
+            L = rng.uniform(10.0, 30.0)
+            out.append(Feature("rough_patch", x, L, "both", 0.0, {"road_class": "D"}))
+            x += L
+        else:
+            raise ValueError(f"unknown feature kind {kind!r} in mix")
+    return out
+
+
+def _route(s: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """East/north (m) of a gently curving route as a function of distance ``s``."""
+    heading0 = rng.uniform(0, 2 * np.pi)
+    knots = np.arange(0, s[-1] + 200.0, 200.0)
+    curv = rng.normal(0, 1 / 400.0, len(knots))       # 1/m
+    kappa = np.interp(s, knots, curv)
+    ds = np.diff(s, prepend=s[0])
+    heading = heading0 + np.cumsum(kappa * ds)
+    east = np.cumsum(np.sin(heading) * ds)
+    north = np.cumsum(np.cos(heading) * ds)
+    return east, north
+
+
+def enu_to_latlon(east: np.ndarray, north: np.ndarray, origin: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
+    lat0, lon0 = origin
+    lat = lat0 + np.degrees(north / EARTH_R)
+    lon = lon0 + np.degrees(east / (EARTH_R * math.cos(math.radians(lat0))))
+    return lat, lon
+
+
+def simulate_drive(spec: DriveSpec, plant_vehicle: Vehicle, sensors_vehicle: Vehicle | None = None) -> DriveResult:
+    """Simulate one drive of ``plant_vehicle``; ``sensors_vehicle`` says which sensors exist
+    (default: the plant's own [sensors] table)."""
+    rng = np.random.default_rng(spec.seed)
+    sens = (sensors_vehicle or plant_vehicle).sensors
+    dt = spec.sim_dt
+    n = int(round(spec.duration_s / dt))
+    v = speed_profile(spec, rng, n, dt)
+    s = np.concatenate([[0.0], np.cumsum(v[:-1] * dt)]) + plant_vehicle.wheelbase_m + 5.0
+    length = s[-1] + 50.0
+    dx = 0.01
+    left, right = iso8608_profile(length, dx, spec.road_class, rng)
+    road = Road(dx, left, right)
+    feats = spec.features if spec.features is not None else random_features(spec, s[-1], rng)
+    for f in feats:
+        add_feature(road, f, rng)
+    R = plant_vehicle.effective_radius_m
+    envl = envelope(road.left, dx, R)
+    envr = envelope(road.right, dx, R)
+    xs = np.arange(len(envl)) * dx
+    wb = plant_vehicle.wheelbase_m
+    r = np.column_stack([np.interp(s, xs, envl), np.interp(s, xs, envr),
+                         np.interp(s - wb, xs, envl), np.interp(s - wb, xs, envr)])
+    rdot = np.gradient(r, dt, axis=0)
+    mode = plant_vehicle.default_mode if spec.damping_mode is None else spec.damping_mode
+    plant = FullCarPlant(plant_vehicle, dt)
+    out = plant.simulate(r, rdot, mode)
+
+    # ---- sample at the sensor period (accelerometer: mean over the period, anti-aliasing)
+    step = int(round(spec.sample_period_s / dt))
+    K = n // step
+    idx = np.arange(K) * step + step - 1
+    t = spec.start_time + (idx + 1) * dt
+    acc = out.accel_z[: K * step].reshape(K, step).mean(axis=1)
+    accel_bias = spec.accel_bias_mps2 if spec.accel_bias_mps2 is not None else rng.uniform(-0.3, 0.3)
+    roll_bias = spec.roll_bias_rps if spec.roll_bias_rps is not None else rng.uniform(-0.01, 0.01)
+    sig: dict[str, np.ndarray] = {}
+    speed = v[idx]
+    sig["VehicleSpeed"] = np.clip(speed + rng.normal(0, 0.02, K), 0, 80)
+    sig["BodyAccelZ"] = acc + accel_bias + rng.normal(0, spec.accel_noise, K) if sens.body_accel_z else np.zeros(K)
+    sig["RollRate"] = out.roll_rate[idx] + roll_bias + rng.normal(0, spec.roll_noise, K) if sens.roll_rate else np.zeros(K)
+    for j, c in enumerate(("FL", "FR", "RL", "RR")):
+        if c in sens.susp_defl:
+            sig[f"SuspDefl{c}"] = np.clip(out.defl[idx, j] + rng.normal(0, spec.defl_noise, K), -0.15, 0.15)
+        else:
+            sig[f"SuspDefl{c}"] = np.zeros(K)
+        sig[f"WheelSpeed{c}"] = (np.clip(speed / R * (1 + rng.normal(0, 0.002, K)), 0, 300)
+                                 if sens.wheel_speeds else np.zeros(K))
+    sig["BodyAccelZ"] = np.clip(sig["BodyAccelZ"], -40, 40)
+    sig["RollRate"] = np.clip(sig["RollRate"], -4, 4)
+    sig["DampingModeActual"] = np.full(K, mode)
+
+    # ---- GPS at 10 Hz with slowly varying error and outages
+    east, north = _route(s, rng)
+    gstep = int(round(0.1 / dt))
+    gidx = np.arange(gstep - 1, n, gstep)
+    G = len(gidx)
+    tau = 20.0
+    a = math.exp(-0.1 / tau)
+    err = np.zeros((G, 2))
+    e = rng.normal(0, spec.gps_sigma_m, 2)
+    for k in range(G):
+        e = a * e + math.sqrt(1 - a * a) * spec.gps_sigma_m * rng.normal(0, 1, 2)
+        err[k] = e
+    err += rng.normal(0, spec.gps_white_m, (G, 2))
+    lat, lon = enu_to_latlon(east[gidx] + err[:, 0], north[gidx] + err[:, 1], spec.origin_latlon)
+    valid = np.ones(G, bool)
+    n_out = spec.gps_outages if spec.gps_outages is not None else int(rng.integers(0, 3))
+    for _ in range(n_out):
+        dur = rng.uniform(3.0, 12.0)
+        t0 = rng.uniform(5.0, max(spec.duration_s - dur - 5.0, 6.0))
+        valid[(gidx * dt >= t0) & (gidx * dt < t0 + dur)] = False
+    gps = {"GpsLatitude": np.where(valid, lat, 0.0), "GpsLongitude": np.where(valid, lon, 0.0),
+           "GpsFixValid": valid.astype(int)}
+    gps_t = spec.start_time + (gidx + 1) * dt
+
+    # ---- ground truth
+    tlat, tlon = enu_to_latlon(east, north, spec.origin_latlon)
+    sim_t = spec.start_time + (np.arange(n) + 1) * dt
+    truth = []
+    for f in road.features:
+        k = int(np.searchsorted(s, f.x_start_m))
+        inside = k < n and s[0] <= f.x_start_m
+        truth.append({
+            "kind": f.kind, "anomaly": f.is_anomaly, "side": f.side, "x_m": f.x_start_m,
+            "length_m": f.length_m, "height_m": f.height_m,
+            "time": float(sim_t[min(k, n - 1)]) if inside else None,
+            "lat": float(tlat[min(k, n - 1)]), "lon": float(tlon[min(k, n - 1)]),
+            "speed_mps": float(v[min(k, n - 1)]),
+        })
+    traces = {
+        "t": t, "q1": out.defl[idx, 0], "q2": out.defl[idx, 1],
+        "zdot_front": _front_heave_velocity(out, plant_vehicle, dt)[idx], "thetadot": out.roll_rate[idx],
+        "v1": out.hub_vel[idx, 0], "v2": out.hub_vel[idx, 1], "speed": speed,
+        "accel_bias": np.full(K, accel_bias), "roll_bias": np.full(K, roll_bias),
+    }
+    return DriveResult(t=t, signals=sig, gps_t=gps_t, gps=gps, truth_features=truth, truth_traces=traces,
+                       road=road, plant_vehicle=plant_vehicle, mode=mode)
+
+
+def _front_heave_velocity(out, v: Vehicle, dt: float) -> np.ndarray:
+    """ż of the front half-car's CG: mean of the two front body-tip velocities weighted by L1, L2."""
+    # body-tip velocity = deflection rate + hub velocity at each front corner
+    tip = np.gradient(out.defl[:, :2], dt, axis=0) + out.hub_vel[:, :2]
+    l1, l2 = v.cg_to_left_m, v.cg_to_right_m
+    return (l2 * tip[:, 0] + l1 * tip[:, 1]) / (l1 + l2)

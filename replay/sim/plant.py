@@ -1,0 +1,128 @@
+"""A 7-DOF full-car plant, richer than the estimator's front half-car (3.1).
+
+Body heave z, pitch φ (nose up positive), roll θ (left up positive, ISO 8855)
+and four unsprung masses; linear suspension (k_s, c_s of the damping mode in
+force) and tyres (k_t, c_t) that lift off: a tyre pulls no load, so when the
+linear tyre force would fall below minus the static load a correction force
+cancels it.  Inputs are the enveloped road heights (see
+:func:`replay.sim.road.envelope`) under each wheel.  The linear part is
+discretised exactly (zero-order hold) at the simulation step; the lift-off
+correction is applied per step.  Pure numerics.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from onboard.estimation.discretize import zoh
+from onboard.vehicle import Vehicle
+
+G = 9.81
+CORNERS = ("FL", "FR", "RL", "RR")
+
+
+@dataclass(frozen=True)
+class PlantOutputs:
+    """Sampled plant signals, one row per simulation step."""
+
+    defl: np.ndarray        # (N, 4) suspension deflection, extension positive
+    accel_z: np.ndarray     # (N,) body vertical acceleration at the front-axle centre line
+    roll_rate: np.ndarray   # (N,)
+    pitch_rate: np.ndarray  # (N,)
+    hub_vel: np.ndarray     # (N, 4) unsprung vertical velocity
+    tyre_force: np.ndarray  # (N, 4) dynamic tyre force (total − static)
+
+
+class FullCarPlant:
+    """Linear 7-DOF full car with tyre lift-off; one discretisation per damping mode."""
+
+    def __init__(self, vehicle: Vehicle, dt: float) -> None:
+        self.vehicle = vehicle
+        self.dt = dt
+        v = vehicle
+        a = v.front_axle_m
+        b = v.wheelbase_m - a
+        self.xi = np.array([a, a, -b, -b])
+        self.yi = np.array([v.cg_to_left_m, -v.cg_to_right_m, v.cg_to_left_m, -v.cg_to_right_m])
+        self.T = np.column_stack([np.ones(4), self.xi, self.yi])      # corner heights from (z, φ, θ)
+        self.Mb = np.diag([v.sprung_mass_kg, v.pitch_inertia, v.roll_inertia_kgm2])
+        body_load = v.sprung_mass_kg * G * np.array([b, b, a, a]) / v.wheelbase_m / 2.0
+        self.static_load = body_load + v.unsprung_mass_kg * G
+        self._mats = [self._build(v.damping(m)) for m in range(v.n_modes)]
+
+    def _build(self, cs: float):
+        v = self.vehicle
+        ks, kt, ct, mu = v.spring_rate_n_per_m, v.tire_stiffness_n_per_m, v.tire_damping_ns_per_m, v.unsprung_mass_kg
+        T, Mbi = self.T, np.linalg.inv(self.Mb)
+        n = 14
+        A = np.zeros((n, n))
+        A[:7, 7:] = np.eye(7)
+        # suspension force on body per corner: -ks q - cs q̇, q = T zb - zu
+        Kq = np.hstack([T, -np.eye(4)])            # q = Kq @ pos
+        Fs_pos = -ks * Kq
+        Fs_vel = -cs * Kq
+        A[7:10, :7] = Mbi @ T.T @ Fs_pos
+        A[7:10, 7:] = Mbi @ T.T @ Fs_vel
+        A[10:14, :7] = (-Fs_pos - kt * np.hstack([np.zeros((4, 3)), np.eye(4)])) / mu
+        A[10:14, 7:] = (-Fs_vel - ct * np.hstack([np.zeros((4, 3)), np.eye(4)])) / mu
+        B = np.zeros((n, 12))                      # inputs [r(4), ṙ(4), F_corr(4)]
+        B[10:14, 0:4] = kt / mu * np.eye(4)
+        B[10:14, 4:8] = ct / mu * np.eye(4)
+        B[10:14, 8:12] = np.eye(4) / mu
+        Phi, Gd = zoh(A, B, self.dt)
+        return A, B, Phi, Gd
+
+    def simulate(self, r: np.ndarray, rdot: np.ndarray, modes: np.ndarray | int) -> PlantOutputs:
+        """Simulate from rest with road heights ``r`` and rates ``rdot`` (N × 4, FL FR RL RR).
+
+        ``modes`` is the damping mode in force per step (or one for all).
+        """
+        N = len(r)
+        modes = np.broadcast_to(np.asarray(modes, int), (N,))
+        X = np.empty((N, 14))
+        x = np.zeros(14)
+        # start on the road: unsprung and body at their static positions over r[0]
+        x[3:7] = r[0]
+        x[0] = float(np.mean(r[0]))
+        v = self.vehicle
+        kt, ct = v.tire_stiffness_n_per_m, v.tire_damping_ns_per_m
+        U = np.hstack([r, rdot])
+        Fc = np.zeros(4)
+        lift = np.zeros(N, bool)
+        Fcorr_all = np.zeros((N, 4))
+        cur = -1
+        for k in range(N):
+            m = modes[k]
+            if m != cur:
+                A, B, Phi, Gd = self._mats[m]
+                Gu = Gd[:, :8]
+                Gf = Gd[:, 8:]
+                cur = m
+            X[k] = x
+            ft = kt * (r[k] - x[3:7]) + ct * (rdot[k] - x[10:14]) + self.static_load
+            if ft.min() < 0.0:
+                Fc = np.where(ft < 0.0, -ft, 0.0)
+                lift[k] = True
+                Fcorr_all[k] = Fc
+                x = Phi @ x + Gu @ U[k] + Gf @ Fc
+            else:
+                x = Phi @ x + Gu @ U[k]
+        # outputs
+        zb = X[:, :3]
+        zu = X[:, 3:7]
+        zbd = X[:, 7:10]
+        zud = X[:, 10:14]
+        defl = zb @ self.T.T - zu
+        # body accelerations from the continuous dynamics
+        acc = np.empty((N, 3))
+        for m in np.unique(modes):
+            A, B, _, _ = self._mats[m]
+            sel = modes == m
+            Xd = X[sel] @ A[7:10].T + np.hstack([U[sel], Fcorr_all[sel]]) @ B[7:10].T
+            acc[sel] = Xd
+        off = (v.cg_to_left_m - v.cg_to_right_m) / 2.0
+        accel_z = acc[:, 0] + v.front_axle_m * acc[:, 1] + off * acc[:, 2]
+        tyre = kt * (r - zu) + ct * (rdot - zud) + Fcorr_all
+        return PlantOutputs(defl=defl, accel_z=accel_z, roll_rate=zbd[:, 2], pitch_rate=zbd[:, 1],
+                            hub_vel=zud, tyre_force=tyre)
