@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import math
 from collections import Counter, defaultdict
 
 import numpy as np
@@ -26,63 +25,9 @@ from onboard.replay_run import make_tracker, replay_frames
 from onboard.vehicle import load_vehicle
 from replay.logs import drive_frames
 from replay.sim.drive import DriveSpec, simulate_drive
+from replay.sim.scoring import fmt, merge, score
 
 log = logging.getLogger("bench.detection")
-EARTH_R = 6_378_137.0
-
-
-def dist_m(lat1, lon1, lat2, lon2) -> float:
-    dn = math.radians(lat2 - lat1) * EARTH_R
-    de = math.radians(lon2 - lon1) * EARTH_R * math.cos(math.radians(lat1))
-    return math.hypot(dn, de)
-
-
-def score(truth: list[dict], reports: list[dict], match_m: float = 8.0) -> dict:
-    """Greedy nearest matching of reports to true anomalies by position."""
-    anomalies = [f for f in truth if f["anomaly"] and f["time"] is not None]
-    used = set()
-    tp = 0; correct = 0; errs = []
-    per_class = defaultdict(lambda: [0, 0])
-    for f in anomalies:
-        per_class[f["kind"]][1] += 1
-        best, bd = None, match_m
-        for i, r in enumerate(reports):
-            if i in used:
-                continue
-            d = dist_m(f["lat"], f["lon"], r["lat"], r["lon"])
-            if d < bd:
-                best, bd = i, d
-        if best is not None:
-            used.add(best)
-            tp += 1
-            per_class[f["kind"]][0] += 1
-            errs.append(bd)
-            correct += reports[best]["label"] == f["kind"]
-    fp = len(reports) - len(used)
-    return {"tp": tp, "fp": fp, "n_true": len(anomalies), "correct": correct, "errs": errs, "per_class": per_class}
-
-
-def merge(a: dict, b: dict) -> dict:
-    if not a:
-        return b
-    out = {k: a[k] + b[k] for k in ("tp", "fp", "n_true", "correct", "errs")}
-    pc = defaultdict(lambda: [0, 0])
-    for src in (a["per_class"], b["per_class"]):
-        for k, (h, n) in src.items():
-            pc[k][0] += h; pc[k][1] += n
-    out["per_class"] = pc
-    return out
-
-
-def fmt(name: str, s: dict) -> str:
-    rec = s["tp"] / max(s["n_true"], 1)
-    prec = s["tp"] / max(s["tp"] + s["fp"], 1)
-    lab = s["correct"] / max(s["tp"], 1)
-    med = float(np.median(s["errs"])) if s["errs"] else float("nan")
-    pcs = " ".join(f"{k.replace('_pothole', '').replace('large', 'L').replace('small', 'S')}={h / max(n, 1):.2f}"
-                   for k, (h, n) in sorted(s["per_class"].items()))
-    return (f"{name:28s} recall {rec:.3f}  precision {prec:.3f}  label acc {lab:.3f}  "
-            f"median loc err {med:.2f} m  (tp {s['tp']}, fp {s['fp']}, true {s['n_true']})\n{'':28s} per class: {pcs}")
 
 
 def suite(n: int, duration: float):

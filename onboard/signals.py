@@ -82,6 +82,7 @@ class Snapshot:
 class TrackerStats:
     frames: int = 0
     unknown_id: int = 0
+    unused: int = 0
     bad_dlc: int = 0
     decode_error: int = 0
     out_of_range: int = 0
@@ -139,6 +140,7 @@ class SignalTracker:
             for out, c in outs:
                 s = msg.get_signal_by_name(c.source_signal)
                 self._ranges[out] = (s.minimum, s.maximum)
+        self._known_ids = {m.frame_id for m in db.messages}
         self._latest: dict[str, tuple[float, float]] = {}    # name -> (value, t)
         self._unknown_logged: set[int] = set()
         self._warn_budget = 50
@@ -162,6 +164,9 @@ class SignalTracker:
             return
         entry = self._by_id.get(arbitration_id) if not is_extended else None
         if entry is None:
+            if not is_extended and arbitration_id in self._known_ids:
+                self.stats.unused += 1          # in the DBC, but no signal of it is wanted
+                return
             self.stats.unknown_id += 1
             if arbitration_id not in self._unknown_logged and len(self._unknown_logged) < 20:
                 self._unknown_logged.add(arbitration_id)

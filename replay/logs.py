@@ -38,7 +38,10 @@ def read_log(path: str | Path) -> Iterator[can.Message]:
         yield from _read_candump(p)
         return
     try:
-        reader = can.LogReader(str(p))
+        if suffix == ".asc":   # python-can's ASC reader defaults to timestamps relative to the file start
+            reader = can.ASCReader(str(p), relative_timestamp=False)
+        else:
+            reader = can.LogReader(str(p))
     except ValueError as exc:
         raise LogFormatError(f"{p}: {exc}") from None
     try:

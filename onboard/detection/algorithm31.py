@@ -236,7 +236,8 @@ class AnomalyDetector:
         th2 = max(cfg.th2(vbar), cfg.roughness_k * rms)
         t_on = float(t[i0] - cfg.onset_delay_s)
         s_on = float(np.interp(t_on, t, s)) if t_on >= t[0] else float(s[i0] - cfg.onset_delay_s * vbar)
-        length = float(s[-1] - s[i0])
+        strong = np.nonzero(mag >= cfg.onset_fraction * peak)[0]
+        length = float(s[strong[-1]] - s[i0])
         # repeated pattern: the rear axle meets what the front met one wheelbase earlier
         for s_prev, len_prev in self._reported:
             if abs(s_on - (s_prev + self.wheelbase_m)) <= cfg.echo_tolerance_m + len_prev:

@@ -1,0 +1,224 @@
+"""The ``v2c2v`` command: subcommands parse arguments and call the runtimes.
+
+    v2c2v demo                 simulate a drive and run the onboard pipeline over it
+    v2c2v onboard replay LOG   run the pipeline over a CAN log
+    v2c2v sim drive            make a simulated CAN log with ground truth
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from pathlib import Path
+
+from onboard.errors import V2C2VError
+
+log = logging.getLogger("v2c2v")
+
+
+def _progress_bar(total_s: float | None, desc: str):
+    from tqdm import tqdm
+    bar = tqdm(total=round(total_s, 1) if total_s else None, unit="s log", desc=desc, file=sys.stderr,
+               disable=not sys.stderr.isatty() and total_s is None, leave=False)
+    state = {"last": 0.0}
+
+    def update(elapsed: float) -> None:
+        bar.update(round(elapsed - state["last"], 2))
+        state["last"] = elapsed
+    return bar, update
+
+
+def _log_duration(path: Path) -> float | None:
+    """Rough log duration from the first and last line of a candump file (for the progress bar)."""
+    if path.suffix.lower() not in (".log", ".candump", ".txt"):
+        return None
+    try:
+        with path.open("rb") as fh:
+            first = fh.readline().decode(errors="replace")
+            fh.seek(max(path.stat().st_size - 200, 0))
+            last = fh.read().decode(errors="replace").strip().splitlines()[-1]
+        return float(last.split()[0].strip("()")) - float(first.split()[0].strip("()"))
+    except Exception:
+        return None
+
+
+def cmd_onboard_replay(args: argparse.Namespace) -> int:
+    from onboard.config import load_config
+    from onboard.replay_run import replay_file
+    from onboard.signalmap import load_signal_map
+    from onboard.vehicle import load_vehicle
+
+    vehicle = load_vehicle(args.vehicle)
+    cfg = load_config(args.config)
+    if args.estimator:
+        cfg = cfg.with_estimator(args.estimator)
+    if args.vehicle_id:
+        import dataclasses
+        cfg = dataclasses.replace(cfg, runtime=dataclasses.replace(cfg.runtime, vehicle_id=args.vehicle_id))
+    smap = load_signal_map(args.signal_map) if args.signal_map else None
+    if smap is not None and not args.dbc:
+        raise V2C2VError("--signal-map needs --dbc (the DBC its names refer to)")
+    path = Path(args.log)
+    bar, update = _progress_bar(_log_duration(path), path.name)
+    try:
+        res = replay_file(path, vehicle, cfg, dbc_path=args.dbc, signal_map=smap, keep_traces=bool(args.plot),
+                          progress=update)
+    finally:
+        bar.close()
+    if args.reports_out:
+        out = Path(args.reports_out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        with out.open("w") as fh:
+            for r in res.reports:
+                fh.write(r.to_json() + "\n")
+    if args.roughness_out:
+        out = Path(args.roughness_out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        with out.open("w") as fh:
+            for s in res.segments:
+                fh.write(json.dumps({"segment": s.index, "s_start_m": round(s.s_start_m, 2),
+                                     "s_end_m": round(s.s_end_m, 2), "t_start": s.t_start, "t_end": s.t_end,
+                                     "ri": round(s.ri, 5),
+                                     "iri_m_per_km": None if s.iri_m_per_km is None else round(s.iri_m_per_km, 3),
+                                     "mean_speed_mps": round(s.mean_speed_mps, 3),
+                                     "vehicle_id": cfg.runtime.vehicle_id}) + "\n")
+    if args.plot:
+        from onboard.plotting import plot_traces
+        p = plot_traces(args.plot, res.traces, res.reports, title=f"{path.name}: {cfg.estimator.kind.upper()} estimator")
+        log.info("plot written to %s", p)
+    summary = res.summary()
+    summary["estimator"] = cfg.estimator.kind
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
+def cmd_sim_drive(args: argparse.Namespace) -> int:
+    from onboard.vehicle import load_vehicle
+    from replay.logs import drive_frames, write_log
+    from replay.sim.drive import DriveSpec, simulate_drive
+
+    vehicle = load_vehicle(args.vehicle)
+    plant = vehicle
+    if args.plant_off:
+        f = 1.0 + args.plant_off
+        plant = vehicle.scaled(sprung_mass_kg=f, spring_rate_n_per_m=1 / f, damping_modes_ns_per_m=f)
+    spec = DriveSpec(duration_s=args.duration, seed=args.seed, road_class=args.road_class,
+                     speed_mps=args.speed, speed_range_mps=(args.min_speed, args.max_speed))
+    res = simulate_drive(spec, plant, vehicle)
+    write_log(drive_frames(res, rng_seed=args.seed), args.out)
+    truth = Path(args.truth_out) if args.truth_out else Path(args.out).with_suffix(".truth.json")
+    truth.write_text(json.dumps({"vehicle": vehicle.name, "seed": args.seed, "features": res.truth_features},
+                                indent=1))
+    n_anom = sum(f["anomaly"] for f in res.truth_features)
+    print(json.dumps({"log": str(args.out), "truth": str(truth), "duration_s": args.duration,
+                      "anomalies": n_anom, "confounders": len(res.truth_features) - n_anom}))
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    """Simulate a drive, replay it through the onboard pipeline, score and plot."""
+    import dataclasses
+
+    from onboard.config import PipelineConfig
+    from onboard.plotting import plot_traces
+    from onboard.replay_run import replay_file
+    from onboard.vehicle import load_vehicle
+    from replay.logs import drive_frames, write_log
+    from replay.sim.drive import DriveSpec, simulate_drive
+    from replay.sim.scoring import score
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    vehicle = load_vehicle(args.vehicle)
+    log.info("simulating a %.0f s drive (seed %d)...", args.duration, args.seed)
+    sim = simulate_drive(DriveSpec(duration_s=args.duration, seed=args.seed), vehicle)
+    log_path = out / "drive.log"
+    write_log(drive_frames(sim, rng_seed=args.seed), log_path)
+    cfg = PipelineConfig()
+    cfg = dataclasses.replace(cfg, runtime=dataclasses.replace(cfg.runtime, vehicle_id="veh-demo"))
+    log.info("replaying %s through the onboard pipeline...", log_path)
+    bar, update = _progress_bar(args.duration, "replay")
+    try:
+        res = replay_file(log_path, vehicle, cfg, keep_traces=True, progress=update)
+    finally:
+        bar.close()
+    with (out / "reports.jsonl").open("w") as fh:
+        for r in res.reports:
+            fh.write(r.to_json() + "\n")
+    png = plot_traces(out / "traces.png", res.traces, res.reports, sim.truth_traces,
+                      title=f"demo drive (seed {args.seed}): JDP estimator + input observer")
+    sc = score(sim.truth_features, [r.to_dict() for r in res.reports])
+    print(f"drive: {args.duration:.0f} s, {sum(f['anomaly'] for f in sim.truth_features)} anomalies, "
+          f"{sum(not f['anomaly'] for f in sim.truth_features)} confounders")
+    for r in res.reports:
+        print(f"  {r.time - sim.t[0]:7.2f} s  {r.label:22s} lat {r.lat:.6f} lon {r.lon:.6f}  "
+              f"v̂₁ {r.peak_left_mps:.2f}  v̂₂ {r.peak_right_mps:.2f}  {r.speed_mps:.1f} m/s")
+    print(f"matched {sc['tp']} of {sc['n_true']} anomalies, {sc['fp']} false alarms, "
+          f"{sc['correct']} labelled right")
+    print(json.dumps(res.summary()))
+    print(f"wrote {log_path}, {out / 'reports.jsonl'}, {png}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="v2c2v", description="Vehicle-to-cloud-to-vehicle stack (after Z. Li, 2016)")
+    ap.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    sub = ap.add_subparsers(dest="command", required=True)
+
+    d = sub.add_parser("demo", help="simulate a drive and run the onboard pipeline over it")
+    d.add_argument("--out", default="out/demo", help="output folder (log, reports, plot)")
+    d.add_argument("--duration", type=float, default=60.0)
+    d.add_argument("--seed", type=int, default=7)
+    d.add_argument("--vehicle", help="vehicle file (default: the shipped mid-size sedan)")
+    d.set_defaults(func=cmd_demo)
+
+    ob = sub.add_parser("onboard", help="the vehicle side").add_subparsers(dest="onboard_cmd", required=True)
+    r = ob.add_parser("replay", help="run the onboard pipeline over a CAN log (.log/.candump, .asc, .blf)")
+    r.add_argument("log")
+    r.add_argument("--vehicle", help="vehicle file (default: the shipped mid-size sedan)")
+    r.add_argument("--reports-out", help="anomaly reports, one JSON per line")
+    r.add_argument("--roughness-out", help="roughness segments (RI of eq. 7.1, IRI), one JSON per line")
+    r.add_argument("--estimator", choices=("jdp", "kf"))
+    r.add_argument("--config", help="pipeline config TOML (see onboard/defaults/pipeline.toml)")
+    r.add_argument("--dbc", help="a foreign DBC (with --signal-map)")
+    r.add_argument("--signal-map", help="map from the foreign DBC's signals to the contract's")
+    r.add_argument("--vehicle-id", help="vehicle_id for the reports (default from config)")
+    r.add_argument("--plot", help="write estimator traces to this PNG")
+    r.set_defaults(func=cmd_onboard_replay)
+
+    sm = sub.add_parser("sim", help="the vehicle-and-road simulator").add_subparsers(dest="sim_cmd", required=True)
+    s = sm.add_parser("drive", help="simulate a drive and write it as a CAN log with ground truth")
+    s.add_argument("--out", required=True, help="log file (.log candump, .asc, .blf)")
+    s.add_argument("--truth-out", help="ground truth JSON (default: LOG.truth.json)")
+    s.add_argument("--duration", type=float, default=120.0)
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--road-class", default="B", choices=list("ABCDE"))
+    s.add_argument("--speed", type=float, help="constant speed (m/s) instead of a random profile")
+    s.add_argument("--min-speed", type=float, default=6.0)
+    s.add_argument("--max-speed", type=float, default=20.0)
+    s.add_argument("--vehicle", help="vehicle file")
+    s.add_argument("--plant-off", type=float, default=0.0, help="plant parameters off the file by this fraction")
+    s.set_defaults(func=cmd_sim_drive)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+                        format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+    try:
+        return int(args.func(args) or 0)
+    except V2C2VError as exc:
+        log.error("%s", exc)
+        return 2
+    except ValueError as exc:
+        log.error("%s", exc)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

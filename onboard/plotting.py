@@ -1,0 +1,56 @@
+"""Estimator traces as PNG (like thesis Figs. 3.4–3.9 and 3.13): matplotlib, no display needed."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+
+def plot_traces(path: str | Path, traces: dict[str, np.ndarray], reports: list, truth: dict | None = None,
+                title: str = "") -> Path:
+    """Estimated road velocity inputs v̂₁/v̂₂ and states over time, with detections marked."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t = traces["t"]
+    t0 = t[0]
+    w = traces["w"]
+    x = traces["x"]
+    fig, axes = plt.subplots(3, 1, figsize=(12, 8), sharex=True)
+    ax = axes[0]
+    ax.plot(t - t0, w[:, 0], lw=0.8, label="v̂₁ (left)")
+    if truth is not None:
+        tt = truth["t"] - t0
+        ax.plot(tt, truth["v1"], lw=0.6, alpha=0.7, label="v₁ true (hub)")
+    ax.set_ylabel("left road velocity (m/s)")
+    ax.legend(loc="upper right", fontsize=8)
+    ax = axes[1]
+    ax.plot(t - t0, w[:, 1], lw=0.8, color="C1", label="v̂₂ (right)")
+    if truth is not None:
+        ax.plot(truth["t"] - t0, truth["v2"], lw=0.6, alpha=0.7, color="C3", label="v₂ true (hub)")
+    ax.set_ylabel("right road velocity (m/s)")
+    ax.legend(loc="upper right", fontsize=8)
+    for r in reports:
+        for a in axes[:2]:
+            a.axvline(r.time - t0, color="k", lw=0.5, alpha=0.5)
+        axes[0].annotate(r.label.replace("_pothole", ""), (r.time - t0, axes[0].get_ylim()[1] * 0.85),
+                         fontsize=6, rotation=90)
+    ax = axes[2]
+    ax.plot(t - t0, x[:, 0] * 100, lw=0.8, label="q̂₁ (cm)")
+    ax.plot(t - t0, x[:, 1] * 100, lw=0.8, label="q̂₂ (cm)")
+    ax.plot(t - t0, x[:, 2] * 10, lw=0.8, label="ż̂ (dm/s)")
+    ax.plot(t - t0, x[:, 3] * 10, lw=0.8, label="θ̇̂ (×10 rad/s)")
+    if truth is not None:
+        ax.plot(truth["t"] - t0, truth["q1"] * 100, lw=0.5, ls="--", color="C0", alpha=0.6)
+        ax.plot(truth["t"] - t0, truth["q2"] * 100, lw=0.5, ls="--", color="C1", alpha=0.6)
+    ax.set_ylabel("states")
+    ax.set_xlabel("time (s)")
+    ax.legend(loc="upper right", fontsize=8, ncol=4)
+    fig.suptitle(title or "JDP estimator and input observer")
+    fig.tight_layout()
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    return p

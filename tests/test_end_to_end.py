@@ -1,0 +1,136 @@
+"""Simulated logs with anomalies of every label through the CLI and the pipeline; the Ford logs."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from onboard.config import PipelineConfig
+from onboard.positioning import GpsTrack
+from onboard.replay_run import make_tracker, replay_file, replay_frames
+from onboard.reports import ReportError, validate_report
+from onboard.signalmap import load_signal_map
+from onboard.vehicle import load_vehicle
+from replay.logs import drive_frames
+from replay.sim.drive import DriveSpec, simulate_drive
+from replay.sim.road import Feature
+from replay.sim.scoring import score
+
+
+def _features():
+    x, out = 40.0, []
+    for kind, side, L, h, extra in [
+        ("large_pothole_left", "left", 1.0, -0.08, {}), ("large_pothole_right", "right", 1.0, -0.08, {}),
+        ("small_pothole_left", "left", 0.4, -0.04, {}), ("small_pothole_right", "right", 0.4, -0.04, {}),
+        ("speed_bump", "both", 0.5, 0.07, {}), ("road_joint", "both", 0.06, -0.02, {"step_m": 0.01}),
+        ("manhole", "left", 0.7, -0.008, {"edge_m": 0.15}),
+    ]:
+        out.append(Feature(kind, x, L, side, h, extra))
+        x += 45.0
+    return out
+
+
+@pytest.fixture(scope="module")
+def every_label_drive(vehicle):
+    spec = DriveSpec(duration_s=36.0, speed_mps=10.0, road_class="A", features=_features(), seed=21,
+                     accel_bias_mps2=0.15, roll_bias_rps=0.004, gps_outages=0)
+    return simulate_drive(spec, vehicle)
+
+
+def test_every_label_detected_and_labelled(vehicle, every_label_drive):
+    cfg = PipelineConfig()
+    res = replay_frames(drive_frames(every_label_drive), vehicle, cfg, make_tracker(vehicle, cfg))
+    reps = [r.to_dict() for r in res.reports]
+    sc = score(every_label_drive.truth_features, reps)
+    assert sc["n_true"] == 6
+    assert sc["tp"] >= 5 and sc["fp"] <= 1
+    assert sc["correct"] >= sc["tp"] - 1
+    assert np.median(sc["errs"]) < 4.0
+    for r in reps:
+        validate_report(r)
+    assert len({r["report_id"] for r in reps}) == len(reps)
+
+
+def test_cli_replay_writes_contract_reports(tmp_path, vehicle, every_label_drive):
+    from replay.logs import write_log
+    log = tmp_path / "drive.log"
+    write_log(drive_frames(every_label_drive), log)
+    out, rough, png = tmp_path / "r.jsonl", tmp_path / "rough.jsonl", tmp_path / "t.png"
+    cp = subprocess.run([sys.executable, "-m", "onboard.cli", "onboard", "replay", str(log), "--reports-out", str(out),
+                         "--roughness-out", str(rough), "--estimator", "kf", "--vehicle-id", "veh-test",
+                         "--plot", str(png)], capture_output=True, text=True, timeout=300)
+    assert cp.returncode == 0, cp.stderr
+    summary = json.loads(cp.stdout)
+    assert summary["estimator"] == "kf" and summary["frames"] > 10000
+    lines = out.read_text().splitlines()
+    assert len(lines) == summary["reports"]
+    for line in lines:
+        rep = validate_report(json.loads(line))
+        assert rep["vehicle_id"] == "veh-test"
+    segs = [json.loads(x) for x in rough.read_text().splitlines()]
+    assert segs and all(s["ri"] > 0 for s in segs)
+    assert png.stat().st_size > 10_000
+
+
+def test_cli_bad_input_is_a_clear_error(tmp_path):
+    bad = tmp_path / "v.toml"
+    bad.write_text('name = "x"\n')
+    cp = subprocess.run([sys.executable, "-m", "onboard.cli", "onboard", "replay", str(tmp_path / "none.log"),
+                         "--vehicle", str(bad)], capture_output=True, text=True)
+    assert cp.returncode == 2 and "body: missing table" in cp.stderr
+    cp = subprocess.run([sys.executable, "-m", "onboard.cli", "onboard", "replay", str(tmp_path / "none.log")],
+                        capture_output=True, text=True)
+    assert cp.returncode == 2 and "not found" in cp.stderr
+
+
+def test_report_validation_refuses_bad_reports():
+    good = {"schema": 1, "report_id": "a", "vehicle_id": "v", "time": 1.7e9, "lat": 42.0, "lon": -83.0,
+            "label": "speed_bump", "speed_mps": 8.0, "peak_left_mps": 0.1, "peak_right_mps": 0.2, "extra": 1}
+    assert validate_report(dict(good)) == good
+    for key, val in [("lat", 91.0), ("lon", -181.0), ("label", "crater"), ("time", 100.0), ("speed_mps", "fast"),
+                     ("peak_left_mps", float("nan"))]:
+        with pytest.raises(ReportError):
+            validate_report({**good, key: val})
+    with pytest.raises(ReportError, match="missing"):
+        validate_report({k: v for k, v in good.items() if k != "report_id"})
+    with pytest.raises(ReportError, match="ahead"):
+        validate_report({**good, "time": 2e9}, now=1.7e9)
+
+
+def test_gps_outage_is_bridged_by_odometer():
+    tr = GpsTrack()
+    lat0, lon0 = 42.3, -83.2
+    for s in np.arange(0, 200, 1.0):
+        if 80 <= s <= 140:
+            continue   # outage
+        tr.add_fix(s, lat0 + s / 111_000.0, lon0)
+    p = tr.position(110.0)
+    assert p.method == "bridge" and abs(p.lat - (lat0 + 110 / 111_000)) * 111_000 < 0.5
+    p = tr.position(260.0)
+    assert p.method == "dead_reckoning" and abs(p.lat - (lat0 + 260 / 111_000)) * 111_000 < 1.0
+    assert GpsTrack().position(5.0) is None
+
+
+FORD_LOGS = ["acc_on_going_at_50km_per_hour.candump", "acc_on_speed_changing_from_30km_to_80km_per_hour.candump",
+             "lkas-long.candump"]
+
+
+@pytest.mark.parametrize("name", FORD_LOGS)
+def test_ford_logs_replay_through_the_signal_map(shared_data, name):
+    """Real 2017 Ford Fusion logs (autti/abraham) with opendbc's DBC: no crash, no anomaly storm."""
+    from dbc import MAPS_DIR
+    from onboard.vehicle import default_vehicle_path
+    ford = shared_data / "ford-fusion-2017"
+    vehicle = load_vehicle(default_vehicle_path().parent / "ford-fusion-2017.toml")
+    res = replay_file(ford / name, vehicle, PipelineConfig(), dbc_path=ford / "ford_lincoln_base_pt.dbc",
+                      signal_map=load_signal_map(MAPS_DIR / "ford-fusion-2017.toml"))
+    s = res.summary()
+    assert s["frames"] > 10_000 and s["decode_errors"] == 0
+    assert res.pipeline.active_ticks > 0.8 * res.pipeline.ticks
+    # no GPS in these logs: detections cannot be located, and a smooth highway gives few of them
+    assert s["reports"] == 0
+    assert res.pipeline.detections <= max(3, res.duration_s / 10)
+    assert s["roughness_segments"] >= 1 or res.duration_s < 10

@@ -1,0 +1,147 @@
+"""Bad CAN input is counted, never a crash; log readers take every python-can format and candump variant."""
+from __future__ import annotations
+
+import math
+
+import can
+import numpy as np
+import pytest
+
+from onboard.config import PipelineConfig
+from onboard.pipeline import OnboardPipeline
+from onboard.replay_run import make_tracker, replay_frames
+from onboard.signals import SignalTracker
+from replay.logs import drive_frames, read_log, write_log
+from replay.sim.drive import DriveSpec, simulate_drive
+
+
+def _enc(db, msg, **vals):
+    m = db.get_message_by_name(msg)
+    base = {s.name: 0 for s in m.signals}
+    base.update(vals)
+    return m.frame_id, m.encode(base)
+
+
+def test_tracker_counts_bad_frames_and_keeps_last_good_value(db):
+    tr = SignalTracker(db, ["VehicleSpeed", "BodyAccelZ", "RollRate"])
+    fid, data = _enc(db, "VehicleMotion", VehicleSpeed=10.0, VehicleMotionCounter=0)
+    tr.update(0.00, fid, data)
+    assert tr.snapshot(0.005).value("VehicleSpeed") == pytest.approx(10.0)
+    tr.update(0.01, fid, data[:5])                       # wrong DLC
+    tr.update(0.012, 0x7FF, b"\x00" * 8)                 # unknown ID
+    tr.update(0.013, 0x120, b"\x00" * 8)                 # in the DBC, not wanted
+    _, d2 = _enc(db, "VehicleMotion", VehicleSpeed=12.0, VehicleMotionCounter=5)
+    tr.update(0.02, fid, d2)                             # counter jump 0 -> 5 (value still good)
+    tr.update(0.03, fid, d2)                             # repeated counter: a duplicate, ignored
+    raw = bytearray(d2); raw[0] = 0xFF; raw[1] = 0xFF    # 655.35 m/s: outside the DBC range
+    raw[7] = (raw[7] & 0x0F) | (6 << 4)
+    tr.update(0.04, fid, bytes(raw))
+    tr.update(0.001, fid, d2)                            # out of order
+    st = tr.stats
+    assert (st.bad_dlc, st.unknown_id, st.unused, st.counter_jump, st.counter_repeat, st.out_of_range,
+            st.out_of_order) == (1, 1, 1, 1, 1, 1, 1)
+    snap = tr.snapshot(0.045)
+    assert snap.value("VehicleSpeed") == pytest.approx(12.0)
+    # stale after 3 cycle times without a frame, with its age
+    snap = tr.snapshot(0.02 + 0.031)
+    assert not snap.valid("VehicleSpeed") and snap["VehicleSpeed"].age_s == pytest.approx(0.031)
+    assert not snap.valid("BodyAccelZ") and math.isinf(snap["BodyAccelZ"].age_s)
+
+
+def test_nan_and_remote_frames(db):
+    from onboard.signals import Conversion
+    tr = SignalTracker(db, {"VehicleSpeed": Conversion("VehicleMotion", "VehicleSpeed")})
+    tr.update(0.0, 0x101, b"", is_remote=True)
+    tr.update(float("nan"), 0x101, b"\x00" * 8)
+    assert tr.stats.remote_or_error_frames == 1 and tr.stats.decode_error == 1
+
+
+@pytest.fixture(scope="module")
+def short_drive(vehicle):
+    return simulate_drive(DriveSpec(duration_s=30, seed=11, speed_mps=10.0, road_class="A"), vehicle)
+
+
+def _replay(frames, vehicle, cfg=None):
+    cfg = cfg or PipelineConfig()
+    return replay_frames(frames, vehicle, cfg, make_tracker(vehicle, cfg))
+
+
+def test_silent_sensor_pauses_detection_and_resumes(vehicle, short_drive):
+    frames = drive_frames(short_drive)
+    t0 = frames[0].timestamp
+    gap = [m for m in frames if not (m.arbitration_id == 0x110 and 10 <= m.timestamp - t0 < 12)]
+    res = _replay(gap, vehicle)
+    assert res.pipeline.pauses == 1 and res.pipeline.restarts == 1
+    assert 195 <= res.pipeline.paused_ticks <= 205
+    assert res.signals.stale_periods >= 1
+
+
+def test_fault_injection_never_crashes(vehicle, short_drive):
+    rng = np.random.default_rng(5)
+    frames = drive_frames(short_drive)
+    bad = []
+    for m in frames:
+        r = rng.random()
+        if r < 0.02:
+            continue                                              # dropped
+        elif r < 0.03:
+            bad.append(m)                                         # duplicated
+        elif r < 0.04:
+            m = can.Message(timestamp=m.timestamp, arbitration_id=m.arbitration_id,
+                            data=bytes(rng.integers(0, 256, 8, dtype=np.uint8)))   # garbage on a known ID
+        elif r < 0.05:
+            bad.append(can.Message(timestamp=m.timestamp, arbitration_id=int(rng.integers(0x300, 0x7FF)),
+                                   data=b"\x01\x02"))            # unknown IDs
+        bad.append(m)
+    res = _replay(bad, vehicle)
+    assert res.frames == len(bad)
+    s = res.signals
+    assert s.unknown_id > 0 and s.counter_jump > 0 and s.counter_repeat > 0
+    for r in res.reports:
+        assert r.label
+
+
+def test_replay_is_deterministic(vehicle, short_drive):
+    frames = drive_frames(short_drive)
+    a = [r.to_dict() for r in _replay(frames, vehicle).reports]
+    b = [r.to_dict() for r in _replay(frames, vehicle).reports]
+    assert a == b and a
+
+
+@pytest.mark.parametrize("suffix", [".log", ".asc", ".blf"])
+def test_log_formats_round_trip(tmp_path, short_drive, suffix):
+    frames = drive_frames(short_drive)[:3000]
+    p = tmp_path / f"d{suffix}"
+    write_log(frames, p)
+    back = list(read_log(p))
+    assert len(back) == len(frames)
+    assert [m.arbitration_id for m in back] == [m.arbitration_id for m in frames]
+    assert bytes(back[-1].data) == bytes(frames[-1].data)
+    # ASC keeps absolute time only to its header's date precision: compare within the file there
+    ref = back[0].timestamp - frames[0].timestamp if suffix == ".asc" else 0.0
+    assert back[-1].timestamp - ref == pytest.approx(frames[-1].timestamp, abs=1e-5)
+
+
+def test_candump_variants(tmp_path):
+    p = tmp_path / "v.candump"
+    p.write_text("(1484869955.91) can1 101#E803000000000000\n"
+                 "(1484869955.920) can1 101#E803000000000010 R\n"
+                 "(1484869955.930000) vcan0 101#E803000000000020 T\n"
+                 "not a frame at all\n"
+                 "(1484869955.94) can0 10G#00\n"
+                 "(1484869955.950001) can0 101#E803000000000030\n")
+    msgs = list(read_log(p))
+    assert [round(m.timestamp, 6) for m in msgs] == [1484869955.91, 1484869955.92, 1484869955.93, 1484869955.950001]
+
+
+def test_missing_and_unknown_log_files(tmp_path):
+    from onboard.errors import LogFormatError
+    with pytest.raises(LogFormatError, match="not found"):
+        list(read_log(tmp_path / "nope.log"))
+    (tmp_path / "x.weird").write_text("hello")
+    with pytest.raises(LogFormatError):
+        list(read_log(tmp_path / "x.weird"))
+
+
+def test_wanted_signals_follow_vehicle_sensors(vehicle):
+    assert OnboardPipeline.wanted_signals(vehicle)[:3] == ["SuspDeflFL", "BodyAccelZ", "RollRate"]
