@@ -2,7 +2,10 @@
 
     v2c2v demo                 simulate a drive and run the onboard pipeline over it
     v2c2v onboard replay LOG   run the pipeline over a CAN log
+    v2c2v onboard run          the live runtime on a CAN bus
     v2c2v sim drive            make a simulated CAN log with ground truth
+    v2c2v sim ecu              the simulator as a real-time ECU on a bus
+    v2c2v replay play LOG      put a log onto a bus at its recorded timing
 """
 from __future__ import annotations
 
@@ -63,7 +66,7 @@ def cmd_onboard_replay(args: argparse.Namespace) -> int:
     bar, update = _progress_bar(_log_duration(path), path.name)
     try:
         res = replay_file(path, vehicle, cfg, dbc_path=args.dbc, signal_map=smap, keep_traces=bool(args.plot),
-                          progress=update)
+                          progress=update, record=args.record)
     finally:
         bar.close()
     if args.reports_out:
@@ -161,6 +164,83 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_onboard_run(args: argparse.Namespace) -> int:
+    """The live runtime on a bus until SIGINT/SIGTERM (or --duration)."""
+    from onboard.config import load_config
+    from onboard.runtime.bus import CanPort
+    from onboard.runtime.damping import FixedModeSource
+    from onboard.runtime.live import OnboardRuntime, RuntimeHooks
+    from onboard.vehicle import load_vehicle
+
+    vehicle = load_vehicle(args.vehicle)
+    cfg = load_config(args.config)
+    if args.estimator:
+        cfg = cfg.with_estimator(args.estimator)
+    mode = vehicle.default_mode if args.mode is None else args.mode
+    if not 0 <= mode < vehicle.n_modes:
+        raise V2C2VError(f"--mode {mode} not in 0..{vehicle.n_modes - 1}")
+    out = open(args.reports_out, "a") if args.reports_out else None
+    port = CanPort(args.interface, args.channel)
+
+    def on_report(r):
+        log.info("report: %s", r.to_json())
+        if out is not None:
+            out.write(r.to_json() + "\n")
+            out.flush()
+    rt = OnboardRuntime(vehicle, cfg, port, FixedModeSource(mode), RuntimeHooks(on_report=on_report),
+                        record=args.record)
+    rt.install_signal_handlers()
+    try:
+        summary = rt.run(args.duration)
+    finally:
+        port.close()
+        if out is not None:
+            out.close()
+    print(json.dumps(summary, indent=2, default=float))
+    return 0
+
+
+def cmd_sim_ecu(args: argparse.Namespace) -> int:
+    import signal as _signal
+
+    from onboard.runtime.bus import CanPort
+    from onboard.vehicle import load_vehicle
+    from replay.sim.drive import DriveSpec
+    from replay.sim.ecu import SimEcu
+
+    vehicle = load_vehicle(args.vehicle)
+    port = CanPort(args.interface, args.channel)
+    spec = DriveSpec(duration_s=args.duration, seed=args.seed, road_class=args.road_class, speed_mps=args.speed)
+    ecu = SimEcu(vehicle, port, spec, actuator_delay_s=args.actuator_delay)
+    _signal.signal(_signal.SIGTERM, lambda *a: ecu._stop.set())
+    _signal.signal(_signal.SIGINT, lambda *a: ecu._stop.set())
+    try:
+        stats = ecu.run()
+    finally:
+        port.close()
+    print(json.dumps({"ticks": stats.ticks, "frames_sent": stats.frames_sent, "commands_seen": stats.commands_seen,
+                      "mode_changes": stats.mode_history}))
+    return 0
+
+
+def cmd_replay_play(args: argparse.Namespace) -> int:
+    import threading
+
+    from onboard.runtime.bus import CanPort
+    from replay.player import play
+    port = CanPort(args.interface, args.channel)
+    stop = threading.Event()
+    import signal as _signal
+    _signal.signal(_signal.SIGTERM, lambda *a: stop.set())
+    _signal.signal(_signal.SIGINT, lambda *a: stop.set())
+    try:
+        n = play(args.log, port, args.speed, stop)
+    finally:
+        port.close()
+    print(json.dumps({"frames_sent": n, "send_errors": port.stats.send_errors}))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="v2c2v", description="Vehicle-to-cloud-to-vehicle stack (after Z. Li, 2016)")
     ap.add_argument("-v", "--verbose", action="store_true", help="debug logging")
@@ -185,9 +265,40 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--signal-map", help="map from the foreign DBC's signals to the contract's")
     r.add_argument("--vehicle-id", help="vehicle_id for the reports (default from config)")
     r.add_argument("--plot", help="write estimator traces to this PNG")
+    r.add_argument("--record", help="record frames, estimates and reports to this MCAP file")
     r.set_defaults(func=cmd_onboard_replay)
 
+    o = ob.add_parser("run", help="the live runtime on a CAN bus (SocketCAN or python-can virtual)")
+    o.add_argument("--interface", choices=("socketcan", "virtual"), default="virtual")
+    o.add_argument("--channel", default="vcan0")
+    o.add_argument("--vehicle", help="vehicle file")
+    o.add_argument("--config", help="pipeline config TOML")
+    o.add_argument("--estimator", choices=("jdp", "kf"))
+    o.add_argument("--mode", type=int, help="damping mode to command (default: the vehicle's default_mode)")
+    o.add_argument("--reports-out", help="append reports here, one JSON per line")
+    o.add_argument("--duration", type=float, help="stop after this many seconds (default: until SIGINT/SIGTERM)")
+    o.add_argument("--record", help="record frames, estimates, reports and loop lag to this MCAP file")
+    o.set_defaults(func=cmd_onboard_run)
+
+    rp = sub.add_parser("replay", help="logs onto a bus").add_subparsers(dest="replay_cmd", required=True)
+    pl = rp.add_parser("play", help="put a log onto a bus at its recorded timing")
+    pl.add_argument("log")
+    pl.add_argument("--interface", choices=("socketcan", "virtual"), default="virtual")
+    pl.add_argument("--channel", default="vcan0")
+    pl.add_argument("--speed", type=float, default=1.0, help="playback speed factor")
+    pl.set_defaults(func=cmd_replay_play)
+
     sm = sub.add_parser("sim", help="the vehicle-and-road simulator").add_subparsers(dest="sim_cmd", required=True)
+    e = sm.add_parser("ecu", help="run the simulator as a real-time ECU on a bus (HIL-style bench)")
+    e.add_argument("--interface", choices=("socketcan", "virtual"), default="virtual")
+    e.add_argument("--channel", default="vcan0")
+    e.add_argument("--vehicle", help="vehicle file")
+    e.add_argument("--duration", type=float, default=600.0)
+    e.add_argument("--seed", type=int, default=1)
+    e.add_argument("--road-class", default="B", choices=list("ABCDE"))
+    e.add_argument("--speed", type=float, default=12.0)
+    e.add_argument("--actuator-delay", type=float, default=0.05, help="damper valve delay (s)")
+    e.set_defaults(func=cmd_sim_ecu)
     s = sm.add_parser("drive", help="simulate a drive and write it as a CAN log with ground truth")
     s.add_argument("--out", required=True, help="log file (.log candump, .asc, .blf)")
     s.add_argument("--truth-out", help="ground truth JSON (default: LOG.truth.json)")
@@ -211,6 +322,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except V2C2VError as exc:
+        log.error("%s", exc)
+        return 2
+    except RuntimeError as exc:   # e.g. BusUnavailable: a missing interface is a clear error, not a trace
         log.error("%s", exc)
         return 2
     except ValueError as exc:

@@ -73,8 +73,17 @@ def make_tracker(vehicle: Vehicle, cfg: PipelineConfig, db: cantools.database.Da
 
 def replay_frames(frames: Iterable[can.Message], vehicle: Vehicle, cfg: PipelineConfig,
                   tracker: SignalTracker, keep_traces: bool = False,
-                  progress: Callable[[float], None] | None = None) -> ReplayResult:
-    """Run the pipeline over ``frames`` (time order); return reports, segments and counts."""
+                  progress: Callable[[float], None] | None = None, recorder=None,
+                  schedule: tuple[list[float], list[list[can.Message]]] | None = None) -> ReplayResult:
+    """Run the pipeline over ``frames`` (time order); return reports, segments and counts.
+
+    With ``schedule`` (tick times and the frames applied before each, as an
+    MCAP recording of a live run holds them) the recorded ticks are replayed
+    exactly instead of the grid.  ``recorder`` (an MCAP recorder) receives
+    every frame and tick.
+    """
+    if schedule is not None:
+        return _replay_schedule(schedule, vehicle, cfg, tracker, keep_traces, recorder)
     pipe = OnboardPipeline(vehicle, cfg)
     T = cfg.runtime.period_s
     reports: list[Report] = []
@@ -86,6 +95,8 @@ def replay_frames(frames: Iterable[can.Message], vehicle: Vehicle, cfg: Pipeline
 
     def tick(t: float) -> None:
         out = pipe.step(tracker.snapshot(t))
+        if recorder is not None:
+            recorder.tick(out)
         reports.extend(out.reports)
         segments.extend(out.segments)
         if keep_traces:
@@ -111,6 +122,8 @@ def replay_frames(frames: Iterable[can.Message], vehicle: Vehicle, cfg: Pipeline
             next_tick += T
             if progress is not None and (round((next_tick - t_first) / T) % 500 == 0):
                 progress(next_tick - t_first)
+        if recorder is not None:
+            recorder.frame(msg)
         tracker.update(ts, msg.arbitration_id, msg.data, is_extended=msg.is_extended_id,
                        is_remote=msg.is_remote_frame, is_error=msg.is_error_frame)
         t_last = ts if t_last is None else max(t_last, ts)
@@ -124,10 +137,57 @@ def replay_frames(frames: Iterable[can.Message], vehicle: Vehicle, cfg: Pipeline
                         (t_last - t_first) if t_first is not None else 0.0, traces)
 
 
+def _replay_schedule(schedule, vehicle: Vehicle, cfg: PipelineConfig, tracker: SignalTracker, keep_traces: bool,
+                     recorder) -> ReplayResult:
+    times, groups = schedule
+    pipe = OnboardPipeline(vehicle, cfg)
+    reports: list[Report] = []
+    segments: list[RoughnessSegment] = []
+    tr: dict[str, list] = {"t": [], "x": [], "w": [], "mode": []}
+    n = 0
+    for k, t in enumerate(times):
+        for msg in groups[k]:
+            n += 1
+            if recorder is not None:
+                recorder.frame(msg)
+            tracker.update(msg.timestamp, msg.arbitration_id, msg.data, is_extended=msg.is_extended_id,
+                           is_remote=msg.is_remote_frame, is_error=msg.is_error_frame)
+        out = pipe.step(tracker.snapshot(t))
+        if recorder is not None:
+            recorder.tick(out)
+        reports.extend(out.reports)
+        segments.extend(out.segments)
+        if keep_traces:
+            tr["t"].append(t)
+            tr["x"].append(out.x_hat if out.x_hat is not None else np.full(4, np.nan))
+            tr["w"].append(out.w_hat if out.w_hat is not None else np.full(2, np.nan))
+            tr["mode"].append(out.mode)
+    if times:
+        fin = pipe.finish(times[-1])
+        reports.extend(fin.reports)
+        segments.extend(fin.segments)
+    traces = {k: np.asarray(v) for k, v in tr.items()} if keep_traces else {}
+    return ReplayResult(reports, segments, pipe.stats, tracker.stats, n,
+                        (times[-1] - times[0]) if times else 0.0, traces)
+
+
 def replay_file(path: str | Path, vehicle: Vehicle, cfg: PipelineConfig, *, dbc_path: str | Path | None = None,
                 signal_map: SignalMap | None = None, keep_traces: bool = False,
-                progress: Callable[[float], None] | None = None) -> ReplayResult:
+                progress: Callable[[float], None] | None = None, record: str | Path | None = None) -> ReplayResult:
+    """Replay a log file (candump/ASC/BLF/MCAP); an MCAP with recorded ticks replays them exactly."""
     from replay.logs import read_log
     db = load_dbc(dbc_path) if dbc_path is not None else None
     tracker = make_tracker(vehicle, cfg, db, signal_map)
-    return replay_frames(read_log(path), vehicle, cfg, tracker, keep_traces, progress)
+    schedule = None
+    if Path(path).suffix.lower() == ".mcap":
+        from replay.mcap_io import read_schedule
+        schedule = read_schedule(path)
+    recorder = None
+    if record is not None:
+        from replay.mcap_io import McapRecorder
+        recorder = McapRecorder(record)
+    try:
+        return replay_frames(read_log(path), vehicle, cfg, tracker, keep_traces, progress, recorder, schedule)
+    finally:
+        if recorder is not None:
+            recorder.close()

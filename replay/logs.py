@@ -94,50 +94,68 @@ def _read_candump(p: Path) -> Iterator[can.Message]:
             log.warning("%s: %d malformed line(s) skipped", p, lines.bad)
 
 
+class FrameEncoder:
+    """Encode contract signals into frames through the DBC by signal name; rolling counters per message."""
+
+    def __init__(self, db: cantools.database.Database | None = None, channel: str = "vcan0", seed: int = 0) -> None:
+        self.db = db or cantools.database.load_file(str(DBC_PATH))
+        self.channel = channel
+        rng = np.random.default_rng(seed)
+        self._counters = {m.name: int(rng.integers(0, 16)) for m in self.db.messages}
+        self._msgs = {m.name: m for m in self.db.messages}
+        self._cname = {m.name: next((s.name for s in m.signals if s.name.endswith("Counter")), None)
+                       for m in self.db.messages}
+
+    def encode(self, msg_name: str, t: float, values: dict[str, float]) -> can.Message:
+        msg = self._msgs[msg_name]
+        cname = self._cname[msg_name]
+        if cname is not None:
+            values = {**values, cname: self._counters[msg_name] % 16}
+            self._counters[msg_name] += 1
+        data = msg.encode(values, strict=True)
+        return can.Message(timestamp=float(t), arbitration_id=msg.frame_id, is_extended_id=False,
+                           data=data, dlc=msg.length, channel=self.channel)
+
+
+def sensor_values(sig: dict, k: int) -> dict[str, dict[str, float]]:
+    """Per-message signal values of sample ``k`` (quantised to the DBC resolution)."""
+    return {
+        "BodyMotion": {"BodyAccelZ": _q(sig["BodyAccelZ"][k], 0.002), "RollRate": _q(sig["RollRate"][k], 0.0002)},
+        "VehicleMotion": {"VehicleSpeed": _q(sig["VehicleSpeed"][k], 0.01)},
+        "SuspensionDeflection": {f"SuspDefl{c}": _q(sig[f"SuspDefl{c}"][k], 5e-5) for c in ("FL", "FR", "RL", "RR")},
+        "WheelSpeeds": {f"WheelSpeed{c}": _q(sig[f"WheelSpeed{c}"][k], 0.01) for c in ("FL", "FR", "RL", "RR")},
+    }
+
+
+#: transmit phase of each periodic message within its 10 ms slot
+PHASE = {"BodyMotion": 0.0002, "VehicleMotion": 0.0004, "SuspensionDeflection": 0.0006,
+         "WheelSpeeds": 0.0008, "DampingModeStatus": 0.0010}
+
+
 def drive_frames(result, db: cantools.database.Database | None = None, rng_seed: int = 0) -> list[can.Message]:
     """The CAN frames of a simulated drive, encoded through the DBC by signal name.
 
     Messages go out at their cycle times with a fixed phase per message and a
     small timing jitter; rolling counters increment per frame.
     """
-    db = db or cantools.database.load_file(str(DBC_PATH))
+    enc = FrameEncoder(db, seed=rng_seed)
     rng = np.random.default_rng(rng_seed)
     sig = result.signals
     frames: list[can.Message] = []
-
-    def emit(msg_name: str, t: float, values: dict[str, float], counter: dict[str, int]) -> None:
-        msg = db.get_message_by_name(msg_name)
-        cname = next((s.name for s in msg.signals if s.name.endswith("Counter")), None)
-        if cname is not None:
-            values[cname] = counter[msg_name] % 16
-            counter[msg_name] += 1
-        data = msg.encode(values, strict=True)
-        frames.append(can.Message(timestamp=float(t), arbitration_id=msg.frame_id, is_extended_id=False,
-                                  data=data, dlc=msg.length, channel="vcan0"))
-
-    counters: dict[str, int] = {m.name: int(rng.integers(0, 16)) for m in db.messages}
-    phase = {"BodyMotion": 0.0002, "VehicleMotion": 0.0004, "SuspensionDeflection": 0.0006,
-             "WheelSpeeds": 0.0008, "DampingModeStatus": 0.0010}
     K = len(result.t)
-    jitter = rng.uniform(0, 0.0001, (K, 5))
+    jitter = rng.uniform(0, 0.0001, K)
     for k in range(K):
         t = result.t[k]
-        emit("BodyMotion", t + phase["BodyMotion"] + jitter[k, 0],
-             {"BodyAccelZ": _q(sig["BodyAccelZ"][k], 0.002), "RollRate": _q(sig["RollRate"][k], 0.0002)}, counters)
-        emit("VehicleMotion", t + phase["VehicleMotion"] + jitter[k, 1],
-             {"VehicleSpeed": _q(sig["VehicleSpeed"][k], 0.01)}, counters)
-        emit("SuspensionDeflection", t + phase["SuspensionDeflection"] + jitter[k, 2],
-             {f"SuspDefl{c}": _q(sig[f"SuspDefl{c}"][k], 5e-5) for c in ("FL", "FR", "RL", "RR")}, counters)
-        emit("WheelSpeeds", t + phase["WheelSpeeds"] + jitter[k, 3],
-             {f"WheelSpeed{c}": _q(sig[f"WheelSpeed{c}"][k], 0.01) for c in ("FL", "FR", "RL", "RR")}, counters)
+        for name, values in sensor_values(sig, k).items():
+            frames.append(enc.encode(name, t + PHASE[name] + jitter[k], values))
         if k % 10 == 0:
-            emit("DampingModeStatus", t + phase["DampingModeStatus"] + jitter[k, 4],
-                 {"DampingModeActual": int(sig["DampingModeActual"][k])}, counters)
+            frames.append(enc.encode("DampingModeStatus", t + PHASE["DampingModeStatus"] + jitter[k],
+                                     {"DampingModeActual": int(sig["DampingModeActual"][k])}))
     for g in range(len(result.gps_t)):
         t = result.gps_t[g] + 0.0003
-        emit("GpsPosition", t, {"GpsLatitude": float(result.gps["GpsLatitude"][g]),
-                                "GpsLongitude": float(result.gps["GpsLongitude"][g])}, counters)
-        emit("GpsStatus", t + 0.0001, {"GpsFixValid": int(result.gps["GpsFixValid"][g])}, counters)
+        frames.append(enc.encode("GpsPosition", t, {"GpsLatitude": float(result.gps["GpsLatitude"][g]),
+                                                    "GpsLongitude": float(result.gps["GpsLongitude"][g])}))
+        frames.append(enc.encode("GpsStatus", t + 0.0001, {"GpsFixValid": int(result.gps["GpsFixValid"][g])}))
     frames.sort(key=lambda m: m.timestamp)
     return frames
 

@@ -17,6 +17,9 @@ Choices where the thesis is loose (errata, chapter 3):
 * The ratio test is written ``|v̂₁ − v̂₂| < th_perc·min(v̂₁, v̂₂)``, the thesis's
   ``|v̂₁ − v̂₂|/min(v̂₁, v̂₂) < th_perc`` without the division: with ``min = 0``
   (one side flat) it is false, i.e. a one-sided event, as it should be.
+* One anomaly, one report: events whose onsets lie within ``merge_m`` of each
+  other (the front and rear edge of a long pothole) are merged before
+  labelling; the maxima are taken over both.
 * Repeated pattern (lines 1–2): the thesis compares ``t_p2p`` with ``L/v̄``,
   its text with ``L/v_min``.  Both approximate "the car has travelled one
   wheelbase since the front met it".  We test that directly on the odometer:
@@ -24,10 +27,15 @@ Choices where the thesis is loose (errata, chapter 3):
   length)`` after a reported event's onset is the rear axle's echo and is not
   reported.  This is exact under speed changes, and unlike a blanking interval
   of ``L/v`` it does not hide a second anomaly met shortly after the first.
-* An event that does not go quiet within ``max_event_m`` is closed there; it
-  is reported only if its peak passes th₁ (else it is rough road); thresholds also rise with the recent RMS of ŵ
-  (``th = max(th(v̄), roughness_k·rms)``) so a rough stretch does not trigger
-  a storm of reports.
+* Rough road: a candidate is judged against the RMS of ŵ around it —
+  ``roughness_window_m`` behind and ``roughness_ahead_m`` ahead, other
+  candidates excluded (a two-sided CFAR) — with ``th₂ = max(th₂(v̄), k·rms)``:
+  a peak must stand out of the road around it to count at all; once it does,
+  large or small is decided on its magnitude (``th₁ = max(th₁(v̄), th₂)``), so
+  a rough stretch does not raise a storm of reports,
+  not even where it begins.  The decision therefore waits until the car is
+  ``roughness_ahead_m`` past the event.  An event that never goes quiet
+  within ``max_event_m`` is closed there and needs th₁ to count.
 * The report time is the front axle's arrival at the leading edge: the first
   sample of the event buffer whose magnitude reaches ``onset_fraction`` of the
   peak, less ``onset_delay_s`` (the observer's lag, calibrated in simulation).
@@ -61,8 +69,10 @@ class DetectorConfig:
     quiet_s: float = 0.1
     quiet_m: float = 0.8
     max_event_m: float = 4.0
+    merge_m: float = 2.0
     echo_tolerance_m: float = 0.8
     roughness_window_m: float = 40.0
+    roughness_ahead_m: float = 10.0
     roughness_k: float = 3.5
     onset_fraction: float = 0.3
     onset_delay_s: float = 0.0
@@ -78,10 +88,10 @@ class DetectorConfig:
             if not 0 < b < a:
                 raise ConfigError(f"detector: need 0 < th2 < th1 at every speed, got th2={b}, th1={a}")
         for name in ("th_perc", "open_fraction", "release_fraction", "quiet_m", "max_event_m",
-                     "roughness_window_m", "onset_fraction"):
+                     "roughness_window_m", "onset_fraction", "merge_m"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"detector.{name}: must be > 0, got {getattr(self, name)}")
-        for name in ("quiet_s", "echo_tolerance_m", "roughness_k", "onset_delay_s", "min_speed_mps"):
+        for name in ("quiet_s", "echo_tolerance_m", "roughness_k", "onset_delay_s", "min_speed_mps", "roughness_ahead_m"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"detector.{name}: must be >= 0, got {getattr(self, name)}")
         if not self.release_fraction <= self.open_fraction:
@@ -137,10 +147,45 @@ class _Event:
     quiet_since_s: float | None = None
 
 
+@dataclass
+class Candidate:
+    """A closed event awaiting its decision (merging, roughness context, echo test)."""
+
+    t_onset: float
+    s_onset: float
+    s_end: float          # last strong sample
+    s_close: float        # where the event window closed
+    t_end: float
+    v1: float
+    v2: float
+    speed_sum: float
+    n: int
+    forced: bool
+
+    @property
+    def peak(self) -> float:
+        return max(self.v1, self.v2)
+
+    @property
+    def vbar(self) -> float:
+        return self.speed_sum / self.n
+
+    def merge(self, other: "Candidate") -> None:
+        self.s_end = max(self.s_end, other.s_end)
+        self.s_close = max(self.s_close, other.s_close)
+        self.t_end = max(self.t_end, other.t_end)
+        self.v1 = max(self.v1, other.v1)
+        self.v2 = max(self.v2, other.v2)
+        self.speed_sum += other.speed_sum
+        self.n += other.n
+        self.forced = self.forced and other.forced
+
+
 class AnomalyDetector:
     """Streaming Algorithm 3.1: call :meth:`step` once per tick.
 
     ``wheelbase_m`` comes from the vehicle file (the rear axle's echo distance).
+    A detection is returned once the car is ``roughness_ahead_m`` past it.
     """
 
     def __init__(self, cfg: DetectorConfig, wheelbase_m: float) -> None:
@@ -155,67 +200,61 @@ class AnomalyDetector:
         """Forget the current event and history (e.g. after a sensor outage)."""
         self._event: _Event | None = None
         self._history: deque = deque()           # (t, s, v, w1, w2) over the last few metres
-        self._rough: deque = deque()              # (s, w1², w2²) over roughness_window_m
-        self._rough_sum = 0.0
+        self._rough: deque = deque()              # (s, w1² + w2²) over the roughness window
+        self._held: list[Candidate] = []
+        self._spans: deque = deque(maxlen=64)     # (s_from, s_to) of recent events, excluded from the RMS
         self._reported: deque = deque(maxlen=16)  # (s_onset, length_m) of reported events
+        self._s = 0.0
 
-    def _rms(self) -> float:
-        n = len(self._rough)
-        return math.sqrt(max(self._rough_sum, 0.0) / (2 * n)) if n else 0.0
+    def _open_threshold(self, v: float) -> float:
+        return self.cfg.open_fraction * self.cfg.th2(v)
 
     def step(self, t: float, s: float, v: float, w1: float, w2: float) -> list[Detection]:
-        """Feed one sample (time, odometer, speed, v̂₁, v̂₂); return the detections it closes."""
+        """Feed one sample (time, odometer, speed, v̂₁, v̂₂); return the detections now decided."""
         cfg = self.cfg
+        self._s = s
         sample = (t, s, v, w1, w2)
         self._history.append(sample)
-        while self._history and self._history[0][1] < s - 8.0 and len(self._history) > 400:
+        while len(self._history) > 400 and self._history[0][1] < s - 3.0:
             self._history.popleft()
+        self._rough.append((s, w1 * w1 + w2 * w2))
+        horizon = cfg.roughness_window_m + cfg.roughness_ahead_m + cfg.max_event_m + 10.0
+        while self._rough and self._rough[0][0] < s - horizon:
+            self._rough.popleft()
         mag = max(abs(w1), abs(w2))
-        out: list[Detection] = []
-        if v < cfg.min_speed_mps:
-            if self._event is not None:
-                out += self._close(self._event)
-                self._event = None
-            return out
-        rms = self._rms()
-        th2 = max(cfg.th2(v), cfg.roughness_k * rms)
         ev = self._event
-        if ev is None:
-            # rough-road statistic from samples outside events only
-            self._rough.append((s, w1 * w1, w2 * w2))
-            self._rough_sum += w1 * w1 + w2 * w2
-            while self._rough and self._rough[0][0] < s - cfg.roughness_window_m:
-                _, a, b = self._rough.popleft()
-                self._rough_sum -= a + b
-            if mag > cfg.open_fraction * th2:
-                ev = self._event = _Event()
-                # include the lead-in (for the onset search)
-                lead = [h for h in self._history if h[1] >= s - 2.0]
-                ev.samples.extend(lead)
-            return out
-        ev.samples.append(sample)
-        if mag < cfg.release_fraction * th2:
-            if ev.quiet_since_t is None:
-                ev.quiet_since_t, ev.quiet_since_s = t, s
-            if t - ev.quiet_since_t >= cfg.quiet_s and s - ev.quiet_since_s >= cfg.quiet_m:
-                out += self._close(ev)
+        if v < cfg.min_speed_mps:
+            if ev is not None:
+                self._close(ev)
                 self._event = None
+        elif ev is None:
+            if mag > self._open_threshold(v):
+                ev = self._event = _Event()
+                ev.samples.extend(h for h in self._history if h[1] >= s - 2.0)
         else:
-            ev.quiet_since_t = ev.quiet_since_s = None
-        if self._event is not None and s - ev.samples[-1][1] + (ev.samples[-1][1] - ev.samples[0][1]) > cfg.max_event_m + 2.0:
-            # never quiet: close it here; _close judges it on its onset and peak
-            out += self._close(ev, forced=True)
-            self._event = None
-        return out
+            ev.samples.append(sample)
+            if mag < cfg.release_fraction * cfg.th2(v):
+                if ev.quiet_since_t is None:
+                    ev.quiet_since_t, ev.quiet_since_s = t, s
+                if t - ev.quiet_since_t >= cfg.quiet_s and s - ev.quiet_since_s >= cfg.quiet_m:
+                    self._close(ev)
+                    self._event = None
+            else:
+                ev.quiet_since_t = ev.quiet_since_s = None
+            if self._event is not None and s - ev.samples[0][1] > cfg.max_event_m + 2.0:
+                self._close(ev, forced=True)      # never quiet: judged on its peak
+                self._event = None
+        return self._decide(s, final=False)
 
     def flush(self) -> list[Detection]:
-        """Close an open event at the end of the data."""
-        if self._event is None:
-            return []
-        ev, self._event = self._event, None
-        return self._close(ev)
+        """End of data: close the open event and decide everything held."""
+        if self._event is not None:
+            self._close(self._event)
+            self._event = None
+        return self._decide(self._s, final=True)
 
-    def _close(self, ev: _Event, forced: bool = False) -> list[Detection]:
+    # ------------------------------------------------------------------
+    def _close(self, ev: _Event, forced: bool = False) -> None:
         cfg = self.cfg
         self.stats.events += 1
         arr = np.asarray(ev.samples, float)
@@ -224,33 +263,66 @@ class AnomalyDetector:
         mag = np.maximum(a1, a2)
         ipk = int(np.argmax(mag))
         peak = mag[ipk]
-        # onset: first sample reaching onset_fraction·peak, searched back from the peak
         i0 = ipk
         while i0 > 0 and mag[i0 - 1] >= cfg.onset_fraction * peak:
             i0 -= 1
-        # window for the maxima: from the onset to the end
-        v1, v2 = float(a1[i0:].max()), float(a2[i0:].max())
+        strong = np.nonzero(mag >= cfg.onset_fraction * peak)[0]
         vbar = float(v[i0:].mean())
-        rms = self._rms()
-        th1 = max(cfg.th1(vbar), cfg.roughness_k * rms * cfg.th1(vbar) / cfg.th2(vbar))
-        th2 = max(cfg.th2(vbar), cfg.roughness_k * rms)
         t_on = float(t[i0] - cfg.onset_delay_s)
         s_on = float(np.interp(t_on, t, s)) if t_on >= t[0] else float(s[i0] - cfg.onset_delay_s * vbar)
-        strong = np.nonzero(mag >= cfg.onset_fraction * peak)[0]
-        length = float(s[strong[-1]] - s[i0])
-        # repeated pattern: the rear axle meets what the front met one wheelbase earlier
+        cand = Candidate(t_on, s_on, float(s[strong[-1]]), float(s[-1]), float(t[-1]), float(a1[i0:].max()),
+                         float(a2[i0:].max()), float(v[i0:].sum()), len(v) - i0, forced)
+        self._spans.append((float(s[0]), float(s[-1])))
+        if self._held and cand.s_onset - self._held[-1].s_onset <= cfg.merge_m:
+            self._held[-1].merge(cand)
+        else:
+            self._held.append(cand)
+
+    def _context_rms(self, c: Candidate) -> float:
+        cfg = self.cfg
+        lo, hi = c.s_onset - cfg.roughness_window_m, c.s_close + cfg.roughness_ahead_m
+        spans = [sp for sp in self._spans if sp[1] >= lo and sp[0] <= hi]
+        tot, n = 0.0, 0
+        for s, sq in self._rough:
+            if s < lo or s > hi or any(a - 0.5 <= s <= b + 0.5 for a, b in spans):
+                continue
+            tot += sq
+            n += 1
+        return math.sqrt(tot / (2 * n)) if n else 0.0
+
+    def _decide(self, s_now: float, final: bool) -> list[Detection]:
+        out: list[Detection] = []
+        cfg = self.cfg
+        while self._held:
+            c = self._held[0]
+            open_near = self._event is not None and self._event.samples[0][1] - c.s_onset <= cfg.merge_m
+            if not final and (s_now < c.s_close + cfg.roughness_ahead_m or open_near
+                              or (len(self._held) == 1 and s_now - c.s_onset <= cfg.merge_m)):
+                break
+            self._held.pop(0)
+            d = self._judge(c)
+            if d is not None:
+                out.append(d)
+        return out
+
+    def _judge(self, c: Candidate) -> Detection | None:
+        cfg = self.cfg
+        vbar = c.vbar
+        rms = self._context_rms(c)
+        th2 = max(cfg.th2(vbar), cfg.roughness_k * rms)
+        th1 = max(cfg.th1(vbar), th2 * 1.05)
+        length = c.s_end - c.s_onset
         for s_prev, len_prev in self._reported:
-            if abs(s_on - (s_prev + self.wheelbase_m)) <= cfg.echo_tolerance_m + len_prev:
+            if abs(c.s_onset - (s_prev + self.wheelbase_m)) <= cfg.echo_tolerance_m + len_prev:
                 self.stats.echoes_suppressed += 1
-                return []
-        if forced and peak < cfg.th1(vbar):
-            # a long stretch above threshold without a large peak: rough road, not an anomaly
+                return None
+        if c.forced and c.peak < th1:
             self.stats.rough_dropped += 1
-            return []
-        label = classify(v1, v2, th1, th2, cfg.th_perc)
+            return None
+        label = classify(c.v1, c.v2, th1, th2, cfg.th_perc)
         if label is None:
             self.stats.below_threshold += 1
-            return []
+            return None
         self.stats.reported += 1
-        self._reported.append((s_on, min(length, 2.0)))
-        return [Detection(label, t_on, s_on, float(t[-1]), v1, v2, vbar)]
+        self._reported.append((c.s_onset, min(length, 2.0)))
+        return Detection(label, c.t_onset, c.s_onset, c.t_end, c.v1, c.v2, vbar)

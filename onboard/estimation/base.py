@@ -35,6 +35,7 @@ class EstimatorConfig:
     sigma_eta: float = 5.0                 # Σ_η = sigma_eta · I₂
     sigma_zeta: float = 10.0               # σ_ζ = sigma_zeta · I₂
     sigma_xi: float = 0.01                 # σ_ξ = sigma_xi · I_p (errata: I₃, not I₂), D₂ = I
+    sigma_xi_by_output: dict[str, float] = field(default_factory=dict)   # per-output overrides of σ_ξ
     lam: float = 0.01                      # λ, jump rate
     kf_w: float = 10.0                     # KF: W = kf_w · I₄ (process noise intensity)
     kf_v: float = 1e-4                     # KF: V = kf_v · I_p (measurement noise covariance)
@@ -50,11 +51,21 @@ class EstimatorConfig:
                 raise ConfigError(f"estimator.{name}: must be > 0, got {getattr(self, name)}")
         if self.lam < 0:
             raise ConfigError(f"estimator.lam: must be >= 0, got {self.lam}")
+        for k, v in self.sigma_xi_by_output.items():
+            if k not in ("SuspDeflFL", "SuspDeflFR", "BodyAccelZ", "RollRate"):
+                raise ConfigError(f"estimator.sigma_xi_by_output.{k}: not a measured output of the half-car")
+            if not v > 0:
+                raise ConfigError(f"estimator.sigma_xi_by_output.{k}: must be > 0, got {v}")
         for k, v in self.bias_walk.items():
             if k not in BIASED_OUTPUTS:
                 raise ConfigError(f"estimator.bias_walk.{k}: unknown signal (one of {', '.join(BIASED_OUTPUTS)})")
             if not v > 0:
                 raise ConfigError(f"estimator.bias_walk.{k}: must be > 0, got {v}")
+
+
+def sigma_xi_diag(outputs: tuple[str, ...], cfg: "EstimatorConfig") -> "np.ndarray":
+    """σ_ξ per measured output: ``sigma_xi`` unless ``sigma_xi_by_output`` names the output."""
+    return np.array([cfg.sigma_xi_by_output.get(o, cfg.sigma_xi) for o in outputs])
 
 
 @dataclass(frozen=True)

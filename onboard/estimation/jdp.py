@@ -25,7 +25,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import solve_continuous_are
 
-from onboard.estimation.base import AugmentedModel, EstimatorConfig, StateEstimator
+from onboard.estimation.base import AugmentedModel, EstimatorConfig, StateEstimator, sigma_xi_diag
 from onboard.estimation.discretize import foh
 
 
@@ -39,7 +39,7 @@ def jdp_gain(m: AugmentedModel, cfg: EstimatorConfig) -> tuple[np.ndarray, np.nd
     D = np.hstack([m.D, np.zeros((m.D.shape[0], nb))])
     C = m.C
     p = C.shape[0]
-    V2 = (cfg.sigma_xi**2) * np.eye(p) + D @ Sb @ D.T
+    V2 = np.diag(sigma_xi_diag(m.base.outputs, cfg) ** 2) + D @ Sb @ D.T
     V2i = np.linalg.inv(V2)
     S = G @ Sb @ D.T                      # process/measurement cross term ΓΣ̄Dᵀ
     V1 = G @ Sb @ G.T - S @ V2i @ S.T

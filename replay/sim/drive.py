@@ -25,6 +25,16 @@ DEFAULT_MIX = {
 }
 
 
+@dataclass(frozen=True)
+class FeatureRanges:
+    """Size ranges of generated features (m)."""
+
+    large_pothole_len: tuple[float, float] = (0.6, 1.4)
+    large_pothole_depth: tuple[float, float] = (0.05, 0.10)
+    small_pothole_len: tuple[float, float] = (0.2, 0.45)
+    small_pothole_depth: tuple[float, float] = (0.025, 0.045)
+
+
 @dataclass
 class DriveSpec:
     """What to simulate.  Every random choice comes from ``seed``."""
@@ -50,6 +60,7 @@ class DriveSpec:
     gps_white_m: float = 0.5
     gps_outages: int | None = None            # None: random 0..2
     damping_mode: int | None = None           # None: the vehicle's default
+    ranges: FeatureRanges = field(default_factory=FeatureRanges)
 
 
 @dataclass
@@ -102,19 +113,23 @@ def random_features(spec: DriveSpec, length_m: float, rng: np.random.Generator, 
         kind = kinds[rng.choice(len(kinds), p=w)]
         side = rng.choice(["left", "right"])
         if kind == "large_pothole":
-            out.append(Feature(f"large_pothole_{side}", x, rng.uniform(0.6, 1.4), side, -rng.uniform(0.05, 0.10),
+            out.append(Feature(f"large_pothole_{side}", x, rng.uniform(*spec.ranges.large_pothole_len), side,
+                               -rng.uniform(*spec.ranges.large_pothole_depth),
                                {"edge_m": rng.uniform(0.02, 0.05)}))
         elif kind == "small_pothole":
-            out.append(Feature(f"small_pothole_{side}", x, rng.uniform(0.2, 0.45), side, -rng.uniform(0.025, 0.045),
+            out.append(Feature(f"small_pothole_{side}", x, rng.uniform(*spec.ranges.small_pothole_len), side,
+                               -rng.uniform(*spec.ranges.small_pothole_depth),
                                {"edge_m": rng.uniform(0.01, 0.03)}))
         elif kind == "speed_bump":
             out.append(Feature("speed_bump", x, rng.uniform(0.3, 0.9), "both", rng.uniform(0.04, 0.08)))
         elif kind == "road_joint":
+            # an expansion joint: a narrow gap and a height step of 6–15 mm across it
             out.append(Feature("road_joint", x, rng.uniform(0.03, 0.08), "both", -rng.uniform(0.01, 0.025),
-                               {"step_m": rng.uniform(-0.012, 0.012)}))
+                               {"step_m": rng.choice([-1.0, 1.0]) * rng.uniform(0.006, 0.015)}))
         elif kind == "manhole":
-            out.append(Feature("manhole", x, rng.uniform(0.6, 0.8), side, -rng.uniform(0.005, 0.012),
-                               {"edge_m": rng.uniform(0.1, 0.2)}))
+            # a smooth sunk manhole cover: a 5–15 mm dip whose edges ramp over 20–35 cm
+            out.append(Feature("manhole", x, rng.uniform(0.6, 0.8), side, -rng.uniform(0.005, 0.015),
+                               {"edge_m": rng.uniform(0.2, 0.35)}))
         elif kind == "rough_patch":
             L = rng.uniform(10.0, 30.0)
             out.append(Feature("rough_patch", x, L, "both", 0.0, {"road_class": "D"}))
@@ -144,11 +159,19 @@ def enu_to_latlon(east: np.ndarray, north: np.ndarray, origin: tuple[float, floa
     return lat, lon
 
 
-def simulate_drive(spec: DriveSpec, plant_vehicle: Vehicle, sensors_vehicle: Vehicle | None = None) -> DriveResult:
-    """Simulate one drive of ``plant_vehicle``; ``sensors_vehicle`` says which sensors exist
-    (default: the plant's own [sensors] table)."""
-    rng = np.random.default_rng(spec.seed)
-    sens = (sensors_vehicle or plant_vehicle).sensors
+@dataclass
+class RoadInputs:
+    """What the wheels meet, per simulation step: speed, odometer, enveloped road heights and rates."""
+
+    v: np.ndarray        # (n,) speed
+    s: np.ndarray        # (n,) front-axle odometer (m along the road)
+    r: np.ndarray        # (n, 4) road height under FL FR RL RR (enveloped)
+    rdot: np.ndarray     # (n, 4)
+    road: Road
+
+
+def road_inputs(spec: DriveSpec, plant_vehicle: Vehicle, rng: np.random.Generator) -> RoadInputs:
+    """Speed profile, road with features, tyre enveloping and the four wheel inputs for ``spec``."""
     dt = spec.sim_dt
     n = int(round(spec.duration_s / dt))
     v = speed_profile(spec, rng, n, dt)
@@ -168,6 +191,19 @@ def simulate_drive(spec: DriveSpec, plant_vehicle: Vehicle, sensors_vehicle: Veh
     r = np.column_stack([np.interp(s, xs, envl), np.interp(s, xs, envr),
                          np.interp(s - wb, xs, envl), np.interp(s - wb, xs, envr)])
     rdot = np.gradient(r, dt, axis=0)
+    return RoadInputs(v, s, r, rdot, road)
+
+
+def simulate_drive(spec: DriveSpec, plant_vehicle: Vehicle, sensors_vehicle: Vehicle | None = None) -> DriveResult:
+    """Simulate one drive of ``plant_vehicle``; ``sensors_vehicle`` says which sensors exist
+    (default: the plant's own [sensors] table)."""
+    rng = np.random.default_rng(spec.seed)
+    sens = (sensors_vehicle or plant_vehicle).sensors
+    dt = spec.sim_dt
+    n = int(round(spec.duration_s / dt))
+    ri = road_inputs(spec, plant_vehicle, rng)
+    v, s, r, rdot, road = ri.v, ri.s, ri.r, ri.rdot, ri.road
+    R = plant_vehicle.effective_radius_m
     mode = plant_vehicle.default_mode if spec.damping_mode is None else spec.damping_mode
     plant = FullCarPlant(plant_vehicle, dt)
     out = plant.simulate(r, rdot, mode)

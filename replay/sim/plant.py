@@ -126,3 +126,39 @@ class FullCarPlant:
         tyre = kt * (r - zu) + ct * (rdot - zud) + Fcorr_all
         return PlantOutputs(defl=defl, accel_z=accel_z, roll_rate=zbd[:, 2], pitch_rate=zbd[:, 1],
                             hub_vel=zud, tyre_force=tyre)
+
+
+class PlantStepper:
+    """Step a :class:`FullCarPlant` incrementally (the real-time simulated ECU).
+
+    ``advance(r, rdot, mode)`` integrates one block of substeps (road heights
+    per substep, FL FR RL RR) under damping ``mode`` and returns the sensor
+    values at the block's end (accelerometer averaged over the block).
+    """
+
+    def __init__(self, plant: FullCarPlant, r0: np.ndarray) -> None:
+        self.plant = plant
+        self.x = np.zeros(14)
+        self.x[3:7] = r0
+        self.x[0] = float(np.mean(r0))
+
+    def advance(self, r: np.ndarray, rdot: np.ndarray, mode: int) -> dict[str, np.ndarray | float]:
+        p = self.plant
+        A, B, Phi, Gd = p._mats[mode]
+        Gu, Gf = Gd[:, :8], Gd[:, 8:]
+        v = p.vehicle
+        kt, ct = v.tire_stiffness_n_per_m, v.tire_damping_ns_per_m
+        x = self.x
+        acc_sum = np.zeros(3)
+        for k in range(len(r)):
+            u = np.concatenate([r[k], rdot[k]])
+            ft = kt * (r[k] - x[3:7]) + ct * (rdot[k] - x[10:14]) + p.static_load
+            fc = np.where(ft < 0.0, -ft, 0.0)
+            acc_sum += A[7:10] @ x + B[7:10] @ np.concatenate([u, fc])
+            x = Phi @ x + Gu @ u + Gf @ fc
+        self.x = x
+        acc = acc_sum / max(len(r), 1)
+        off = (v.cg_to_left_m - v.cg_to_right_m) / 2.0
+        defl = p.T @ x[:3] - x[3:7]
+        return {"defl": defl, "accel_z": float(acc[0] + v.front_axle_m * acc[1] + off * acc[2]),
+                "roll_rate": float(x[9]), "hub_vel": x[10:14].copy()}

@@ -1,0 +1,1 @@
+"""The live onboard runtime: rate keeper, CAN bus adapter, damping arbiter, loop."""

@@ -1,0 +1,117 @@
+"""The live onboard runtime: the fixed-rate loop on a CAN bus.
+
+Each tick (100 Hz by default, drift-free deadlines from
+:class:`~onboard.runtime.ratekeeper.Ratekeeper`):
+
+1. drain the frames the Notifier thread has queued and apply them to the
+   tracker (time = the frames' bus timestamps);
+2. take the snapshot at the tick time and run the same
+   :class:`~onboard.pipeline.OnboardPipeline` step as a replay;
+3. arbitrate the damping mode (:class:`~onboard.runtime.damping.DampingArbiter`)
+   and send ``DampingModeCmd`` at 10 Hz and on change.
+
+Tick times are the rate keeper's deadlines mapped onto the bus clock
+(epoch seconds), so ages and timeouts are measured on one clock.
+"""
+from __future__ import annotations
+
+import logging
+import signal
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+from onboard.config import PipelineConfig
+from onboard.pipeline import OnboardPipeline, TickOutput
+from onboard.reports import Report
+from onboard.runtime.bus import CanPort
+from onboard.runtime.damping import DampingArbiter, FixedModeSource, ModeSource
+from onboard.runtime.ratekeeper import Ratekeeper
+from onboard.signals import SignalTracker, load_dbc
+from onboard.vehicle import Vehicle
+from replay.logs import FrameEncoder
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class RuntimeHooks:
+    on_report: Callable[[Report], None] | None = None
+    on_tick: Callable[[TickOutput, "OnboardRuntime"], None] | None = None
+
+
+class OnboardRuntime:
+    def __init__(self, vehicle: Vehicle, cfg: PipelineConfig, port: CanPort, mode_source: ModeSource | None = None,
+                 hooks: RuntimeHooks | None = None, record: str | None = None) -> None:
+        from dbc import DBC_PATH
+        self.vehicle = vehicle
+        self.cfg = cfg
+        self.port = port
+        self.db = load_dbc(DBC_PATH)
+        self.tracker = SignalTracker(self.db, OnboardPipeline.wanted_signals(vehicle), cfg.runtime.stale_periods)
+        self.pipeline = OnboardPipeline(vehicle, cfg)
+        self.mode_source = mode_source or FixedModeSource(vehicle.default_mode)
+        self.arbiter = DampingArbiter(vehicle.n_modes, vehicle.default_mode)
+        self.enc = FrameEncoder(self.db)
+        self.hooks = hooks or RuntimeHooks()
+        self.rk = Ratekeeper(1.0 / cfg.runtime.period_s)
+        self.reports: list[Report] = []
+        self.stop_event = threading.Event()
+        self.last_out: TickOutput | None = None
+        self.recorder = None
+        if record is not None:
+            from replay.mcap_io import McapRecorder
+            self.recorder = McapRecorder(record)
+
+    def tick(self, t: float) -> TickOutput:
+        for m in self.port.drain():
+            if self.recorder is not None:
+                self.recorder.frame(m)
+            self.tracker.update(m.timestamp, m.arbitration_id, m.data, is_extended=m.is_extended_id,
+                                is_remote=m.is_remote_frame, is_error=m.is_error_frame)
+        snap = self.tracker.snapshot(t)
+        out = self.pipeline.step(snap)
+        actual = int(snap.value("DampingModeActual")) if snap.valid("DampingModeActual") else None
+        dec = self.arbiter.step(t, self.mode_source.request(t), actual)
+        if dec.send:
+            self.port.send(self.enc.encode("DampingModeCommand", time.time(), {"DampingModeCmd": dec.mode}))
+        if self.recorder is not None:
+            lag = self.rk.stats.lag[-1] * 1000 if self.rk.stats.lag else 0.0
+            self.recorder.tick(out, lag_ms=lag)
+        for r in out.reports:
+            self.reports.append(r)
+            if self.hooks.on_report:
+                self.hooks.on_report(r)
+        if self.hooks.on_tick:
+            self.hooks.on_tick(out, self)
+        self.last_out = out
+        return out
+
+    def run(self, duration_s: float | None = None) -> dict:
+        offset = time.time() - time.monotonic()
+        t_end = None if duration_s is None else time.monotonic() + duration_s
+        while not self.stop_event.is_set() and (t_end is None or time.monotonic() < t_end):
+            deadline = self.rk.wait()
+            try:
+                self.tick(deadline + offset)
+            except Exception:   # the loop must not die on one bad tick
+                log.exception("tick failed; continuing")
+        fin = self.pipeline.finish(time.time())
+        self.reports.extend(fin.reports)
+        if self.recorder is not None:
+            self.recorder.close()
+        return self.summary()
+
+    def summary(self) -> dict:
+        return {"loop": self.rk.stats.summary(), "signals": self.tracker.stats.as_dict(),
+                "bus": vars(self.port.stats), "damping": vars(self.arbiter.stats),
+                "pipeline": {k: v for k, v in vars(self.pipeline.stats).items()},
+                "reports": len(self.reports), "mode_in_force": self.pipeline._mode}
+
+    def install_signal_handlers(self) -> None:
+        def handler(signum, frame):   # noqa: ARG001
+            log.info("signal %d: stopping", signum)
+            self.stop_event.set()
+        signal.signal(signal.SIGINT, handler)
+        signal.signal(signal.SIGTERM, handler)

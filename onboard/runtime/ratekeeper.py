@@ -1,0 +1,112 @@
+"""A drift-free fixed-rate loop timer, after openpilot's ``common/realtime.py`` Ratekeeper.
+
+Deadlines are absolute: tick k is due at ``t₀ + k·T``.  A late tick does not
+shift the schedule (the next deadline is still on the grid); a tick that
+starts after its deadline counts as an overrun; when the loop falls more than
+``max_catchup`` periods behind, the missed ticks are skipped (counted) and the
+loop rejoins the grid at the next future deadline, keeping its phase.
+
+The clock and the sleep are passed in, so the same code runs on a simulated
+clock in tests.  Statistics: lag (how late each tick started), jitter (the
+deviation of the interval between tick starts from T), tick compute time.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+
+@dataclass
+class RateStats:
+    """Lag, jitter and compute-time samples (seconds); a bounded ring of the last ``keep``."""
+
+    keep: int = 100_000
+    ticks: int = 0
+    overruns: int = 0
+    skipped: int = 0
+    lag: list[float] = field(default_factory=list)
+    jitter: list[float] = field(default_factory=list)
+    compute: list[float] = field(default_factory=list)
+
+    def _add(self, arr: list[float], v: float) -> None:
+        arr.append(v)
+        if len(arr) > self.keep:
+            del arr[: len(arr) - self.keep]
+
+    def summary(self) -> dict[str, float]:
+        def pct(a: list[float], q: float) -> float:
+            return float(np.percentile(a, q) * 1000) if a else float("nan")
+        return {"ticks": self.ticks, "overruns": self.overruns, "skipped_ticks": self.skipped,
+                "lag_ms_p50": pct(self.lag, 50), "lag_ms_p99": pct(self.lag, 99),
+                "lag_ms_max": float(max(self.lag) * 1000) if self.lag else float("nan"),
+                "jitter_ms_p50": pct([abs(j) for j in self.jitter], 50),
+                "jitter_ms_p99": pct([abs(j) for j in self.jitter], 99),
+                "jitter_ms_max": float(max(abs(j) for j in self.jitter) * 1000) if self.jitter else float("nan"),
+                "compute_ms_p50": pct(self.compute, 50), "compute_ms_p99": pct(self.compute, 99)}
+
+
+class Ratekeeper:
+    """Sleep until the next absolute deadline; count overruns; record lag and jitter."""
+
+    def __init__(self, rate_hz: float, clock: Callable[[], float] = time.monotonic,
+                 sleep: Callable[[float], None] = time.sleep, max_catchup: int = 5) -> None:
+        if not rate_hz > 0:
+            raise ValueError(f"rate must be > 0, got {rate_hz}")
+        self.interval = 1.0 / rate_hz
+        self.clock = clock
+        self.sleep = sleep
+        self.max_catchup = max_catchup
+        self.stats = RateStats()
+        self._t0: float | None = None
+        self._k = 0
+        self._last_start: float | None = None
+        self._work_start: float | None = None
+
+    @property
+    def frame(self) -> int:
+        """Index of the current tick on the grid."""
+        return self._k
+
+    def deadline(self, k: int | None = None) -> float:
+        assert self._t0 is not None
+        return self._t0 + (self._k if k is None else k) * self.interval
+
+    def start(self) -> float:
+        """Fix the grid at now + T; return the first deadline."""
+        self._t0 = self.clock() + self.interval
+        self._k = 0
+        return self._t0
+
+    def wait(self) -> float:
+        """Record the finished tick's compute time, sleep to the next deadline; return it."""
+        if self._t0 is None:
+            self.start()
+        else:
+            if self._work_start is not None:
+                self.stats._add(self.stats.compute, self.clock() - self._work_start)
+            self._k += 1
+        now = self.clock()
+        behind = now - self.deadline()
+        if behind > self.max_catchup * self.interval:
+            skip = int(math.floor(behind / self.interval))
+            self.stats.skipped += skip
+            self._k += skip
+        remaining = self.deadline() - self.clock()
+        if remaining > 0:
+            self.sleep(remaining)
+        start = self.clock()
+        lag = start - self.deadline()
+        st = self.stats
+        st.ticks += 1
+        if lag > self.interval:   # started after the next tick was already due: an overrun
+            st.overruns += 1
+        st._add(st.lag, max(lag, 0.0))
+        if self._last_start is not None:
+            st._add(st.jitter, (start - self._last_start) - self.interval)
+        self._last_start = start
+        self._work_start = start
+        return self.deadline()

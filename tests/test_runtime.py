@@ -1,0 +1,201 @@
+"""Live runtime on python-can's virtual bus (real threads, real Notifier): rate keeper, damping
+arbitration, the HIL closed loop with the simulated ECU, fault injection, MCAP and the log player."""
+from __future__ import annotations
+
+import itertools
+import threading
+import time
+
+import can
+import pytest
+
+from onboard.config import PipelineConfig
+from onboard.runtime.bus import BusUnavailable, CanPort
+from onboard.runtime.damping import DampingArbiter, FixedModeSource, ModeRequest
+from onboard.runtime.live import OnboardRuntime
+from onboard.runtime.ratekeeper import Ratekeeper
+from replay.sim.drive import DriveSpec
+from replay.sim.ecu import SimEcu
+
+_chan = itertools.count()
+
+
+def channel() -> str:
+    return f"test-bench-{next(_chan)}-{time.monotonic_ns()}"
+
+
+class FakeClock:
+    def __init__(self) -> None:
+        self.t = 100.0
+
+    def __call__(self) -> float:
+        return self.t
+
+    def sleep(self, d: float) -> None:
+        self.t += d
+
+
+def test_ratekeeper_is_drift_free_and_counts_overruns():
+    c = FakeClock()
+    rk = Ratekeeper(100.0, clock=c, sleep=c.sleep, max_catchup=5)
+    first = rk.wait()
+    work = [0.002] * 50
+    work[10] = 0.025        # one tick takes 2.5 periods
+    for w in work:
+        c.t += w
+        rk.wait()
+    # the grid is unchanged by the late tick: deadline k = first + k·T
+    assert rk.deadline() == pytest.approx(first + 50 * 0.01)
+    assert rk.stats.overruns == 1
+    c.t += 0.2              # 20 periods behind: the missed ticks are skipped, the phase kept
+    d = rk.wait()
+    assert rk.stats.skipped >= 14
+    assert (d - first) / 0.01 == pytest.approx(round((d - first) / 0.01), abs=1e-6)
+
+
+def test_damping_arbiter_sends_at_10hz_and_on_change_and_falls_back():
+    arb = DampingArbiter(n_modes=5, default_mode=2)
+    sends = []
+    for k in range(100):                      # 1 s at 100 Hz, mode 4 requested and followed
+        t = k * 0.01
+        d = arb.step(t, ModeRequest(4, t + 0.5), actual=4 if t > 0.05 else 2)
+        sends.append(d.send)
+    assert sum(sends) == 10 and d.mode == 4 and arb.stats.not_followed == 0
+    d = arb.step(1.0, ModeRequest(4, 0.9), actual=4)          # stale request
+    assert d.fallback and d.mode == 2 and d.send
+    d = arb.step(1.01, None, actual=4)                         # lost source
+    assert d.mode == 2 and arb.stats.fallbacks == 1
+    for k in range(30):                                        # the damper ignores the change
+        arb.step(1.02 + k * 0.01, None, actual=4)
+    assert arb.stats.not_followed == 1
+    assert arb.step(2.0, ModeRequest(9, 3.0), actual=2).mode == 2   # an invalid mode is not applied
+
+
+def test_missing_interface_is_a_clear_error():
+    with pytest.raises(BusUnavailable, match="interface must be one of"):
+        CanPort("udp_multicast", "x")
+
+
+def _bench(vehicle, mode_source, duration=3.0, silent_window=None, record=None, garbage=False):
+    ch = channel()
+    ecu_port = CanPort("virtual", ch)
+    rt_port = CanPort("virtual", ch)
+    ecu = SimEcu(vehicle, ecu_port, DriveSpec(duration_s=duration + 5, speed_mps=10.0, road_class="A", seed=3),
+                 actuator_delay_s=0.05)
+    rt = OnboardRuntime(vehicle, PipelineConfig(), rt_port, mode_source, record=record)
+    ticks = []
+    rt.hooks.on_tick = lambda out, r: ticks.append((out.t, out.mode, out.active))
+    ecu.start()
+    th = threading.Thread(target=rt.run, args=(duration,))
+    th.start()
+    junk = CanPort("virtual", ch) if garbage else None
+    t0 = time.monotonic()
+    while th.is_alive():
+        el = time.monotonic() - t0
+        if silent_window is not None:
+            if silent_window[0] <= el < silent_window[1]:
+                ecu.silent |= {"BodyMotion"}
+            else:
+                ecu.silent.discard("BodyMotion")
+        if junk is not None and 0.5 < el < 2.0:
+            junk.send(can.Message(arbitration_id=0x100, data=b"\xff" * 3, is_extended_id=False))            # wrong DLC on a known ID
+            junk.send(can.Message(arbitration_id=0x6A5, data=b"\x00" * 8, is_extended_id=False))            # unknown ID
+        time.sleep(0.005)
+    th.join()
+    ecu.stop()
+    for p in (ecu_port, rt_port) + ((junk,) if junk else ()):
+        p.close()
+    return rt, ecu, ticks
+
+
+def test_closed_loop_mode_change_reaches_plant_and_estimator(vehicle):
+    src = FixedModeSource(4)
+    rt, ecu, ticks = _bench(vehicle, src, duration=2.5)
+    assert ecu.stats.mode_history and ecu.stats.mode_history[0][1] == 4     # the damper applied it
+    assert rt.pipeline._mode == 4                                            # DampingModeActual fed back
+    assert any(m == 4 and active for _, m, active in ticks)                  # the estimator ran with c_s of mode 4
+    assert rt.arbiter.stats.not_followed == 0
+
+
+def test_loss_of_mode_source_falls_back_to_default(vehicle):
+    class Dropping(FixedModeSource):
+        def request(self, t):
+            return super().request(t) if time.monotonic() < self.until else None
+    src = Dropping(4)
+    src.until = time.monotonic() + 1.2
+    rt, ecu, ticks = _bench(vehicle, src, duration=3.0)
+    modes = [m for _, m in ecu.stats.mode_history]
+    assert modes[:2] == [4, vehicle.default_mode]
+    assert rt.arbiter.stats.fallbacks == 1 and rt.pipeline._mode == vehicle.default_mode
+
+
+def test_sensor_silent_then_back_and_garbage_frames(vehicle):
+    rt, ecu, ticks = _bench(vehicle, FixedModeSource(2), duration=4.0, silent_window=(1.0, 3.0), garbage=True)
+    st = rt.pipeline.stats
+    assert st.pauses >= 1 and st.restarts >= 1
+    assert 150 <= st.paused_ticks <= 260                 # about 2 s at 100 Hz
+    assert ticks[-1][2]                                  # active again at the end
+    assert rt.tracker.stats.bad_dlc > 0 and rt.tracker.stats.unknown_id > 0
+
+
+def test_live_mcap_recording_replays_to_the_same_detections(tmp_path, vehicle):
+    """A live run recorded to MCAP replays tick for tick: the same ŵ at every tick, the same reports."""
+    import json
+
+    import numpy as np
+    from mcap.reader import make_reader
+
+    from onboard.replay_run import replay_file
+    rec = tmp_path / "live.mcap"
+    rt, ecu, ticks = _bench(vehicle, FixedModeSource(2), duration=2.5, record=str(rec))
+    assert rec.stat().st_size > 10_000
+    with open(rec, "rb") as fh:
+        recorded = [json.loads(m.data) for _s, _c, m in make_reader(fh).iter_messages(topics=["/v2c2v/tick"])]
+    again = replay_file(rec, vehicle, PipelineConfig(), keep_traces=True)
+    assert again.pipeline.ticks == rt.pipeline.stats.ticks == len(recorded)
+    w_live = np.array([r.get("w_hat", [np.nan, np.nan]) for r in recorded], float)
+    assert np.isfinite(w_live).sum() > 200
+    assert np.array_equal(np.nan_to_num(w_live, nan=-9), np.nan_to_num(again.traces["w"], nan=-9))
+    assert [r.to_dict() for r in again.reports] == [r.to_dict() for r in rt.reports]
+
+
+def test_mcap_is_a_python_can_log_and_foxglove_readable(tmp_path, vehicle):
+    from mcap.reader import make_reader
+
+    from onboard.replay_run import replay_file
+    from replay.logs import drive_frames, write_log
+    from replay.sim.drive import simulate_drive
+    sim = simulate_drive(DriveSpec(duration_s=20, seed=8, speed_mps=10.0), vehicle)
+    log = tmp_path / "d.log"
+    write_log(drive_frames(sim), log)
+    rec = tmp_path / "d.mcap"
+    first = replay_file(log, vehicle, PipelineConfig(), record=rec)
+    assert sum(1 for _ in can.LogReader(str(rec))) == first.frames
+    second = replay_file(rec, vehicle, PipelineConfig())
+    assert [r.to_dict() for r in second.reports] == [r.to_dict() for r in first.reports]
+    with open(rec, "rb") as fh:
+        summary = make_reader(fh).get_summary()
+    encs = {c.topic: c.message_encoding for c in summary.channels.values()}
+    assert encs == {"/can/frames": "json", "/v2c2v/tick": "json", "/v2c2v/report": "json"}
+    assert {s.encoding for s in summary.schemas.values()} == {"jsonschema"}
+
+
+def test_player_keeps_recorded_timing(tmp_path, vehicle):
+    from replay.logs import drive_frames, write_log
+    from replay.player import play
+    from replay.sim.drive import simulate_drive
+    sim = simulate_drive(DriveSpec(duration_s=3, seed=2, speed_mps=10.0), vehicle)
+    frames = drive_frames(sim)
+    log = tmp_path / "p.log"
+    write_log(frames, log)
+    ch = channel()
+    tx, rx = CanPort("virtual", ch), CanPort("virtual", ch)
+    t0 = time.monotonic()
+    n = play(log, tx, speed=4.0)
+    elapsed = time.monotonic() - t0
+    time.sleep(0.1)
+    got = rx.drain()
+    tx.close(); rx.close()
+    span = frames[-1].timestamp - frames[0].timestamp
+    assert n == len(frames) == len(got)
+    assert span / 4.0 * 0.8 < elapsed < span / 4.0 * 1.5 + 0.3
