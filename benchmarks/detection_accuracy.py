@@ -70,6 +70,7 @@ def main() -> None:
     v = load_vehicle()
     for off in (0.0, args.off):
         totals: dict[str, dict] = {}
+        by_class: dict[str, dict] = {}
         for spec in suite(args.drives, args.duration):
             plant = plant_for(v, off, spec.seed)
             r = simulate_drive(spec, plant, v)
@@ -77,11 +78,15 @@ def main() -> None:
             for kind in args.estimators.split(","):
                 cfg = PipelineConfig().with_estimator(kind)
                 res = replay_frames(frames, v, cfg, make_tracker(v, cfg))
-                totals[kind] = merge(totals.get(kind, {}), score(r.truth_features, [x.to_dict() for x in res.reports]))
+                sc = score(r.truth_features, [x.to_dict() for x in res.reports])
+                totals[kind] = merge(totals.get(kind, {}), sc)
+                if kind == "jdp":
+                    key = f"jdp, road class {spec.road_class}"
+                    by_class[key] = merge(by_class.get(key, {}), sc)
             totals["baseline dq/dt"] = merge(totals.get("baseline dq/dt", {}),
                                              score(r.truth_features, deflection_rate_baseline(r, 0.25)))
         print(f"--- plant {'nominal' if not off else f'~{off:.0%} off the vehicle file'}, {args.drives} drives x {args.duration:.0f} s")
-        for name, s in totals.items():
+        for name, s in {**totals, **dict(sorted(by_class.items()))}.items():
             print(fmt(name, s))
 
 

@@ -28,7 +28,7 @@ class RuntimeConfig:
 
 @dataclass(frozen=True)
 class ObserverConfig:
-    gamma: float = 60.0                  # γ of (3.5); bandwidth (γ+1)/2 rad/s for P = I
+    gamma: float = 200.0                 # γ of (3.5); bandwidth (γ+1)/2 rad/s for P = I (calibrated, see docs)
 
 
 @dataclass(frozen=True)

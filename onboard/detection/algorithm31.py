@@ -61,9 +61,9 @@ class DetectorConfig:
     """Parameters of Algorithm 3.1 (calibrated defaults; see docs/calibration.md)."""
 
     speeds_mps: tuple[float, ...] = (5.0, 10.0, 15.0, 20.0, 25.0)
-    th1_mps: tuple[float, ...] = (0.55, 0.45, 0.40, 0.33, 0.30)
-    th2_mps: tuple[float, ...] = (0.15, 0.16, 0.17, 0.18, 0.19)
-    th_perc: float = 0.3
+    th1_mps: tuple[float, ...] = (1.225, 1.036, 0.848, 0.66, 0.552)
+    th2_mps: tuple[float, ...] = (0.292, 0.325, 0.358, 0.392, 0.425)
+    th_perc: float = 0.35
     open_fraction: float = 0.9
     release_fraction: float = 0.6
     quiet_s: float = 0.1
@@ -73,7 +73,7 @@ class DetectorConfig:
     echo_tolerance_m: float = 0.8
     roughness_window_m: float = 40.0
     roughness_ahead_m: float = 10.0
-    roughness_k: float = 3.5
+    roughness_k: float = 5.77
     onset_fraction: float = 0.3
     onset_delay_s: float = 0.0
     min_speed_mps: float = 2.0

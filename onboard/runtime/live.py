@@ -88,15 +88,17 @@ class OnboardRuntime:
         self.last_out = out
         return out
 
-    def run(self, duration_s: float | None = None) -> dict:
+    def run(self, duration_s: float | None = None, realtime: bool = True) -> dict:
+        from onboard.runtime.realtime import realtime_loop
         offset = time.time() - time.monotonic()
         t_end = None if duration_s is None else time.monotonic() + duration_s
-        while not self.stop_event.is_set() and (t_end is None or time.monotonic() < t_end):
-            deadline = self.rk.wait()
-            try:
-                self.tick(deadline + offset)
-            except Exception:   # the loop must not die on one bad tick
-                log.exception("tick failed; continuing")
+        with realtime_loop(priority=50 if realtime else None):
+            while not self.stop_event.is_set() and (t_end is None or time.monotonic() < t_end):
+                deadline = self.rk.wait()
+                try:
+                    self.tick(deadline + offset)
+                except Exception:   # the loop must not die on one bad tick
+                    log.exception("tick failed; continuing")
         fin = self.pipeline.finish(time.time())
         self.reports.extend(fin.reports)
         if self.recorder is not None:

@@ -96,6 +96,8 @@ class SimEcu:
                 log.info("sim ECU: damping now mode %d", mode)
 
     def run(self, duration_s: float | None = None) -> EcuStats:
+        from onboard.runtime.realtime import set_thread_realtime
+        set_thread_realtime(40)
         rk = Ratekeeper(1.0 / self.period)
         sub = int(round(self.period / self.spec.sim_dt))
         n_ticks = len(self.inputs.v) // sub

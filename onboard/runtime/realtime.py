@@ -1,0 +1,51 @@
+"""Real-time configuration of a loop thread (as openpilot's ``config_realtime_process``).
+
+* the garbage collector is frozen and disabled while the loop runs (a gen-2
+  collection over a long run's objects stalls every thread for tens of ms);
+* the interpreter's thread switch interval drops from 5 ms to 0.5 ms, so a
+  loop thread waking at its deadline gets the GIL promptly;
+* SCHED_FIFO at ``priority`` where the OS allows it (root, or CAP_SYS_NICE);
+  otherwise it runs at normal priority and says so.
+"""
+from __future__ import annotations
+
+import gc
+import logging
+import os
+import sys
+from contextlib import contextmanager
+from typing import Iterator
+
+log = logging.getLogger(__name__)
+
+
+def set_thread_realtime(priority: int = 50) -> bool:
+    """Try SCHED_FIFO for the calling thread; return whether it took effect."""
+    if not hasattr(os, "sched_setscheduler"):
+        return False
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        return True
+    except (PermissionError, OSError) as exc:
+        log.info("real-time priority not available (%s); running at normal priority", exc)
+        return False
+
+
+@contextmanager
+def realtime_loop(switch_interval_s: float = 0.0005, priority: int | None = 50) -> Iterator[None]:
+    """Freeze and disable the GC and shorten the switch interval for the duration of a loop."""
+    old_switch = sys.getswitchinterval()
+    was_enabled = gc.isenabled()
+    gc.collect()
+    gc.freeze()
+    gc.disable()
+    sys.setswitchinterval(switch_interval_s)
+    if priority is not None:
+        set_thread_realtime(priority)
+    try:
+        yield
+    finally:
+        sys.setswitchinterval(old_switch)
+        gc.unfreeze()
+        if was_enabled:
+            gc.enable()
