@@ -107,14 +107,14 @@ def main() -> None:
             d["w"] = w
         scale = gamma / (gamma + 60.0) * 2.0     # peaks grow with the observer bandwidth
         for _ in range(args.samples):
-            th2_lo, th2_hi = rng.uniform(0.08, 0.22) * scale, rng.uniform(0.08, 0.3) * scale
+            th2_lo, th2_hi = rng.uniform(0.04, 0.22) * scale, rng.uniform(0.06, 0.3) * scale
             th1_lo, th1_hi = rng.uniform(0.3, 0.8) * scale, rng.uniform(0.2, 0.6) * scale
             th2 = tuple(float(np.interp(x, (5, 25), (th2_lo, th2_hi))) for x in SPEEDS)
             th1 = tuple(max(float(np.interp(x, (5, 25), (th1_lo, th1_hi))), b * 1.3) for x, b in zip(SPEEDS, th2))
             try:
                 cfg = dataclasses.replace(base.detector, th1_mps=th1, th2_mps=th2,
                                           th_perc=float(rng.uniform(0.15, 0.6)),
-                                          roughness_k=float(rng.uniform(2.0, 6.0)))
+                                          roughness_k=float(rng.uniform(2.0, 8.0)))
             except Exception:
                 continue
             rec, prec, lab = evaluate(cfg, caches, v.wheelbase_m)
