@@ -288,6 +288,16 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--speed", type=float, default=1.0, help="playback speed factor")
     pl.set_defaults(func=cmd_replay_play)
 
+    gw = sub.add_parser("gateway", help="the cloud side").add_subparsers(dest="gateway_cmd", required=True)
+    g = gw.add_parser("cluster", help="ARSCA clustering of a report file (thesis chapter 4)")
+    g.add_argument("reports", help="reports, one JSON per line (shared/contracts/reports.md)")
+    g.add_argument("--out", required=True, help="cluster snapshot GeoJSON after the last day")
+    g.add_argument("--snapshot-dir", help="write day-N.geojson after each day's maintenance")
+    g.add_argument("--config", help="TOML with an [arsca] table (see gateway/defaults/arsca.toml)")
+    g.add_argument("--thesis", action="store_true", help="Algorithm 4.1 exactly as printed (faithful mode)")
+    g.add_argument("--plot", help="draw the clusters with their ellipses to this PNG")
+    g.set_defaults(func=lambda a: __import__("gateway.cluster_cli", fromlist=["x"]).cmd_gateway_cluster(a))
+
     sm = sub.add_parser("sim", help="the vehicle-and-road simulator").add_subparsers(dest="sim_cmd", required=True)
     e = sm.add_parser("ecu", help="run the simulator as a real-time ECU on a bus (HIL-style bench)")
     e.add_argument("--interface", choices=("socketcan", "virtual"), default="virtual")

@@ -48,7 +48,8 @@ class PipelineConfig:
         return dataclasses.replace(self, estimator=dataclasses.replace(self.estimator, kind=kind))
 
 
-def _build(cls: type, data: Any, where: str) -> Any:
+def build_section(cls: type, data: Any, where: str) -> Any:
+    """Build dataclass ``cls`` from a TOML table, refusing unknown keys and wrong types."""
     if not isinstance(data, dict):
         raise ConfigError(f"{where}: expected a table")
     fields = {f.name: f for f in dataclasses.fields(cls)}
@@ -103,7 +104,7 @@ def parse_config(data: dict[str, Any], source: str = "config") -> PipelineConfig
     for key, value in data.items():
         if key not in SECTIONS:
             raise ConfigError(f"{source}: [{key}]: unknown section (one of {', '.join(SECTIONS)})")
-        parts[key] = _build(SECTIONS[key], value, f"{source}: {key}")
+        parts[key] = build_section(SECTIONS[key], value, f"{source}: {key}")
     return PipelineConfig(**parts)
 
 

@@ -1,0 +1,1 @@
+"""ARSCA road anomaly report stream clustering (thesis chapter 4)."""
