@@ -24,12 +24,15 @@ def plot_clusters(arsca: Arsca, path: str | Path, title: str = "", truth: list[t
     kx = 6_378_137.0 * math.pi / 180 * math.cos(math.radians(lat0))
     ky = 6_378_137.0 * math.pi / 180
     xs, ys = [], []
-    for c in arsca.snapshot():
+    clusters = arsca.snapshot()
+    lon0 = float(np.mean([c.v[0] for c in clusters])) if clusters else 0.0
+    lat0m = float(np.mean([c.v[1] for c in clusters])) if clusters else 0.0
+    for c in clusters:
         cov = np.array(arsca.covariance_deg2(c)) * np.array([[kx * kx, kx * ky], [kx * ky, ky * ky]])
         vals, vecs = np.linalg.eigh(cov)
         vals = np.clip(vals, 1e-12, None)
         ang = math.degrees(math.atan2(vecs[1, 1], vecs[0, 1]))
-        x, y = c.v[0] * kx, c.v[1] * ky
+        x, y = (c.v[0] - lon0) * kx, (c.v[1] - lat0m) * ky
         xs.append(x); ys.append(y)
         color = "red" if c.kind == "m" else "black"
         ax.add_patch(Ellipse((x, y), 2 * k * math.sqrt(vals[1]), 2 * k * math.sqrt(vals[0]), angle=ang,
@@ -37,13 +40,13 @@ def plot_clusters(arsca: Arsca, path: str | Path, title: str = "", truth: list[t
         ax.plot(x, y, "+", color=color, ms=4)
     if truth:
         for lon, lat in truth:
-            ax.plot(lon * kx, lat * ky, "x", color="C0", ms=5)
+            ax.plot((lon - lon0) * kx, (lat - lat0m) * ky, "x", color="C0", ms=5)
     if xs:
         ax.set_xlim(min(xs) - 60, max(xs) + 60)
         ax.set_ylim(min(ys) - 60, max(ys) + 60)
     ax.set_aspect("equal")
-    ax.set_xlabel("east (m, local)")
-    ax.set_ylabel("north (m, local)")
+    ax.set_xlabel("east of the map centre (m)")
+    ax.set_ylabel("north of the map centre (m)")
     ax.set_title(title or "ARSCA clusters (red: main, black: outlier)")
     if own:
         fig.tight_layout()
