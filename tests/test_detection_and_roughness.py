@@ -38,10 +38,11 @@ def test_rear_axle_echo_is_suppressed_but_a_second_anomaly_is_not():
     wb = 2.87
     speed = 10.0
     echo_dt = wb / speed
+    L = 1.5 * cfg.th1(speed)       # a large anomaly's peak
     det = AnomalyDetector(cfg, wb)
-    dets = _feed(det, [(2.0, 0.9, 0.1, 0.02), (2.0 + echo_dt, 0.5, 0.1, 0.02),    # front + rear echo
-                       (6.0, 0.1, 0.9, 0.02), (6.0 + 0.15, 0.1, 0.6, 0.02),       # one pothole, two edges
-                       (9.0, 0.8, 0.1, 0.02), (9.0 + echo_dt * 1.6, 0.1, 0.8, 0.02)])  # two anomalies 4.6 m apart
+    dets = _feed(det, [(2.0, L, 0.1, 0.02), (2.0 + echo_dt, 0.6 * L, 0.1, 0.02),    # front + rear echo
+                       (6.0, 0.1, L, 0.02), (6.0 + 0.15, 0.1, 0.7 * L, 0.02),       # one pothole, two edges
+                       (9.0, L, 0.1, 0.02), (9.0 + echo_dt * 1.6, 0.1, L, 0.02)])  # two anomalies 4.6 m apart
     labels = [d.label for d in dets]
     assert labels == ["large_pothole_left", "large_pothole_right", "large_pothole_left", "large_pothole_right"]
     assert det.stats.echoes_suppressed == 1
@@ -55,11 +56,12 @@ def test_echo_test_uses_distance_not_time():
     T = 0.01
     out = []
     s = 0.0
+    L = 1.5 * cfg.th1(5.0)
     for k in range(800):
         t = k * T
         v = 12.0 - 1.5 * t          # braking hard
         s += v * T
-        w1 = 0.9 * np.exp(-0.5 * ((s - 20.0) / 0.2) ** 2) + 0.5 * np.exp(-0.5 * ((s - 22.87) / 0.2) ** 2)
+        w1 = L * np.exp(-0.5 * ((s - 20.0) / 0.2) ** 2) + 0.6 * L * np.exp(-0.5 * ((s - 22.87) / 0.2) ** 2)
         out += det.step(t, s, v, w1, 0.0)
     out += det.flush()
     assert [d.label for d in out] == ["large_pothole_left"]

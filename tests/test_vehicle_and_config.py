@@ -82,3 +82,5 @@ def test_shipped_default_config_is_valid():
     p = Path(__file__).resolve().parent.parent / "onboard" / "defaults" / "pipeline.toml"
     cfg = load_config(p)
     assert cfg == parse_config({})   # the file documents the built-in defaults
+    from onboard.config import defaults_toml
+    assert p.read_text() == defaults_toml()
