@@ -298,6 +298,14 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--plot", help="draw the clusters with their ellipses to this PNG")
     g.set_defaults(func=lambda a: __import__("gateway.cluster_cli", fromlist=["x"]).cmd_gateway_cluster(a))
 
+    md = sub.add_parser("modes", help="damping-mode selection (thesis chapter 5)").add_subparsers(
+        dest="modes_cmd", required=True)
+    me = md.add_parser("evaluate", help="expected cost of each damping mode; JSON with costs and best_mode")
+    me.add_argument("scenario", nargs="?", help="scenario TOML (see gateway/modes/scenario.py)")
+    me.add_argument("--scenario", dest="scenario_name", help="built in: thesis-5.5, thesis-5.5-pothole")
+    me.add_argument("--check", action="store_true", help="also evaluate with RK4 and print the largest difference")
+    me.set_defaults(func=lambda a: __import__("gateway.modes.scenario", fromlist=["x"]).cmd_modes_evaluate(a))
+
     sm = sub.add_parser("sim", help="the vehicle-and-road simulator").add_subparsers(dest="sim_cmd", required=True)
     e = sm.add_parser("ecu", help="run the simulator as a real-time ECU on a bus (HIL-style bench)")
     e.add_argument("--interface", choices=("socketcan", "virtual"), default="virtual")
