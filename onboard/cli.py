@@ -297,6 +297,8 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--thesis", action="store_true", help="Algorithm 4.1 exactly as printed (faithful mode)")
     g.add_argument("--plot", help="draw the clusters with their ellipses to this PNG")
     g.set_defaults(func=lambda a: __import__("gateway.cluster_cli", fromlist=["x"]).cmd_gateway_cluster(a))
+    from gateway.link.cli import add_parsers as _link_parsers
+    _link_parsers(gw)
 
     md = sub.add_parser("modes", help="damping-mode selection (thesis chapter 5)").add_subparsers(
         dest="modes_cmd", required=True)

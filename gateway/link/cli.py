@@ -1,0 +1,108 @@
+"""CLIs of the link: ``gateway upload``, ``gateway ingest``, ``gateway reports``."""
+from __future__ import annotations
+
+import json
+import logging
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+
+from gateway.link.outbox import Outbox
+from gateway.link.uploader import Uploader, enqueue_report, parse_broker_url
+from onboard.errors import V2C2VError
+from onboard.reports import ReportError, validate_report
+
+log = logging.getLogger(__name__)
+
+
+def cmd_upload(args) -> int:
+    """Put the reports of a file through the outbox; exit 0 once the broker acknowledged every one."""
+    broker = parse_broker_url(args.broker)
+    path = Path(args.reports)
+    if not path.exists():
+        raise V2C2VError(f"{path}: report file not found")
+    outbox = Outbox(args.outbox)
+    queued = refused = repeats = 0
+    with path.open(errors="replace") as fh:
+        for lineno, line in enumerate(fh, 1):
+            if not line.strip():
+                continue
+            try:
+                rep = validate_report(json.loads(line))
+            except (json.JSONDecodeError, ReportError) as exc:
+                refused += 1
+                print(f"line {lineno}: refused: {exc}", file=sys.stderr)
+                continue
+            if rep["vehicle_id"] != args.vehicle_id:
+                refused += 1
+                print(f"line {lineno}: refused: vehicle_id {rep['vehicle_id']!r} is not {args.vehicle_id!r}",
+                      file=sys.stderr)
+                continue
+            if enqueue_report(outbox, rep, time.time()):
+                queued += 1
+            else:
+                repeats += 1
+    up = Uploader(args.vehicle_id, args.outbox, broker).start()
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *a: stop.set())
+    signal.signal(signal.SIGINT, lambda *a: stop.set())
+    t_end = None if args.timeout is None else time.monotonic() + args.timeout
+    rc = 0
+    while outbox.count() > 0:
+        if stop.is_set() or (t_end is not None and time.monotonic() > t_end):
+            rc = 3
+            break
+        time.sleep(0.05)
+    up.stop()
+    left = outbox.count()
+    print(json.dumps({"queued": queued, "already_sent_or_queued": repeats, "refused": refused, "left_in_outbox": left,
+                      "published": up.stats.published, "acked": up.stats.acked, "reconnects": up.stats.disconnects,
+                      "outbox": outbox.stats()}))
+    return rc if left else 0
+
+
+def cmd_ingest(args) -> int:
+    from gateway.link.ingest import IngestWorker
+    from gateway.store import open_store
+    broker = parse_broker_url(args.broker)
+    store = open_store(args.store)
+    worker = IngestWorker(broker, store, group=args.group, worker_id=args.worker_id)
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *a: stop.set())
+    signal.signal(signal.SIGINT, lambda *a: stop.set())
+    worker.start()
+    while not stop.is_set():
+        stop.wait(0.2)
+    worker.stop()
+    print(json.dumps({**worker.stats.as_dict(), "stored_total": store.count()}))
+    return 0
+
+
+def cmd_reports(args) -> int:
+    from gateway.store import open_store
+    store = open_store(args.store)
+    if args.count:
+        print(store.count())
+    return 0
+
+
+def add_parsers(gw) -> None:
+    u = gw.add_parser("upload", help="vehicle side: send a report file through the outbox to the broker")
+    u.add_argument("reports")
+    u.add_argument("--broker", required=True, help="mqtt://HOST:PORT (user:pass@ for authentication)")
+    u.add_argument("--vehicle-id", required=True)
+    u.add_argument("--outbox", required=True, help="the outbox SQLite file (kept across restarts)")
+    u.add_argument("--timeout", type=float, help="give up after this many seconds (exit 3)")
+    u.set_defaults(func=cmd_upload)
+    i = gw.add_parser("ingest", help="cloud side: ingest reports from the broker into a store until SIGTERM")
+    i.add_argument("--broker", required=True)
+    i.add_argument("--store", required=True, help="sqlite:///FILE")
+    i.add_argument("--group", default="ingest", help="shared-subscription group")
+    i.add_argument("--worker-id", default="w1")
+    i.set_defaults(func=cmd_ingest)
+    r = gw.add_parser("reports", help="query the report store")
+    r.add_argument("--store", required=True)
+    r.add_argument("--count", action="store_true", help="print the number of distinct reports stored")
+    r.set_defaults(func=cmd_reports)

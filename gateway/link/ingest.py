@@ -1,0 +1,163 @@
+"""Cloud side of the link: ingest workers on an MQTT 5 shared subscription.
+
+Each worker subscribes to ``$share/{group}/v2c2v/v1/veh/+/up/report`` (QoS 1,
+persistent session), so the broker splits reports among the workers and keeps
+them while a worker is away.  Every payload is checked — size limit, JSON, the
+report contract, the topic's vehicle equal to the report's ``vehicle_id``, a
+per-vehicle rate limit — and refused with a counted reason, the worker going
+on; a valid report goes to the sink, which keeps each ``report_id`` once.  The
+rate limit only stops abuse: a subscriber cannot refuse a QoS 1 message (the
+vehicle has already deleted it on the broker's PUBACK), so a rate-limited report
+is lost — the defaults let a long outage's backlog through (bursts of 20,000)
+and drop, counted, only a sustained flood above 500 reports/s.  paho
+acknowledges a QoS 1 message after ``on_message`` returns, so a report is
+stored before its PUBACK.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import threading
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+
+import paho.mqtt.client as mqtt
+from paho.mqtt.packettypes import PacketTypes
+from paho.mqtt.properties import Properties
+
+from gateway.link import contract
+from gateway.link.uploader import BrokerConfig, make_client
+from gateway.store import ReportSink
+from onboard.reports import ReportError, validate_report
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class IngestStats:
+    received: int = 0
+    stored: int = 0
+    duplicates: int = 0
+    refused: Counter = field(default_factory=Counter)
+
+    def as_dict(self) -> dict:
+        return {"received": self.received, "stored": self.stored, "duplicates": self.duplicates,
+                "refused": dict(self.refused)}
+
+
+class RateLimiter:
+    """Token bucket per vehicle: ``rate`` reports/s, bursts of ``burst``."""
+
+    def __init__(self, rate: float, burst: float) -> None:
+        self.rate, self.burst = rate, burst
+        self._b: dict[str, tuple[float, float]] = {}
+
+    def allow(self, key: str, now: float) -> bool:
+        tokens, t = self._b.get(key, (self.burst, now))
+        tokens = min(self.burst, tokens + (now - t) * self.rate)
+        if tokens < 1.0:
+            self._b[key] = (tokens, now)
+            return False
+        self._b[key] = (tokens - 1.0, now)
+        return True
+
+
+class IngestWorker:
+    def __init__(self, broker: BrokerConfig, sink: ReportSink, group: str = "ingest", worker_id: str = "w1",
+                 rate_per_vehicle: float = 500.0, burst: float = 20_000.0,
+                 max_payload: int = contract.MAX_PAYLOAD_BYTES) -> None:
+        self.broker, self.sink, self.group, self.worker_id = broker, sink, group, worker_id
+        self.stats = IngestStats()
+        self.limiter = RateLimiter(rate_per_vehicle, burst)
+        self.max_payload = max_payload
+        self.subscribed = threading.Event()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def _refuse(self, reason: str, topic: str) -> None:
+        self.stats.refused[reason.split(":")[0]] += 1
+        if sum(self.stats.refused.values()) <= 100:
+            log.warning("refused a payload on %s: %s", topic, reason)
+
+    def handle(self, topic: str, payload: bytes, now: float) -> None:
+        """Validate and store one message (the per-message work, also used by tests directly)."""
+        self.stats.received += 1
+        if len(payload) > self.max_payload:
+            return self._refuse(f"too large: {len(payload)} bytes > {self.max_payload}", topic)
+        try:
+            obj = json.loads(payload)
+        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            return self._refuse(f"not JSON: {exc}", topic)
+        try:
+            rep = validate_report(obj, now=now)
+        except ReportError as exc:
+            return self._refuse(f"invalid: {exc}", topic)
+        vid = contract.vehicle_of(topic)
+        if vid != rep["vehicle_id"]:
+            return self._refuse(f"vehicle mismatch: topic {vid!r}, report {rep['vehicle_id']!r}", topic)
+        if not self.limiter.allow(vid, now):
+            return self._refuse(f"rate limited: {vid}", topic)
+        if self.sink.put(rep, now):
+            self.stats.stored += 1
+        else:
+            self.stats.duplicates += 1
+
+    def start(self) -> "IngestWorker":
+        self._thread = threading.Thread(target=self._run, name=f"ingest-{self.worker_id}", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self, timeout: float = 5.0) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout)
+
+    def _run(self) -> None:
+        attempt = 0
+        while not self._stop.is_set():
+            client = make_client(f"v2c2v-ingest-{self.group}-{self.worker_id}", self.broker)
+            down = threading.Event()
+
+            def on_connect(c, userdata, flags, rc, props):
+                if rc.is_failure:
+                    log.warning("ingest: broker refused connection: %s", rc)
+                    down.set()
+                    return
+                c.subscribe(contract.shared_ingest(self.group), qos=1)
+
+            def on_subscribe(c, userdata, mid, rcs, props):
+                self.subscribed.set()
+
+            def on_message(c, userdata, msg):
+                try:
+                    self.handle(msg.topic, msg.payload, time.time())
+                except Exception:     # a sink failure must not kill the worker; the message is redelivered
+                    log.exception("ingest: storing failed")
+                    raise
+
+            def on_disconnect(c, userdata, flags, rc, props):
+                down.set()
+
+            client.on_connect, client.on_subscribe = on_connect, on_subscribe
+            client.on_message, client.on_disconnect = on_message, on_disconnect
+            props = Properties(PacketTypes.CONNECT)
+            props.SessionExpiryInterval = self.broker.session_expiry_s
+            try:
+                client.connect(self.broker.host, self.broker.port, keepalive=self.broker.keepalive_s,
+                               clean_start=False, properties=props)
+            except OSError:
+                attempt += 1
+                self._stop.wait(min(5.0, 0.05 * 2 ** min(attempt, 7)))
+                continue
+            attempt = 0
+            while not self._stop.is_set() and not down.is_set():
+                if client.loop(timeout=0.05) != mqtt.MQTT_ERR_SUCCESS:
+                    break
+            self.subscribed.clear()
+            try:
+                client.disconnect()
+            except Exception:
+                pass
+            if not self._stop.is_set():
+                self._stop.wait(0.1)

@@ -1,0 +1,222 @@
+"""Vehicle side of the link: drain the outbox to the broker (QoS 1), never blocking the onboard loop.
+
+One network thread owns the paho client (paho is not thread-safe): it connects
+(MQTT 5, ``clean_start=False``, a session expiry, a retained ``offline`` will on
+the status topic), publishes up to ``window`` reports in flight from the
+outbox, and on each PUBACK deletes that report from the outbox.  On a lost
+connection it reconnects with exponential backoff and jitter; everything not
+yet acknowledged is sent again (a fresh client per connection, so paho's own
+in-memory retransmission does not double it; the cloud dedups by
+``report_id`` in any case).  A PUBACK with reason code 0x10 (*no matching
+subscribers*) is not a delivery: the broker routed the report to nobody — as
+after a Mosquitto 2.0 restart, which does not keep shared subscriptions, until
+the ingest workers resubscribe — so the report stays in the outbox and is sent
+again after ``unrouted_retry_s``.  The onboard loop only ever calls
+:meth:`Outbox.put`, from its own thread and connection.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import random
+import threading
+import time
+from dataclasses import dataclass
+
+import paho.mqtt.client as mqtt
+from paho.mqtt.enums import CallbackAPIVersion
+from paho.mqtt.packettypes import PacketTypes
+from paho.mqtt.properties import Properties
+
+from gateway.link import contract
+from gateway.link.outbox import Outbox
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class UploaderStats:
+    connects: int = 0
+    connect_failures: int = 0
+    disconnects: int = 0
+    published: int = 0
+    acked: int = 0
+    refused_by_broker: int = 0
+    unrouted: int = 0
+
+
+@dataclass(frozen=True)
+class BrokerConfig:
+    host: str = "127.0.0.1"
+    port: int = 1883
+    username: str | None = None
+    password: str | None = None
+    tls_ca: str | None = None          # CA certificate (PEM) to verify the broker; None: plain TCP
+    keepalive_s: int = 10
+    session_expiry_s: int = 3600
+
+
+def parse_broker_url(url: str) -> BrokerConfig:
+    """``mqtt://[user:pass@]host:port`` or ``mqtts://…`` (then pass ``tls_ca``)."""
+    from urllib.parse import urlparse
+    u = urlparse(url)
+    if u.scheme not in ("mqtt", "mqtts") or not u.hostname:
+        raise ValueError(f"broker URL must look like mqtt://HOST:PORT, got {url!r}")
+    return BrokerConfig(u.hostname, u.port or (8883 if u.scheme == "mqtts" else 1883), u.username, u.password)
+
+
+def make_client(client_id: str, cfg: BrokerConfig) -> mqtt.Client:
+    c = mqtt.Client(CallbackAPIVersion.VERSION2, client_id=client_id, protocol=mqtt.MQTTv5)
+    if cfg.username:
+        c.username_pw_set(cfg.username, cfg.password)
+    if cfg.tls_ca:
+        c.tls_set(ca_certs=cfg.tls_ca)
+    return c
+
+
+def json_properties() -> Properties:
+    p = Properties(PacketTypes.PUBLISH)
+    p.ContentType = "application/json"
+    p.PayloadFormatIndicator = 1
+    return p
+
+
+class Uploader:
+    def __init__(self, vehicle_id: str, outbox_path: str, broker: BrokerConfig, window: int = 200) -> None:
+        self.vehicle_id = contract.check_vehicle_id(vehicle_id)
+        self.outbox_path = outbox_path
+        self.broker = broker
+        self.window = window
+        self.stats = UploaderStats()
+        self.connected = threading.Event()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.backoff_s = (0.05, 5.0)
+        self.unrouted_retry_s = 0.5
+
+    def start(self) -> "Uploader":
+        self._thread = threading.Thread(target=self._run, name=f"uplink-{self.vehicle_id}", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self, timeout: float = 5.0) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout)
+
+    # -------------------------------------------------------------- thread
+    def _run(self) -> None:
+        outbox = Outbox(self.outbox_path)
+        attempt = 0
+        while not self._stop.is_set():
+            client = make_client(f"v2c2v-{self.vehicle_id}", self.broker)
+            state = {"up": False, "down": False, "inflight": {}, "acks": [], "unrouted": []}
+
+            def on_connect(c, userdata, flags, rc, props):
+                if rc.is_failure:
+                    log.warning("broker refused connection: %s", rc)
+                    state["down"] = True
+                    return
+                state["up"] = True
+                self.stats.connects += 1
+                self.connected.set()
+                c.publish(contract.status(self.vehicle_id), "online", qos=1, retain=True)
+
+            def on_disconnect(c, userdata, flags, rc, props):
+                state["down"] = True
+
+            def on_publish(c, userdata, mid, rc, props):
+                seq = state["inflight"].pop(mid, None)
+                if seq is None:
+                    return
+                if rc.is_failure:
+                    self.stats.refused_by_broker += 1
+                    log.warning("broker refused report seq %d: %s", seq, rc)
+                    return
+                if rc.value == 0x10:              # no matching subscribers: nobody got it
+                    self.stats.unrouted += 1
+                    state["unrouted"].append(seq)
+                    return
+                state["acks"].append(seq)
+
+            client.on_connect, client.on_disconnect, client.on_publish = on_connect, on_disconnect, on_publish
+            client.will_set(contract.status(self.vehicle_id), "offline", qos=1, retain=True)
+            props = Properties(PacketTypes.CONNECT)
+            props.SessionExpiryInterval = self.broker.session_expiry_s
+            try:
+                client.connect(self.broker.host, self.broker.port, keepalive=self.broker.keepalive_s,
+                               clean_start=False, properties=props)
+            except OSError as exc:
+                self.stats.connect_failures += 1
+                attempt += 1
+                delay = min(self.backoff_s[1], self.backoff_s[0] * 2 ** min(attempt, 10)) * random.uniform(0.5, 1.0)
+                log.info("broker unreachable (%s); retrying in %.2f s", exc, delay)
+                self._stop.wait(delay)
+                continue
+            cursor = 0
+            t_conn = time.monotonic()
+            next_retry = 0.0
+            while not self._stop.is_set() and not state["down"]:
+                rc = client.loop(timeout=0.01)
+                if rc != mqtt.MQTT_ERR_SUCCESS:
+                    state["down"] = True
+                    break
+                if not state["up"]:
+                    if time.monotonic() - t_conn > 10:
+                        state["down"] = True
+                    continue
+                attempt = 0
+                if state["acks"]:
+                    acks, state["acks"] = state["acks"], []
+                    outbox.ack(acks)
+                    self.stats.acked += len(acks)
+                room = self.window - len(state["inflight"])
+                retry: list = []
+                if state["unrouted"] and time.monotonic() >= next_retry and room > 0:
+                    retry = outbox.rows(state["unrouted"][:room])
+                    state["unrouted"] = state["unrouted"][room:]
+                    next_retry = time.monotonic() + self.unrouted_retry_s
+                    for seq, topic, payload in retry:
+                        info = client.publish(topic, payload, qos=1, properties=json_properties())
+                        if info.rc != mqtt.MQTT_ERR_SUCCESS:
+                            state["down"] = True
+                            break
+                        state["inflight"][info.mid] = seq
+                        self.stats.published += 1
+                    room = self.window - len(state["inflight"])
+                if room > 0 and not state["unrouted"]:
+                    for seq, topic, payload in outbox.pending(after_seq=cursor, limit=room):
+                        info = client.publish(topic, payload, qos=1, properties=json_properties())
+                        if info.rc != mqtt.MQTT_ERR_SUCCESS:
+                            state["down"] = True
+                            break
+                        state["inflight"][info.mid] = seq
+                        cursor = seq
+                        self.stats.published += 1
+            if state["acks"]:
+                outbox.ack(state["acks"])
+                self.stats.acked += len(state["acks"])
+            self.connected.clear()
+            try:
+                if self._stop.is_set():
+                    client.publish(contract.status(self.vehicle_id), "offline", qos=1, retain=True)
+                    client.loop(timeout=0.05)
+                client.disconnect()
+            except Exception:
+                pass
+            if not self._stop.is_set():
+                self.stats.disconnects += 1
+                attempt += 1
+                delay = min(self.backoff_s[1], self.backoff_s[0] * 2 ** min(attempt, 10)) * random.uniform(0.5, 1.0)
+                log.info("link lost; reconnecting in %.2f s", delay)
+                self._stop.wait(delay)
+        outbox.close()
+
+
+def enqueue_report(outbox: Outbox, report: dict, now: float) -> bool:
+    """Put a contract report in the outbox under its vehicle's report topic."""
+    return outbox.put(report["report_id"], contract.up(report["vehicle_id"], "report"), report, now)
+
+
+def dumps(obj: dict) -> bytes:
+    return json.dumps(obj, separators=(",", ":")).encode()

@@ -1,0 +1,74 @@
+"""Durable store of anomaly reports, deduplicated by ``report_id``.
+
+``sqlite:///PATH`` (the default: one file, no server, WAL); PostgreSQL URLs are
+recognised and refused with a clear message until that backend lands.  The
+schema carries a version row so later migrations can tell what they find.
+"""
+from __future__ import annotations
+
+import json
+import sqlite3
+import threading
+from typing import Protocol
+
+SCHEMA = """
+CREATE TABLE IF NOT EXISTS reports (
+    report_id TEXT PRIMARY KEY,
+    vehicle_id TEXT NOT NULL,
+    time REAL NOT NULL,
+    lat REAL NOT NULL,
+    lon REAL NOT NULL,
+    label TEXT NOT NULL,
+    payload TEXT NOT NULL,
+    received REAL NOT NULL
+);
+CREATE INDEX IF NOT EXISTS reports_time ON reports (time);
+CREATE TABLE IF NOT EXISTS schema_version (version INTEGER NOT NULL);
+"""
+
+
+class ReportSink(Protocol):
+    def put(self, report: dict, received: float) -> bool: ...
+    def count(self) -> int: ...
+
+
+class SqliteReportStore:
+    def __init__(self, path: str) -> None:
+        self.path = path
+        self._local = threading.local()
+        con = self._con()
+        with con:
+            con.executescript(SCHEMA)
+            if con.execute("SELECT COUNT(*) FROM schema_version").fetchone()[0] == 0:
+                con.execute("INSERT INTO schema_version VALUES (1)")
+
+    def _con(self) -> sqlite3.Connection:
+        con = getattr(self._local, "con", None)
+        if con is None:
+            con = sqlite3.connect(self.path, timeout=30.0, isolation_level=None)
+            con.execute("PRAGMA journal_mode=WAL")
+            con.execute("PRAGMA synchronous=FULL")
+            self._local.con = con
+        return con
+
+    def put(self, report: dict, received: float) -> bool:
+        """Insert once: True for a new report, False for a duplicate ``report_id``."""
+        cur = self._con().execute(
+            "INSERT OR IGNORE INTO reports VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+            (report["report_id"], report["vehicle_id"], float(report["time"]), float(report["lat"]),
+             float(report["lon"]), report["label"], json.dumps(report, separators=(",", ":")), received))
+        return cur.rowcount == 1
+
+    def count(self) -> int:
+        return self._con().execute("SELECT COUNT(*) FROM reports").fetchone()[0]
+
+    def ids(self) -> set[str]:
+        return {r[0] for r in self._con().execute("SELECT report_id FROM reports")}
+
+
+def open_store(url: str) -> SqliteReportStore:
+    if url.startswith("sqlite:///"):
+        return SqliteReportStore(url[len("sqlite:///"):])
+    if url.startswith(("postgresql://", "postgres://")):
+        raise ValueError("the PostgreSQL report store is not built yet; use sqlite:///FILE")
+    raise ValueError(f"store URL must be sqlite:///FILE, got {url!r}")
