@@ -59,6 +59,24 @@ class SqliteReportStore:
              float(report["lon"]), report["label"], json.dumps(report, separators=(",", ":")), received))
         return cur.rowcount == 1
 
+    def put_many(self, reports: list[dict], received: float) -> list[bool]:
+        """Insert a batch in one transaction (one fsync); per report, True if new."""
+        con = self._con()
+        out = []
+        con.execute("BEGIN IMMEDIATE")
+        try:
+            for r in reports:
+                cur = con.execute(
+                    "INSERT OR IGNORE INTO reports VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+                    (r["report_id"], r["vehicle_id"], float(r["time"]), float(r["lat"]), float(r["lon"]),
+                     r["label"], json.dumps(r, separators=(",", ":")), received))
+                out.append(cur.rowcount == 1)
+            con.execute("COMMIT")
+        except Exception:
+            con.execute("ROLLBACK")
+            raise
+        return out
+
     def count(self) -> int:
         return self._con().execute("SELECT COUNT(*) FROM reports").fetchone()[0]
 

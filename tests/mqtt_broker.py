@@ -18,7 +18,7 @@ def free_port() -> int:
 
 
 class Broker:
-    def __init__(self, extra_conf: str = "", persistence: bool = True) -> None:
+    def __init__(self, extra_conf: str = "", persistence: bool = True, autostart: bool = True) -> None:
         exe = shutil.which("mosquitto") or "/usr/sbin/mosquitto"
         if not os.path.exists(exe):
             raise RuntimeError("mosquitto is not installed (apt-get install mosquitto)")
@@ -31,14 +31,15 @@ class Broker:
         lines = [f"listener {self.port} 127.0.0.1", "log_dest stderr", "log_type error", "log_type warning",
                  "max_queued_messages 1000000", "max_inflight_messages 0"]
         if persistence:
-            lines += ["persistence true", f"persistence_location {self.dir}/", "autosave_interval 1",
+            lines += ["persistence true", f"persistence_location {self.dir}/", "autosave_interval 100",
                       "autosave_on_changes true"]
         if "allow_anonymous" not in extra_conf and "password_file" not in extra_conf:
             lines.append("allow_anonymous true")
         self.conf.write_text("\n".join(lines) + "\n" + extra_conf + "\n")
         os.chmod(self.conf, 0o644)
         self.proc: subprocess.Popen | None = None
-        self.start()
+        if autostart:
+            self.start()
 
     @property
     def url(self) -> str:

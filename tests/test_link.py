@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import signal
+from pathlib import Path
 import subprocess
 import sys
 import time
@@ -160,3 +161,187 @@ def test_contract_topics():
     assert contract.shared_ingest() == "$share/ingest/v2c2v/v1/veh/+/up/report"
     with pytest.raises(ValueError):
         contract.up("veh/+", "report")
+
+
+def _cmd(mode, now, **kw):
+    c = {"schema": 1, "vehicle_id": "veh-0007", "request_id": "r1", "mode": mode, "t_c2v": now,
+         "valid_from": now, "valid_until": now + 2.0, "road_from_m": 0.0, "road_to_m": 500.0}
+    c.update(kw)
+    return c
+
+
+def test_command_gate_fresh_or_nothing():
+    from gateway.link.commands import CommandGate
+    g = CommandGate("veh-0007", n_modes=5)
+    now = 1_765_523_000.0
+    assert g.check(_cmd(3, now), now, 10.0)[0].mode == 3
+    cases = [(_cmd(3, now - 10), "stale: past"), (_cmd(3, now, vehicle_id="veh-9"), "other vehicle"),
+             (_cmd(3, now + 5), "from the future"), (_cmd(7, now), "unknown mode"),
+             (_cmd(3, now, road_to_m=5.0), "stale: for a stretch"), ({"mode": 3}, "malformed"),
+             (_cmd(3, now, valid_until=now + 60), "malformed: validity"), ([1, 2], "malformed")]
+    for cmd, why in cases:
+        req, reason = g.check(cmd, now, 10.0)
+        assert req is None and reason.startswith(why), (cmd, reason)
+    assert g.check(_cmd(3, now + 1.5), now, 10.0)[0] is not None     # within the skew bound
+
+
+def test_commands_over_the_broker_are_applied_only_while_fresh(tmp_path, broker):
+    import queue as q
+
+    import paho.mqtt.client as mqtt
+    from paho.mqtt.enums import CallbackAPIVersion
+
+    from gateway.link.commands import CloudModeSource, CommandGate
+    from gateway.link.uploader import Uploader
+    from onboard.runtime.damping import DampingArbiter
+    box = q.Queue()
+    up = Uploader("veh-0007", str(tmp_path / "o.db"), parse_broker_url(broker.url), commands=box).start()
+    assert up.connected.wait(10)
+    time.sleep(0.3)
+    cloud = mqtt.Client(CallbackAPIVersion.VERSION2, protocol=mqtt.MQTTv5)
+    cloud.connect("127.0.0.1", broker.port)
+    cloud.loop_start()
+    gate = CommandGate("veh-0007", 5)
+    src = CloudModeSource(gate, box, odometer=lambda: 10.0)
+    arb = DampingArbiter(5, default_mode=2)
+    now = time.time()
+    topic = contract.down("veh-0007", "mode")
+    cloud.publish(topic, json.dumps(_cmd(4, now - 30)), qos=1).wait_for_publish(5)     # delayed past validity
+    cloud.publish(topic, json.dumps(_cmd(0, now, vehicle_id="veh-0008")), qos=1).wait_for_publish(5)
+    cloud.publish(topic, b"\x00garbage", qos=1).wait_for_publish(5)
+    assert _wait(lambda: box.qsize() == 3, 10)
+    d = arb.step(time.time(), src.request(time.time()), actual=2)
+    assert d.mode == 2 and d.fallback                      # nothing fresh: the car's own default
+    now = time.time()
+    cloud.publish(topic, json.dumps(_cmd(4, now, valid_until=now + 1.0)), qos=1).wait_for_publish(5)
+    assert _wait(lambda: src.request(time.time()) is not None, 10)
+    assert arb.step(time.time(), src.request(time.time()), actual=4).mode == 4    # fresh: applied
+    up.stop()                                              # the link goes away
+    t_lost = time.time()
+    assert _wait(lambda: src.request(time.time()) is None, 3)
+    assert time.time() - t_lost <= 1.0 + 0.2               # falls back within the command's validity
+    assert arb.step(time.time(), src.request(time.time()), actual=4).mode == 2
+    assert gate.stats.refused["stale"] == 1 and gate.stats.refused["other vehicle"] == 1
+    assert gate.stats.refused["malformed"] == 1
+    cloud.loop_stop(); cloud.disconnect()
+
+
+def _acl_broker(tmp):
+    pw = tmp / "passwd"
+    pw.write_text("")
+    for user in ("veh-1", "veh-2", "ingest", "cloud"):
+        subprocess.run(["mosquitto_passwd", "-b", str(pw), user, f"pw-{user}"], check=True, capture_output=True)
+    acl = Path(__file__).resolve().parent.parent / "gateway" / "deploy" / "acl.template"
+    return pw, acl
+
+
+def test_acl_confines_each_vehicle_to_its_own_topics(tmp_path):
+    import shutil
+
+    import paho.mqtt.client as mqtt
+    from paho.mqtt.enums import CallbackAPIVersion
+    b = Broker(extra_conf="allow_anonymous false\npassword_file {pw}\nacl_file {acl}", autostart=False)
+    try:
+        pw, acl = _acl_broker(b.dir)
+        shutil.copy(acl, b.dir / "acl")
+        for f in (pw, b.dir / "acl"):
+            os.chmod(f, 0o644)
+        b.conf.write_text(b.conf.read_text().replace("{pw}", str(pw)).replace("{acl}", str(b.dir / "acl")))
+        b.start()
+
+        def client(user):
+            c = mqtt.Client(CallbackAPIVersion.VERSION2, client_id=f"c-{user}", protocol=mqtt.MQTTv5)
+            c.username_pw_set(user, f"pw-{user}")
+            got = []
+            c.on_message = lambda cl, u, m: got.append(m.topic)
+            c.connect("127.0.0.1", b.port)
+            c.loop_start()
+            return c, got
+        v1, got1 = client("veh-1")
+        v2, got2 = client("veh-2")
+        cloud, _ = client("cloud")
+        v1.subscribe("v2c2v/v1/veh/+/down/#", qos=1)       # tries to read every vehicle's commands
+        v2.subscribe("v2c2v/v1/veh/veh-2/down/#", qos=1)
+        spy, spy_got = client("ingest")
+        spy.subscribe("v2c2v/v1/veh/+/up/#", qos=1)
+        time.sleep(0.5)
+        rc_own = v1.publish(contract.up("veh-1", "report"), "own", qos=1)
+        rc_other = v1.publish(contract.up("veh-2", "report"), "spoof", qos=1)          # another's uplink
+        rc_cmd = v1.publish(contract.down("veh-1", "mode"), "self-command", qos=1)     # vehicles cannot command
+        cloud.publish(contract.down("veh-2", "mode"), "for veh-2", qos=1)
+        for r in (rc_own, rc_other, rc_cmd):
+            r.wait_for_publish(5)
+        time.sleep(1.0)
+        assert spy_got == [contract.up("veh-1", "report")]                # only its own uplink got through
+        assert contract.down("veh-2", "mode") in got2
+        assert not any(t.endswith("/veh-2/down/mode") for t in got1)      # cannot read another's commands
+        assert not any("self-command" in t for t in got1)
+        for c in (v1, v2, cloud, spy):
+            c.loop_stop(); c.disconnect()
+    finally:
+        b.close()
+
+
+def test_a_proxy_dropping_30_percent_of_the_time_loses_nothing(tmp_path, broker):
+    from gateway.link.outbox import Outbox
+    from gateway.link.uploader import BrokerConfig, Uploader, enqueue_report
+    from tests.tcp_proxy import ChaosProxy
+    store = SqliteReportStore(str(tmp_path / "cloud.db"))
+    w = _ingest(broker, store)
+    proxy = ChaosProxy(broker.port, delay_s=0.002)
+    ob = Outbox(tmp_path / "o.db")
+    up = Uploader("veh-0007", str(tmp_path / "o.db"), BrokerConfig("127.0.0.1", proxy.port, keepalive_s=1)).start()
+    chaos = proxy.chaos(duration_s=12.0, down_fraction=0.3, period_s=1.0)
+    reps = _reports(3000)
+    for k, r in enumerate(reps):                 # reports keep coming while the link flaps
+        enqueue_report(ob, r, time.time())
+        if k % 300 == 0:
+            time.sleep(1.0)
+    chaos.join()
+    assert _wait(lambda: ob.count() == 0, 90)
+    assert _wait(lambda: store.count() == 3000, 30)
+    up.stop(); w.stop(); proxy.close()
+    assert store.ids() == {r["report_id"] for r in reps}
+    assert up.stats.disconnects >= 3 and proxy.down_time >= 3.0
+
+
+def test_tls_with_a_self_signed_certificate(tmp_path):
+    import paho.mqtt.client as mqtt
+    from paho.mqtt.enums import CallbackAPIVersion
+
+    from gateway.link.outbox import Outbox
+    from gateway.link.uploader import BrokerConfig, Uploader, enqueue_report
+    b = Broker(autostart=False)
+    try:
+        key, crt = b.dir / "server.key", b.dir / "server.crt"
+        subprocess.run(["openssl", "req", "-x509", "-newkey", "rsa:2048", "-nodes", "-days", "1",
+                        "-subj", "/CN=127.0.0.1", "-addext", "subjectAltName=IP:127.0.0.1",
+                        "-keyout", str(key), "-out", str(crt)], check=True, capture_output=True)
+        for f in (key, crt):
+            os.chmod(f, 0o644)
+        from tests.mqtt_broker import free_port
+        tls_port = free_port()
+        b.conf.write_text(b.conf.read_text() + f"listener {tls_port} 127.0.0.1\ncafile {crt}\ncertfile {crt}\n"
+                          f"keyfile {key}\n")
+        b.start()
+        store = SqliteReportStore(str(tmp_path / "cloud.db"))
+        w = _ingest(b, store)
+        ob = Outbox(tmp_path / "o.db")
+        for r in _reports(50):
+            enqueue_report(ob, r, time.time())
+        up = Uploader("veh-0007", str(tmp_path / "o.db"), BrokerConfig("127.0.0.1", tls_port, tls_ca=str(crt))).start()
+        assert _wait(lambda: store.count() == 50, 20)
+        up.stop(); w.stop()
+        # a client that does not speak TLS gets nowhere on the TLS listener
+        plain = mqtt.Client(CallbackAPIVersion.VERSION2, protocol=mqtt.MQTTv5)
+        connected = []
+        plain.on_connect = lambda c, u, f, rc, p: connected.append(rc)
+        try:
+            plain.connect("127.0.0.1", tls_port)
+            for _ in range(20):
+                plain.loop(0.05)
+        except OSError:
+            pass
+        assert not any(not rc.is_failure for rc in connected)
+    finally:
+        b.close()

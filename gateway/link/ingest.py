@@ -11,7 +11,9 @@ vehicle has already deleted it on the broker's PUBACK), so a rate-limited report
 is lost — the defaults let a long outage's backlog through (bursts of 20,000)
 and drop, counted, only a sustained flood above 500 reports/s.  paho
 acknowledges a QoS 1 message after ``on_message`` returns, so a report is
-stored before its PUBACK.
+stored before its PUBACK: the worker acknowledges manually (paho ``manual_ack``)
+after committing a batch of reports in one transaction — one fsync per batch,
+not per report.
 """
 from __future__ import annotations
 
@@ -80,8 +82,8 @@ class IngestWorker:
         if sum(self.stats.refused.values()) <= 100:
             log.warning("refused a payload on %s: %s", topic, reason)
 
-    def handle(self, topic: str, payload: bytes, now: float) -> None:
-        """Validate and store one message (the per-message work, also used by tests directly)."""
+    def check(self, topic: str, payload: bytes, now: float) -> dict | None:
+        """Validate one message; the report, or None (refused and counted)."""
         self.stats.received += 1
         if len(payload) > self.max_payload:
             return self._refuse(f"too large: {len(payload)} bytes > {self.max_payload}", topic)
@@ -98,10 +100,22 @@ class IngestWorker:
             return self._refuse(f"vehicle mismatch: topic {vid!r}, report {rep['vehicle_id']!r}", topic)
         if not self.limiter.allow(vid, now):
             return self._refuse(f"rate limited: {vid}", topic)
-        if self.sink.put(rep, now):
-            self.stats.stored += 1
-        else:
-            self.stats.duplicates += 1
+        return rep
+
+    def handle(self, topic: str, payload: bytes, now: float) -> None:
+        """Validate and store one message at once (tests, and sinks without batches)."""
+        rep = self.check(topic, payload, now)
+        if rep is not None:
+            self._store([rep], now)
+
+    def _store(self, reps: list[dict], now: float) -> None:
+        many = getattr(self.sink, "put_many", None)
+        results = many(reps, now) if many is not None else [self.sink.put(r, now) for r in reps]
+        for ok in results:
+            if ok:
+                self.stats.stored += 1
+            else:
+                self.stats.duplicates += 1
 
     def start(self) -> "IngestWorker":
         self._thread = threading.Thread(target=self._run, name=f"ingest-{self.worker_id}", daemon=True)
@@ -116,8 +130,9 @@ class IngestWorker:
     def _run(self) -> None:
         attempt = 0
         while not self._stop.is_set():
-            client = make_client(f"v2c2v-ingest-{self.group}-{self.worker_id}", self.broker)
+            client = make_client(f"v2c2v-ingest-{self.group}-{self.worker_id}", self.broker, manual_ack=True)
             down = threading.Event()
+            batch: list = []          # (mid, qos, report or None) received, not yet acknowledged
 
             def on_connect(c, userdata, flags, rc, props):
                 if rc.is_failure:
@@ -130,11 +145,7 @@ class IngestWorker:
                 self.subscribed.set()
 
             def on_message(c, userdata, msg):
-                try:
-                    self.handle(msg.topic, msg.payload, time.time())
-                except Exception:     # a sink failure must not kill the worker; the message is redelivered
-                    log.exception("ingest: storing failed")
-                    raise
+                batch.append((msg.mid, msg.qos, self.check(msg.topic, msg.payload, time.time())))
 
             def on_disconnect(c, userdata, flags, rc, props):
                 down.set()
@@ -152,8 +163,20 @@ class IngestWorker:
                 continue
             attempt = 0
             while not self._stop.is_set() and not down.is_set():
-                if client.loop(timeout=0.05) != mqtt.MQTT_ERR_SUCCESS:
+                if client.loop(timeout=0.01) != mqtt.MQTT_ERR_SUCCESS:
                     break
+                if batch:
+                    todo, batch[:] = list(batch), []
+                    reps = [r for _, _, r in todo if r is not None]
+                    try:
+                        if reps:
+                            self._store(reps, time.time())
+                    except Exception:   # not stored: not acknowledged; the broker redelivers after reconnect
+                        log.exception("ingest: storing a batch failed; reconnecting for redelivery")
+                        break
+                    for mid, qos, _ in todo:
+                        if qos > 0:
+                            client.ack(mid, qos)
             self.subscribed.clear()
             try:
                 client.disconnect()

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import logging
+import queue
 import random
 import threading
 import time
@@ -65,8 +66,8 @@ def parse_broker_url(url: str) -> BrokerConfig:
     return BrokerConfig(u.hostname, u.port or (8883 if u.scheme == "mqtts" else 1883), u.username, u.password)
 
 
-def make_client(client_id: str, cfg: BrokerConfig) -> mqtt.Client:
-    c = mqtt.Client(CallbackAPIVersion.VERSION2, client_id=client_id, protocol=mqtt.MQTTv5)
+def make_client(client_id: str, cfg: BrokerConfig, manual_ack: bool = False) -> mqtt.Client:
+    c = mqtt.Client(CallbackAPIVersion.VERSION2, client_id=client_id, protocol=mqtt.MQTTv5, manual_ack=manual_ack)
     if cfg.username:
         c.username_pw_set(cfg.username, cfg.password)
     if cfg.tls_ca:
@@ -82,7 +83,8 @@ def json_properties() -> Properties:
 
 
 class Uploader:
-    def __init__(self, vehicle_id: str, outbox_path: str, broker: BrokerConfig, window: int = 200) -> None:
+    def __init__(self, vehicle_id: str, outbox_path: str, broker: BrokerConfig, window: int = 200,
+                 commands: "queue.Queue | None" = None) -> None:
         self.vehicle_id = contract.check_vehicle_id(vehicle_id)
         self.outbox_path = outbox_path
         self.broker = broker
@@ -93,6 +95,7 @@ class Uploader:
         self._thread: threading.Thread | None = None
         self.backoff_s = (0.05, 5.0)
         self.unrouted_retry_s = 0.5
+        self.commands = commands            # downlink mode commands go here (raw payloads), if given
 
     def start(self) -> "Uploader":
         self._thread = threading.Thread(target=self._run, name=f"uplink-{self.vehicle_id}", daemon=True)
@@ -110,6 +113,7 @@ class Uploader:
         attempt = 0
         while not self._stop.is_set():
             client = make_client(f"v2c2v-{self.vehicle_id}", self.broker)
+            client.max_inflight_messages_set(self.window)      # paho's own default is 20
             state = {"up": False, "down": False, "inflight": {}, "acks": [], "unrouted": []}
 
             def on_connect(c, userdata, flags, rc, props):
@@ -121,6 +125,8 @@ class Uploader:
                 self.stats.connects += 1
                 self.connected.set()
                 c.publish(contract.status(self.vehicle_id), "online", qos=1, retain=True)
+                if self.commands is not None:
+                    c.subscribe(contract.down(self.vehicle_id, "mode"), qos=1)
 
             def on_disconnect(c, userdata, flags, rc, props):
                 state["down"] = True
@@ -139,7 +145,15 @@ class Uploader:
                     return
                 state["acks"].append(seq)
 
+            def on_message(c, userdata, msg):
+                if self.commands is not None and msg.topic == contract.down(self.vehicle_id, "mode"):
+                    try:
+                        self.commands.put_nowait(msg.payload)
+                    except Exception:
+                        log.warning("command mailbox full; command dropped")
+
             client.on_connect, client.on_disconnect, client.on_publish = on_connect, on_disconnect, on_publish
+            client.on_message = on_message
             client.will_set(contract.status(self.vehicle_id), "offline", qos=1, retain=True)
             props = Properties(PacketTypes.CONNECT)
             props.SessionExpiryInterval = self.broker.session_expiry_s
@@ -156,8 +170,9 @@ class Uploader:
             cursor = 0
             t_conn = time.monotonic()
             next_retry = 0.0
+            next_ack_flush = 0.0
             while not self._stop.is_set() and not state["down"]:
-                rc = client.loop(timeout=0.01)
+                rc = client.loop(timeout=0.002)
                 if rc != mqtt.MQTT_ERR_SUCCESS:
                     state["down"] = True
                     break
@@ -166,10 +181,14 @@ class Uploader:
                         state["down"] = True
                     continue
                 attempt = 0
-                if state["acks"]:
+                # deleting acknowledged reports in batches: one fsync per batch; a crash before it only
+                # means those reports are sent again (the cloud keeps each report_id once)
+                if state["acks"] and (len(state["acks"]) >= 100 or time.monotonic() >= next_ack_flush
+                                      or not state["inflight"]):
                     acks, state["acks"] = state["acks"], []
                     outbox.ack(acks)
                     self.stats.acked += len(acks)
+                    next_ack_flush = time.monotonic() + 0.02
                 room = self.window - len(state["inflight"])
                 retry: list = []
                 if state["unrouted"] and time.monotonic() >= next_retry and room > 0:
