@@ -166,6 +166,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 def cmd_onboard_run(args: argparse.Namespace) -> int:
     """The live runtime on a bus until SIGINT/SIGTERM (or --duration)."""
+    import numpy as np
     from onboard.config import load_config
     from onboard.runtime.bus import CanPort
     from onboard.runtime.damping import FixedModeSource
@@ -180,6 +181,16 @@ def cmd_onboard_run(args: argparse.Namespace) -> int:
     if not 0 <= mode < vehicle.n_modes:
         raise V2C2VError(f"--mode {mode} not in 0..{vehicle.n_modes - 1}")
     out = open(args.reports_out, "a") if args.reports_out else None
+    link = None
+    if args.broker:
+        from gateway.link.uploader import parse_broker_url
+        from gateway.link.vehicle import VehicleLink
+        if not args.outbox:
+            raise V2C2VError("--broker needs --outbox FILE (the durable outbox)")
+        link = VehicleLink(cfg.runtime.vehicle_id, vehicle.n_modes, parse_broker_url(args.broker), args.outbox,
+                           cloud_modes=args.cloud_modes).start()
+    elif args.cloud_modes:
+        raise V2C2VError("--cloud-modes needs --broker")
     port = CanPort(args.interface, args.channel)
 
     def on_report(r):
@@ -187,8 +198,13 @@ def cmd_onboard_run(args: argparse.Namespace) -> int:
         if out is not None:
             out.write(r.to_json() + "\n")
             out.flush()
-    rt = OnboardRuntime(vehicle, cfg, port, FixedModeSource(mode), RuntimeHooks(on_report=on_report),
-                        record=args.record)
+        if link is not None:
+            link.on_report(r)
+    hooks = RuntimeHooks(on_report=on_report, on_segment=link.on_segment if link else None,
+                         on_tick=link.on_tick if link else None)
+    rt = OnboardRuntime(vehicle, cfg, port, FixedModeSource(mode), hooks, record=args.record)
+    if link is not None and args.cloud_modes:
+        rt.mode_source = link.mode_source(rt)
     rt.install_signal_handlers()
     try:
         summary = rt.run(args.duration)
@@ -196,6 +212,12 @@ def cmd_onboard_run(args: argparse.Namespace) -> int:
         port.close()
         if out is not None:
             out.close()
+        if link is not None:
+            link.stop()
+            summary["link"] = {"outbox_left": link.outbox.count(), "mode_requests": link.requests_sent,
+                               "commands_accepted": link.gate.stats.accepted,
+                               "commands_refused": dict(link.gate.stats.refused),
+                               "rtt_ms_p50": float(np.median(link.gate.stats.rtt_s) * 1000) if link.gate.stats.rtt_s else None}
     print(json.dumps(summary, indent=2, default=float))
     return 0
 
@@ -278,6 +300,9 @@ def build_parser() -> argparse.ArgumentParser:
     o.add_argument("--reports-out", help="append reports here, one JSON per line")
     o.add_argument("--duration", type=float, help="stop after this many seconds (default: until SIGINT/SIGTERM)")
     o.add_argument("--record", help="record frames, estimates, reports and loop lag to this MCAP file")
+    o.add_argument("--broker", help="mqtt://HOST:PORT: upload reports and roughness through the outbox")
+    o.add_argument("--outbox", help="the durable outbox (SQLite) for --broker")
+    o.add_argument("--cloud-modes", action="store_true", help="send mode requests; apply fresh cloud mode commands")
     o.set_defaults(func=cmd_onboard_run)
 
     rp = sub.add_parser("replay", help="logs onto a bus").add_subparsers(dest="replay_cmd", required=True)

@@ -345,3 +345,55 @@ def test_tls_with_a_self_signed_certificate(tmp_path):
         assert not any(not rc.is_failure for rc in connected)
     finally:
         b.close()
+
+
+def test_onboard_runtime_with_cloud_modes_over_the_broker(tmp_path, broker, vehicle):
+    """The live runtime beside the link: mode requests out, fresh cloud commands in, applied by the
+    simulated damper; when the cloud stops answering, the car falls back to its default mode."""
+    import threading
+
+    import paho.mqtt.client as mqtt
+    from paho.mqtt.enums import CallbackAPIVersion
+
+    from gateway.link.uploader import parse_broker_url
+    from gateway.link.vehicle import VehicleLink
+    from onboard.config import PipelineConfig
+    from onboard.runtime.bus import CanPort
+    from onboard.runtime.live import OnboardRuntime, RuntimeHooks
+    from replay.sim.drive import DriveSpec
+    from replay.sim.ecu import SimEcu
+    cfg = PipelineConfig()
+    vid = cfg.runtime.vehicle_id
+    answering = threading.Event(); answering.set()
+    cloud = mqtt.Client(CallbackAPIVersion.VERSION2, protocol=mqtt.MQTTv5)
+
+    def on_message(c, u, m):
+        if not answering.is_set():
+            return
+        req = json.loads(m.payload)
+        now = time.time()
+        c.publish(contract.down(req["vehicle_id"], "mode"), json.dumps(
+            {"schema": 1, "vehicle_id": req["vehicle_id"], "request_id": req["request_id"], "mode": 4,
+             "t_c2v": now, "valid_from": now, "valid_until": now + 1.2, "road_to_m": req["odometer_m"] + 50}), qos=1)
+    cloud.on_message = on_message
+    cloud.connect("127.0.0.1", broker.port)
+    cloud.subscribe(contract.up(vid, "mode_request"), qos=1)
+    cloud.loop_start()
+    link = VehicleLink(vid, vehicle.n_modes, parse_broker_url(broker.url), str(tmp_path / "o.db"), cloud_modes=True).start()
+    assert link.uploader.connected.wait(10)
+    ch = f"bench-link-{time.monotonic_ns()}"
+    ecu_port, rt_port = CanPort("virtual", ch), CanPort("virtual", ch)
+    ecu = SimEcu(vehicle, ecu_port, DriveSpec(duration_s=30, speed_mps=10.0, road_class="A", seed=4)).start()
+    rt = OnboardRuntime(vehicle, cfg, rt_port, hooks=RuntimeHooks(on_tick=link.on_tick, on_segment=link.on_segment,
+                                                                   on_report=link.on_report))
+    rt.mode_source = link.mode_source(rt)
+    th = threading.Thread(target=rt.run, args=(7.0,)); th.start()
+    assert _wait(lambda: any(m == 4 for _, m in ecu.stats.mode_history), 5)       # cloud mode reached the damper
+    answering.clear()                                                               # the cloud goes quiet
+    t_quiet = time.time()
+    assert _wait(lambda: ecu.stats.mode_history and ecu.stats.mode_history[-1][1] == vehicle.default_mode, 5)
+    assert ecu.stats.mode_history[-1][0] - t_quiet <= 1.2 + 1.0 + 0.5               # validity + request period + actuator
+    th.join(); ecu.stop(); link.stop(); cloud.loop_stop(); cloud.disconnect()
+    ecu_port.close(); rt_port.close()
+    assert link.requests_sent >= 3 and link.gate.stats.accepted >= 1 and link.gate.stats.rtt_s
+    assert max(link.gate.stats.rtt_s) < 1.0

@@ -96,6 +96,21 @@ class Uploader:
         self.backoff_s = (0.05, 5.0)
         self.unrouted_retry_s = 0.5
         self.commands = commands            # downlink mode commands go here (raw payloads), if given
+        self._ephemeral: "queue.Queue[tuple[str, bytes]]" = queue.Queue(maxsize=100)
+        self.ephemeral_dropped = 0
+
+    def send_ephemeral(self, topic: str, payload: dict) -> bool:
+        """Queue a message that is worth sending only now (a mode request): not kept in the outbox;
+        dropped, counted, when the link is down or the queue is full."""
+        if not self.connected.is_set():
+            self.ephemeral_dropped += 1
+            return False
+        try:
+            self._ephemeral.put_nowait((topic, dumps(payload)))
+            return True
+        except queue.Full:
+            self.ephemeral_dropped += 1
+            return False
 
     def start(self) -> "Uploader":
         self._thread = threading.Thread(target=self._run, name=f"uplink-{self.vehicle_id}", daemon=True)
@@ -189,6 +204,12 @@ class Uploader:
                     outbox.ack(acks)
                     self.stats.acked += len(acks)
                     next_ack_flush = time.monotonic() + 0.02
+                while True:
+                    try:
+                        etopic, epayload = self._ephemeral.get_nowait()
+                    except queue.Empty:
+                        break
+                    client.publish(etopic, epayload, qos=1, properties=json_properties())
                 room = self.window - len(state["inflight"])
                 retry: list = []
                 if state["unrouted"] and time.monotonic() >= next_retry and room > 0:

@@ -39,6 +39,7 @@ log = logging.getLogger(__name__)
 class RuntimeHooks:
     on_report: Callable[[Report], None] | None = None
     on_tick: Callable[[TickOutput, "OnboardRuntime"], None] | None = None
+    on_segment: Callable[[object], None] | None = None
 
 
 class OnboardRuntime:
@@ -83,6 +84,9 @@ class OnboardRuntime:
             self.reports.append(r)
             if self.hooks.on_report:
                 self.hooks.on_report(r)
+        if self.hooks.on_segment:
+            for seg in out.segments:
+                self.hooks.on_segment(seg)
         if self.hooks.on_tick:
             self.hooks.on_tick(out, self)
         self.last_out = out

@@ -1,0 +1,76 @@
+"""Wiring the link into the onboard runtime (``v2c2v onboard run --broker … --outbox …``).
+
+* reports and roughness segments go into the durable outbox (:mod:`gateway.link.outbox`);
+* with ``cloud_modes``, a mode request (Fig. 5.1: x̂, its covariance, speed, wheel speed,
+  position, heading, ``t_v2c``) goes out every ``request_period_s`` as an ephemeral
+  message, and fresh mode commands become the damping arbiter's mode source
+  (:class:`~gateway.link.commands.CloudModeSource`); without fresh commands the
+  arbiter falls back to the vehicle's ``default_mode``.
+"""
+from __future__ import annotations
+
+import math
+import queue
+import time
+import uuid
+
+import numpy as np
+
+from gateway.link import contract
+from gateway.link.commands import CloudModeSource, CommandGate
+from gateway.link.outbox import Outbox
+from gateway.link.uploader import BrokerConfig, Uploader, enqueue_report
+
+
+class VehicleLink:
+    def __init__(self, vehicle_id: str, n_modes: int, broker: BrokerConfig, outbox_path: str,
+                 cloud_modes: bool = False, request_period_s: float = 1.0) -> None:
+        self.vehicle_id = vehicle_id
+        self.outbox = Outbox(outbox_path)
+        self.mailbox: queue.Queue = queue.Queue(maxsize=1000)
+        self.uploader = Uploader(vehicle_id, outbox_path, broker, commands=self.mailbox if cloud_modes else None)
+        self.gate = CommandGate(vehicle_id, n_modes)
+        self.cloud_modes = cloud_modes
+        self.request_period_s = request_period_s
+        self._next_request = 0.0
+        self.requests_sent = 0
+
+    def start(self) -> "VehicleLink":
+        self.uploader.start()
+        return self
+
+    def stop(self) -> None:
+        self.uploader.stop()
+
+    def mode_source(self, runtime) -> CloudModeSource:
+        return CloudModeSource(self.gate, self.mailbox, odometer=lambda: runtime.pipeline.odometer.now)
+
+    def on_report(self, report) -> None:
+        enqueue_report(self.outbox, report.to_dict(), time.time())
+
+    def on_segment(self, seg) -> None:
+        key = f"{self.vehicle_id}-seg-{seg.t_start:.2f}"
+        payload = {"schema": 1, "vehicle_id": self.vehicle_id, "segment_id": key, "t_start": seg.t_start,
+                   "t_end": seg.t_end, "s_start_m": seg.s_start_m, "s_end_m": seg.s_end_m, "ri": seg.ri,
+                   "iri_m_per_km": seg.iri_m_per_km, "mean_speed_mps": seg.mean_speed_mps}
+        self.outbox.put(key, contract.up(self.vehicle_id, "roughness"), payload, time.time())
+
+    def on_tick(self, out, runtime) -> None:
+        if not self.cloud_modes or out.t < self._next_request or out.x_hat is None:
+            return
+        self._next_request = out.t + self.request_period_s
+        pipe = runtime.pipeline
+        pos = pipe.gps.position(pipe.odometer.now)
+        snap_speed = pipe.odometer._last_v or 0.0
+        rid = str(uuid.uuid4())
+        t_v2c = time.time()
+        payload = {"schema": 1, "request_id": rid, "vehicle_id": self.vehicle_id, "t_v2c": t_v2c,
+                   "x_hat": [float(v) for v in out.x_hat], "sigma": np.asarray(pipe.estimator.covariance).tolist(),
+                   "speed_mps": float(snap_speed), "wheel_speed_rps": float(snap_speed / pipe.vehicle.effective_radius_m),
+                   "lat": pos.lat if pos else None, "lon": pos.lon if pos else None, "heading_deg": None,
+                   "odometer_m": pipe.odometer.now, "mode_now": int(out.mode)}
+        if self.uploader.send_ephemeral(contract.up(self.vehicle_id, "mode_request"), payload):
+            self.gate.sent_requests[rid] = t_v2c
+            self.requests_sent += 1
+            if len(self.gate.sent_requests) > 100:
+                self.gate.sent_requests.pop(next(iter(self.gate.sent_requests)))
