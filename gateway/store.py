@@ -1,8 +1,10 @@
 """Durable store of anomaly reports, deduplicated by ``report_id``.
 
-``sqlite:///PATH`` (the default: one file, no server, WAL); PostgreSQL URLs are
-recognised and refused with a clear message until that backend lands.  The
-schema carries a version row so later migrations can tell what they find.
+``sqlite:///PATH`` (the default: one file, no server, WAL) or a PostgreSQL URL
+(``postgresql://user@host:port/db``, psycopg 3) for deployments with several
+ingest workers; both behind :class:`ReportSink`.  The schema carries a version
+row so later migrations can tell what they find; ``?schema=NAME`` in a
+PostgreSQL URL keeps the tables in their own schema (tests, tenants).
 """
 from __future__ import annotations
 
@@ -84,9 +86,80 @@ class SqliteReportStore:
         return {r[0] for r in self._con().execute("SELECT report_id FROM reports")}
 
 
-def open_store(url: str) -> SqliteReportStore:
+PG_SCHEMA = """
+CREATE TABLE IF NOT EXISTS reports (
+    report_id TEXT PRIMARY KEY,
+    vehicle_id TEXT NOT NULL,
+    time DOUBLE PRECISION NOT NULL,
+    lat DOUBLE PRECISION NOT NULL,
+    lon DOUBLE PRECISION NOT NULL,
+    label TEXT NOT NULL,
+    payload JSONB NOT NULL,
+    received DOUBLE PRECISION NOT NULL
+);
+CREATE INDEX IF NOT EXISTS reports_time ON reports (time);
+CREATE TABLE IF NOT EXISTS schema_version (version INTEGER NOT NULL);
+"""
+
+
+class PostgresReportStore:
+    """The same store on PostgreSQL; one connection per thread; ``ON CONFLICT DO NOTHING`` dedups."""
+
+    def __init__(self, url: str) -> None:
+        import psycopg
+        from urllib.parse import parse_qs, urlparse, urlunparse
+        u = urlparse(url)
+        self.schema = parse_qs(u.query).get("schema", [None])[0]
+        self.dsn = urlunparse(u._replace(query=""))
+        self._psycopg = psycopg
+        self._local = threading.local()
+        con = self._con()
+        with con.transaction():
+            con.execute("SELECT pg_advisory_xact_lock(724011)")       # one migrator at a time
+            con.execute(PG_SCHEMA)
+            if con.execute("SELECT COUNT(*) FROM schema_version").fetchone()[0] == 0:
+                con.execute("INSERT INTO schema_version VALUES (1)")
+
+    def _con(self):
+        con = getattr(self._local, "con", None)
+        if con is None or con.closed:
+            try:
+                con = self._psycopg.connect(self.dsn, autocommit=True, connect_timeout=5)
+            except self._psycopg.OperationalError as exc:
+                raise ValueError(f"cannot connect to PostgreSQL at {self.dsn}: {exc}") from None
+            if self.schema:
+                if not self.schema.replace("_", "").isalnum():
+                    raise ValueError(f"schema name {self.schema!r}: letters, digits and _ only")
+                con.execute(f"CREATE SCHEMA IF NOT EXISTS {self.schema}")
+                con.execute(f"SET search_path TO {self.schema}")
+            self._local.con = con
+        return con
+
+    def put(self, report: dict, received: float) -> bool:
+        return self.put_many([report], received)[0]
+
+    def put_many(self, reports: list[dict], received: float) -> list[bool]:
+        con = self._con()
+        out = []
+        with con.transaction():
+            for r in reports:
+                cur = con.execute(
+                    "INSERT INTO reports VALUES (%s, %s, %s, %s, %s, %s, %s, %s) ON CONFLICT (report_id) DO NOTHING",
+                    (r["report_id"], r["vehicle_id"], float(r["time"]), float(r["lat"]), float(r["lon"]), r["label"],
+                     json.dumps(r, separators=(",", ":")), received))
+                out.append(cur.rowcount == 1)
+        return out
+
+    def count(self) -> int:
+        return self._con().execute("SELECT COUNT(*) FROM reports").fetchone()[0]
+
+    def ids(self) -> set[str]:
+        return {r[0] for r in self._con().execute("SELECT report_id FROM reports")}
+
+
+def open_store(url: str) -> "SqliteReportStore | PostgresReportStore":
     if url.startswith("sqlite:///"):
         return SqliteReportStore(url[len("sqlite:///"):])
     if url.startswith(("postgresql://", "postgres://")):
-        raise ValueError("the PostgreSQL report store is not built yet; use sqlite:///FILE")
-    raise ValueError(f"store URL must be sqlite:///FILE, got {url!r}")
+        return PostgresReportStore(url)
+    raise ValueError(f"store URL must be sqlite:///FILE or postgresql://…, got {url!r}")

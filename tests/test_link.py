@@ -397,3 +397,28 @@ def test_onboard_runtime_with_cloud_modes_over_the_broker(tmp_path, broker, vehi
     ecu_port.close(); rt_port.close()
     assert link.requests_sent >= 3 and link.gate.stats.accepted >= 1 and link.gate.stats.rtt_s
     assert max(link.gate.stats.rtt_s) < 1.0
+
+
+def test_two_ingest_workers_into_postgresql_store_each_report_once(tmp_path, broker):
+    from tests.test_store import PG, _drop, _pg_url
+    try:
+        import psycopg
+        psycopg.connect(PG, connect_timeout=3).close()
+    except Exception as exc:
+        pytest.skip(f"PostgreSQL not reachable at {PG}: {exc}")
+    from gateway.store import open_store
+    url = _pg_url()
+    try:
+        store = open_store(url)
+        w1, w2 = _ingest(broker, open_store(url), "w1"), _ingest(broker, open_store(url), "w2")
+        reps = _reports(2000)
+        p = _upload(broker, _write(tmp_path, reps), tmp_path / "o.db")
+        out, err = p.communicate(timeout=120)
+        assert p.returncode == 0, err[-1000:]
+        assert _wait(lambda: store.count() == 2000, 30)
+        w1.stop(); w2.stop()
+        assert store.ids() == {r["report_id"] for r in reps}
+        assert w1.stats.stored > 0 and w2.stats.stored > 0          # the shared subscription split the load
+        assert w1.stats.stored + w2.stats.stored == 2000
+    finally:
+        _drop(url)
