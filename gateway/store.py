@@ -85,6 +85,9 @@ class SqliteReportStore:
     def ids(self) -> set[str]:
         return {r[0] for r in self._con().execute("SELECT report_id FROM reports")}
 
+    def all_reports(self) -> list[dict]:
+        return [json.loads(p) for (p,) in self._con().execute("SELECT payload FROM reports ORDER BY time, report_id")]
+
 
 PG_SCHEMA = """
 CREATE TABLE IF NOT EXISTS reports (
@@ -155,6 +158,9 @@ class PostgresReportStore:
 
     def ids(self) -> set[str]:
         return {r[0] for r in self._con().execute("SELECT report_id FROM reports")}
+
+    def all_reports(self) -> list[dict]:
+        return [json.loads(p) for (p,) in self._con().execute("SELECT payload FROM reports ORDER BY time, report_id")]
 
 
 def open_store(url: str) -> "SqliteReportStore | PostgresReportStore":

@@ -324,6 +324,15 @@ def build_parser() -> argparse.ArgumentParser:
     g.set_defaults(func=lambda a: __import__("gateway.cluster_cli", fromlist=["x"]).cmd_gateway_cluster(a))
     from gateway.link.cli import add_parsers as _link_parsers
     _link_parsers(gw)
+    sv = gw.add_parser("serve", help="ingest + anomaly map + HTTP API (FastAPI) until SIGTERM")
+    sv.add_argument("--store", required=True, help="sqlite:///FILE or postgresql://…")
+    sv.add_argument("--broker", help="mqtt://HOST:PORT to ingest reports from (omit: API over the stored reports)")
+    sv.add_argument("--host", default="127.0.0.1")
+    sv.add_argument("--port", type=int, default=8080)
+    sv.add_argument("--token", help="Bearer token for the maintenance call (omit: maintenance disabled)")
+    sv.add_argument("--group", default="ingest")
+    sv.add_argument("--thesis", action="store_true", help="faithful Algorithm 4.1")
+    sv.set_defaults(func=lambda a: __import__("gateway.api", fromlist=["x"]).cmd_serve(a))
 
     md = sub.add_parser("modes", help="damping-mode selection (thesis chapter 5)").add_subparsers(
         dest="modes_cmd", required=True)
