@@ -149,8 +149,9 @@ def cmd_serve(args) -> int:
     if args.broker:
         worker = IngestWorker(parse_broker_url(args.broker), MapSink(store, service), group=args.group).start()
     app = create_app(service, token=args.token, ingest_stats=(lambda: worker.stats) if worker else None)
+    server = uvicorn.Server(uvicorn.Config(app, host=args.host, port=args.port, log_level="warning"))
     try:
-        uvicorn.run(app, host=args.host, port=args.port, log_level="warning")
+        server.run()            # uvicorn handles SIGINT/SIGTERM: finishes requests, then returns
     finally:
         if worker is not None:
             worker.stop()

@@ -9,9 +9,10 @@ PostgreSQL URL keeps the tables in their own schema (tests, tenants).
 from __future__ import annotations
 
 import json
-import sqlite3
 import threading
 from typing import Protocol
+
+from gateway.sqlite_db import ThreadLocalSqlite
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS reports (
@@ -25,7 +26,6 @@ CREATE TABLE IF NOT EXISTS reports (
     received REAL NOT NULL
 );
 CREATE INDEX IF NOT EXISTS reports_time ON reports (time);
-CREATE TABLE IF NOT EXISTS schema_version (version INTEGER NOT NULL);
 """
 
 
@@ -37,21 +37,8 @@ class ReportSink(Protocol):
 class SqliteReportStore:
     def __init__(self, path: str) -> None:
         self.path = path
-        self._local = threading.local()
-        con = self._con()
-        with con:
-            con.executescript(SCHEMA)
-            if con.execute("SELECT COUNT(*) FROM schema_version").fetchone()[0] == 0:
-                con.execute("INSERT INTO schema_version VALUES (1)")
-
-    def _con(self) -> sqlite3.Connection:
-        con = getattr(self._local, "con", None)
-        if con is None:
-            con = sqlite3.connect(self.path, timeout=30.0, isolation_level=None)
-            con.execute("PRAGMA journal_mode=WAL")
-            con.execute("PRAGMA synchronous=FULL")
-            self._local.con = con
-        return con
+        self._db = ThreadLocalSqlite(path, SCHEMA)
+        self._con = self._db.con
 
     def put(self, report: dict, received: float) -> bool:
         """Insert once: True for a new report, False for a duplicate ``report_id``."""

@@ -94,16 +94,7 @@ def replay_frames(frames: Iterable[can.Message], vehicle: Vehicle, cfg: Pipeline
     n = 0
 
     def tick(t: float) -> None:
-        out = pipe.step(tracker.snapshot(t))
-        if recorder is not None:
-            recorder.tick(out)
-        reports.extend(out.reports)
-        segments.extend(out.segments)
-        if keep_traces:
-            tr["t"].append(t)
-            tr["x"].append(out.x_hat if out.x_hat is not None else np.full(4, np.nan))
-            tr["w"].append(out.w_hat if out.w_hat is not None else np.full(2, np.nan))
-            tr["mode"].append(out.mode)
+        _collect(pipe.step(tracker.snapshot(t)), t, recorder, reports, segments, tr if keep_traces else None)
 
     for msg in frames:
         n += 1
@@ -137,6 +128,19 @@ def replay_frames(frames: Iterable[can.Message], vehicle: Vehicle, cfg: Pipeline
                         (t_last - t_first) if t_first is not None else 0.0, traces)
 
 
+def _collect(out, t: float, recorder, reports: list, segments: list, tr: dict | None) -> None:
+    """What one tick contributes: reports, segments, the recording and (optionally) traces."""
+    if recorder is not None:
+        recorder.tick(out)
+    reports.extend(out.reports)
+    segments.extend(out.segments)
+    if tr is not None:
+        tr["t"].append(t)
+        tr["x"].append(out.x_hat if out.x_hat is not None else np.full(4, np.nan))
+        tr["w"].append(out.w_hat if out.w_hat is not None else np.full(2, np.nan))
+        tr["mode"].append(out.mode)
+
+
 def _replay_schedule(schedule, vehicle: Vehicle, cfg: PipelineConfig, tracker: SignalTracker, keep_traces: bool,
                      recorder) -> ReplayResult:
     times, groups = schedule
@@ -152,16 +156,7 @@ def _replay_schedule(schedule, vehicle: Vehicle, cfg: PipelineConfig, tracker: S
                 recorder.frame(msg)
             tracker.update(msg.timestamp, msg.arbitration_id, msg.data, is_extended=msg.is_extended_id,
                            is_remote=msg.is_remote_frame, is_error=msg.is_error_frame)
-        out = pipe.step(tracker.snapshot(t))
-        if recorder is not None:
-            recorder.tick(out)
-        reports.extend(out.reports)
-        segments.extend(out.segments)
-        if keep_traces:
-            tr["t"].append(t)
-            tr["x"].append(out.x_hat if out.x_hat is not None else np.full(4, np.nan))
-            tr["w"].append(out.w_hat if out.w_hat is not None else np.full(2, np.nan))
-            tr["mode"].append(out.mode)
+        _collect(pipe.step(tracker.snapshot(t)), t, recorder, reports, segments, tr if keep_traces else None)
     if times:
         fin = pipe.finish(times[-1])
         reports.extend(fin.reports)

@@ -14,8 +14,9 @@ from __future__ import annotations
 
 import json
 import sqlite3
-import threading
 from pathlib import Path
+
+from gateway.sqlite_db import ThreadLocalSqlite
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS outbox (
@@ -27,7 +28,6 @@ CREATE TABLE IF NOT EXISTS outbox (
 );
 CREATE TABLE IF NOT EXISTS outbox_stats (name TEXT PRIMARY KEY, value INTEGER NOT NULL);
 CREATE TABLE IF NOT EXISTS delivered (key TEXT PRIMARY KEY);
-CREATE TABLE IF NOT EXISTS schema_version (version INTEGER NOT NULL);
 """
 
 
@@ -42,21 +42,8 @@ class Outbox:
         self.path = str(path)
         self.max_rows = max_rows
         self.policy = policy
-        self._local = threading.local()
-        con = self._con()
-        with con:
-            con.executescript(SCHEMA)
-            if con.execute("SELECT COUNT(*) FROM schema_version").fetchone()[0] == 0:
-                con.execute("INSERT INTO schema_version VALUES (1)")
-
-    def _con(self) -> sqlite3.Connection:
-        con = getattr(self._local, "con", None)
-        if con is None:
-            con = sqlite3.connect(self.path, timeout=30.0, isolation_level=None)
-            con.execute("PRAGMA journal_mode=WAL")
-            con.execute("PRAGMA synchronous=FULL")
-            self._local.con = con
-        return con
+        self._db = ThreadLocalSqlite(self.path, SCHEMA)
+        self._con = self._db.con
 
     def _bump(self, con: sqlite3.Connection, name: str, n: int = 1) -> None:
         con.execute("INSERT INTO outbox_stats VALUES (?, ?) ON CONFLICT(name) DO UPDATE SET value = value + ?",
@@ -121,7 +108,4 @@ class Outbox:
         return dict(self._con().execute("SELECT name, value FROM outbox_stats").fetchall())
 
     def close(self) -> None:
-        con = getattr(self._local, "con", None)
-        if con is not None:
-            con.close()
-            self._local.con = None
+        self._db.close()
