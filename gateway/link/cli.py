@@ -68,7 +68,11 @@ def cmd_ingest(args) -> int:
     from gateway.store import open_store
     broker = parse_broker_url(args.broker)
     store = open_store(args.store)
-    worker = IngestWorker(broker, store, group=args.group, worker_id=args.worker_id)
+    sink = store
+    if args.map:
+        from gateway.clustering.pgmap import PgClusterMap, PgMapSink
+        sink = PgMapSink(store, PgClusterMap(args.map))
+    worker = IngestWorker(broker, sink, group=args.group, worker_id=args.worker_id)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *a: stop.set())
     signal.signal(signal.SIGINT, lambda *a: stop.set())
@@ -101,6 +105,7 @@ def add_parsers(gw) -> None:
     i.add_argument("--store", required=True, help="sqlite:///FILE")
     i.add_argument("--group", default="ingest", help="shared-subscription group")
     i.add_argument("--worker-id", default="w1")
+    i.add_argument("--map", help="postgresql://… : also update the shared cluster map (several workers may)")
     i.set_defaults(func=cmd_ingest)
     r = gw.add_parser("reports", help="query the report store")
     r.add_argument("--store", required=True)

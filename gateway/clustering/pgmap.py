@@ -1,0 +1,154 @@
+"""The anomaly map's cluster state in PostgreSQL, shared by several ingest workers.
+
+Each report is processed in one transaction that first takes the advisory
+locks of the 3×3 map tiles around it (``pg_advisory_xact_lock``, in sorted order
+so two workers never deadlock), loads the clusters registered in those tiles
+into a transient :class:`~gateway.clustering.arsca.Arsca`, applies the report
+(catching the loaded clusters up to the map's day first — the lazy decay), and
+writes back what changed.  Reports in different parts of the city proceed in
+parallel; reports near each other are serialised, so no update is lost.  The
+map's day and origin live in one row, advanced under a global advisory lock by
+the first worker that sees a later day.  Tiles are the ARSCA grid cells, so a
+report can only meet clusters in the tiles it locks.
+
+The robust mode's merge of overlapping clusters runs on the clusters of the
+locked neighbourhood right after each update (rather than at the end of day).
+"""
+from __future__ import annotations
+
+import json
+import math
+from collections import Counter
+
+from gateway.clustering.arsca import Arsca, ArscaConfig, Cluster
+
+DAY = 86_400.0
+SCHEMA = """
+CREATE TABLE IF NOT EXISTS map_state (id INTEGER PRIMARY KEY, day INTEGER NOT NULL, day0 DOUBLE PRECISION NOT NULL,
+                                      ref_lat DOUBLE PRECISION NOT NULL);
+CREATE TABLE IF NOT EXISTS clusters (cid BIGSERIAL PRIMARY KEY, tx INTEGER NOT NULL, ty INTEGER NOT NULL,
+                                     state JSONB NOT NULL);
+CREATE INDEX IF NOT EXISTS clusters_tile ON clusters (tx, ty);
+"""
+
+
+def _to_json(c: Cluster) -> str:
+    return json.dumps({"w": c.w, "v": c.v, "Si": c.Si, "t0": c.t0, "kind": c.kind, "day": c.day,
+                       "last_report_day": c.last_report_day, "count": c.count, "labels": dict(c.labels),
+                       "demoted_day": c.demoted_day, "peak_rate": c.peak_rate, "report_days": c.report_days,
+                       "since_demotion": c.since_demotion})
+
+
+def _from_json(cid: int, d: dict) -> Cluster:
+    c = Cluster(cid, d["w"], list(d["v"]), list(d["Si"]), d["t0"], d["kind"], d["day"], d["last_report_day"],
+                d["count"], Counter(d["labels"]))
+    c.demoted_day, c.peak_rate, c.report_days, c.since_demotion = (d["demoted_day"], d["peak_rate"],
+                                                                    d["report_days"], d["since_demotion"])
+    return c
+
+
+class PgClusterMap:
+    def __init__(self, dsn: str, cfg: ArscaConfig | None = None, schema: str | None = None) -> None:
+        import psycopg
+        self.cfg = cfg or ArscaConfig()
+        self.con = psycopg.connect(dsn, autocommit=True)
+        if schema:
+            self.con.execute(f"CREATE SCHEMA IF NOT EXISTS {schema}")
+            self.con.execute(f"SET search_path TO {schema}")
+        with self.con.transaction():
+            self.con.execute("SELECT pg_advisory_xact_lock(724012)")
+            self.con.execute(SCHEMA)
+
+    def _state(self, t: float, lat: float) -> tuple[int, float, float]:
+        """Map day for time ``t`` (creating the map on the first report, advancing the day when needed)."""
+        row = self.con.execute("SELECT day, day0, ref_lat FROM map_state WHERE id = 1").fetchone()
+        want_day0 = math.floor(t / DAY) * DAY
+        if row is None or int((t - row[1]) // DAY) + 1 > row[0]:
+            with self.con.transaction():
+                self.con.execute("SELECT pg_advisory_xact_lock(724013)")
+                row = self.con.execute("SELECT day, day0, ref_lat FROM map_state WHERE id = 1").fetchone()
+                if row is None:
+                    self.con.execute("INSERT INTO map_state VALUES (1, 1, %s, %s)", (want_day0, lat))
+                    row = (1, want_day0, lat)
+                else:
+                    day = int((t - row[1]) // DAY) + 1
+                    if day > row[0]:
+                        self.con.execute("UPDATE map_state SET day = %s WHERE id = 1", (day,))
+                        row = (day, row[1], row[2])
+        return row
+
+    def add(self, rep: dict) -> None:
+        t, lon, lat = float(rep["time"]), float(rep["lon"]), float(rep["lat"])
+        day, _, ref_lat = self._state(t, lat)
+        a = Arsca(self.cfg, ref_lat=ref_lat)
+        a._init_frame(ref_lat)
+        cx, cy = a._cell(lon, lat)
+        tiles = sorted((cx + i, cy + j) for i in (-1, 0, 1) for j in (-1, 0, 1))
+        with self.con.transaction():
+            for tx, ty in tiles:
+                self.con.execute("SELECT pg_advisory_xact_lock(%s, %s)", (tx, ty))
+            rows = self.con.execute(
+                "SELECT cid, state FROM clusters WHERE (tx, ty) IN (SELECT * FROM unnest(%s::int[], %s::int[]))",
+                ([t_[0] for t_ in tiles], [t_[1] for t_ in tiles])).fetchall()
+            before = {}
+            for cid, st in rows:
+                c = _from_json(cid, st)
+                c.cell = a._cell(c.v[0], c.v[1])
+                a.clusters[cid] = c
+                a._grid.setdefault(c.cell, set()).add(cid)
+                before[cid] = st
+            a.day = day - 1                      # maintenance has run through yesterday
+            a._next = -1                         # a new cluster gets a provisional id, then a row id
+            for c in list(a.clusters.values()):
+                a._catch_up(c, a.day)
+            cid = a.add(day, lon, lat, rep.get("label", ""))
+            if a._robust() and a.cfg.merge_at_maintenance and cid in a.clusters:
+                a._touched = {cid}
+                a._merge_overlapping()
+            gone = set(before) - set(a.clusters)
+            if gone:
+                self.con.execute("DELETE FROM clusters WHERE cid = ANY(%s)", (list(gone),))
+            for c in a.clusters.values():
+                if c.cid < 0:
+                    self.con.execute("INSERT INTO clusters (tx, ty, state) VALUES (%s, %s, %s)",
+                                     (c.cell[0], c.cell[1], _to_json(c)))
+                else:
+                    self.con.execute("UPDATE clusters SET tx = %s, ty = %s, state = %s WHERE cid = %s",
+                                     (c.cell[0], c.cell[1], _to_json(c), c.cid))
+
+    def main_clusters(self) -> list[Cluster]:
+        """All clusters caught up to the map's day, the main ones returned."""
+        row = self.con.execute("SELECT day, day0, ref_lat FROM map_state WHERE id = 1").fetchone()
+        if row is None:
+            return []
+        a = Arsca(self.cfg, ref_lat=row[2])
+        a._init_frame(row[2])
+        out = []
+        for cid, st in self.con.execute("SELECT cid, state FROM clusters").fetchall():
+            c = _from_json(cid, st)
+            a.clusters[cid] = c
+            c.cell = a._cell(c.v[0], c.v[1])
+            a._grid.setdefault(c.cell, set()).add(cid)
+            if a._catch_up(c, row[0] - 1) and c.kind == "m":
+                out.append(c)
+        return out
+
+
+class PgMapSink:
+    """Ingest sink: store the reports, then add the new ones to the shared PostgreSQL map."""
+
+    def __init__(self, store, cmap: PgClusterMap) -> None:
+        self.store, self.cmap = store, cmap
+
+    def put(self, report: dict, received: float) -> bool:
+        return self.put_many([report], received)[0]
+
+    def put_many(self, reports: list[dict], received: float) -> list[bool]:
+        oks = self.store.put_many(reports, received)
+        for r, ok in zip(reports, oks):
+            if ok:
+                self.cmap.add(r)
+        return oks
+
+    def count(self) -> int:
+        return self.store.count()
