@@ -63,8 +63,8 @@ def cluster_feature(arsca: Arsca, c: Cluster, day0_epoch: float) -> dict:
 
 
 def run_cluster(lines: Iterable[str], cfg: ArscaConfig, snapshot_dir: Path | None = None,
-                err: TextIO = sys.stderr) -> ClusterRun:
-    run = ClusterRun(Arsca(cfg))
+                err: TextIO = sys.stderr, thresholds=None) -> ClusterRun:
+    run = ClusterRun(Arsca(cfg, thresholds=thresholds))
     seen: set[str] = set()
     cur_day: int | None = None
     first_day_idx: int | None = None
@@ -141,8 +141,20 @@ def cmd_gateway_cluster(args) -> int:
     if not path.exists():
         from onboard.errors import V2C2VError
         raise V2C2VError(f"{path}: report file not found")
+    thresholds = None
+    if args.aadt:
+        import csv
+
+        from gateway.clustering.arsca import aadt_thresholds
+        from onboard.errors import V2C2VError
+        try:
+            with open(args.aadt, newline="") as fh:
+                pts = [(float(r["lon"]), float(r["lat"]), float(r["aadt"])) for r in csv.DictReader(fh)]
+        except (OSError, KeyError, ValueError) as exc:
+            raise V2C2VError(f"{args.aadt}: need a CSV with columns lon,lat,aadt ({exc})") from None
+        thresholds = aadt_thresholds(pts, cfg, base_aadt=args.base_aadt)
     with path.open("r", errors="replace") as fh:
-        run = run_cluster(fh, cfg, snap)
+        run = run_cluster(fh, cfg, snap, thresholds=thresholds)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(feature_collection(run.arsca, run.day0_epoch)))

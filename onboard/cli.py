@@ -321,6 +321,8 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--config", help="TOML with an [arsca] table (see gateway/defaults/arsca.toml)")
     g.add_argument("--thesis", action="store_true", help="Algorithm 4.1 exactly as printed (faithful mode)")
     g.add_argument("--plot", help="draw the clusters with their ellipses to this PNG")
+    g.add_argument("--aadt", help="CSV lon,lat,aadt: per-road thresholds h_o, h_m scaled by AADT (§4.3.4)")
+    g.add_argument("--base-aadt", type=float, default=10_000.0, help="AADT at which h_o, h_m are the config's")
     g.set_defaults(func=lambda a: __import__("gateway.cluster_cli", fromlist=["x"]).cmd_gateway_cluster(a))
     from gateway.link.cli import add_parsers as _link_parsers
     _link_parsers(gw)

@@ -256,3 +256,37 @@ def test_cli_bad_config_is_refused(tmp_path):
     cp = subprocess.run([sys.executable, "-m", "onboard.cli", "gateway", "cluster", str(f), "--out",
                          str(tmp_path / "o.geojson"), "--config", str(cfg)], capture_output=True, text=True)
     assert cp.returncode == 2 and "arsca.h_oo: unknown key" in cp.stderr
+
+
+def test_per_road_thresholds_by_aadt(tmp_path):
+    """§4.3.4: on a busy road an anomaly needs more reports to become main than on a quiet one."""
+    from gateway.clustering.arsca import aadt_thresholds
+    quiet, busy = (42.30, -71.10), (42.30, -71.00)
+    rng = np.random.default_rng(4)
+    reps, k = [], 0
+    for day in range(1, 8):
+        for site in (quiet, busy):
+            for j in range(15):
+                e, n = rng.normal(0, 3.0, 2)
+                lo, la = _offset(site[0], site[1], e, n)
+                reps.append(_report(k, T0 + (day - 1) * DAY + 100 + j * 1000 + (site == busy), la, lo, "speed_bump")); k += 1
+    pts = [(quiet[1], quiet[0], 2_500.0), (busy[1], busy[0], 40_000.0)]
+    cfg = ArscaConfig(mode="faithful")
+    run = run_cluster([json.dumps(r) for r in sorted(reps, key=lambda r: r["time"])], cfg,
+                      thresholds=aadt_thresholds(pts, cfg))
+    by_site = {}
+    for c in run.arsca.snapshot():
+        site = "quiet" if abs(c.v[0] - quiet[1]) < 0.01 else "busy"
+        by_site[site] = (c.kind, c.h_o)
+    assert by_site["quiet"] == ("m", pytest.approx(20.0)) and by_site["busy"] == ("o", pytest.approx(320.0))
+    plain = run_cluster([json.dumps(r) for r in sorted(reps, key=lambda r: r["time"])], cfg)
+    assert all(c.kind == "o" for c in plain.arsca.snapshot())       # with Table 4.2's h_o neither is main
+    # the CLI takes the AADT points from a CSV
+    f = tmp_path / "r.jsonl"
+    f.write_text("\n".join(json.dumps(r) for r in sorted(reps, key=lambda r: r["time"])) + "\n")
+    a = tmp_path / "aadt.csv"
+    a.write_text("lon,lat,aadt\n" + "\n".join(f"{x},{y},{z}" for x, y, z in pts) + "\n")
+    cp = subprocess.run([sys.executable, "-m", "onboard.cli", "gateway", "cluster", str(f), "--out",
+                         str(tmp_path / "o.geojson"), "--thesis", "--aadt", str(a)], capture_output=True, text=True)
+    assert cp.returncode == 0, cp.stderr
+    assert json.loads(cp.stdout)["main_clusters"] == 1

@@ -57,6 +57,7 @@ from __future__ import annotations
 import math
 from collections import Counter
 from dataclasses import dataclass, field
+from typing import Callable
 
 from scipy.stats import chi2
 
@@ -123,6 +124,8 @@ class Cluster:
     labels: Counter = field(default_factory=Counter)
     cell: tuple[int, int] = (0, 0)
     demoted_day: int | None = None
+    h_o: float | None = None       # per-road thresholds (§4.3.4), None: the config's
+    h_m: float | None = None
     report_days: int = 1           # distinct days with a report
     since_demotion: int = 0        # reports since the last demotion
     peak_rate: float = 0.0         # robust: highest reports/day seen (w·(1 − f) at a report)
@@ -145,8 +148,12 @@ class ArscaStats:
 class Arsca:
     """Stream clustering of anomaly reports (Algorithm 4.1)."""
 
-    def __init__(self, cfg: ArscaConfig | None = None, ref_lat: float | None = None) -> None:
+    def __init__(self, cfg: ArscaConfig | None = None, ref_lat: float | None = None,
+                 thresholds: "Callable[[float, float], tuple[float, float]] | None" = None) -> None:
+        """``thresholds(lon, lat) -> (h_o, h_m)`` gives per-road thresholds (§4.3.4: a function of
+        the road's AADT); a cluster takes those of its place when it is created."""
         self.cfg = cfg or ArscaConfig()
+        self.thresholds = thresholds
         self.stats = ArscaStats()
         self.clusters: dict[int, Cluster] = {}
         self._grid: dict[tuple[int, int], set[int]] = {}
@@ -191,7 +198,7 @@ class Arsca:
                 if robust:
                     demote = silent >= max(cfg.silence_days, cfg.silence_reports / max(c.peak_rate, 1e-9))
                 else:
-                    demote = c.w < cfg.h_m                                            # steps 21–23
+                    demote = c.w < (c.h_m if c.h_m is not None else cfg.h_m)          # steps 21–23
                 if demote:
                     c.kind = "o"
                     c.demoted_day = d
@@ -276,6 +283,11 @@ class Arsca:
         c = Cluster(cid, 1.0, [lon, lat], self._initial_si(), day, "o",
                     self.day if self.day is not None else day - 1, day, 1, Counter({label: 1}) if label else Counter())
         c.cell = self._cell(lon, lat)
+        if self.thresholds is not None:
+            ho, hm = self.thresholds(lon, lat)
+            if not ho > hm > 0:
+                raise ValueError(f"per-road thresholds at ({lon}, {lat}): need h_o > h_m > 0, got {ho}, {hm}")
+            c.h_o, c.h_m = float(ho), float(hm)
         self.clusters[cid] = c
         self._grid.setdefault(c.cell, set()).add(cid)
         self.stats.new_clusters += 1
@@ -307,7 +319,7 @@ class Arsca:
         c.since_demotion += 1
         evidence = (self._robust() and c.count >= cfg.min_reports_main and c.report_days >= 2
                     and (c.demoted_day is None or c.since_demotion >= 3))
-        if c.kind == "o" and (c.w > cfg.h_o or evidence):                            # steps 13–14
+        if c.kind == "o" and (c.w > (c.h_o if c.h_o is not None else cfg.h_o) or evidence):   # steps 13–14
             c.kind = "m"
             c.demoted_day = None
             self.stats.promoted += 1
@@ -452,3 +464,21 @@ class Arsca:
     def covariance_deg2(self, c: Cluster) -> list[list[float]]:
         s = self._cov(c)
         return [[s[0], s[1]], [s[1], s[2]]]
+
+
+def aadt_thresholds(points: list[tuple[float, float, float]], cfg: ArscaConfig, base_aadt: float = 10_000.0,
+                    lo: float = 0.25, hi: float = 4.0) -> Callable[[float, float], tuple[float, float]]:
+    """Per-road thresholds from AADT points (lon, lat, AADT): the nearest point's AADT scales
+    ``h_o`` and ``h_m`` by ``AADT / base_aadt`` (clamped to [lo, hi]) — busier roads need more
+    reports for the same credibility (§4.3.4)."""
+    if not points:
+        raise ValueError("aadt_thresholds: no AADT points")
+    import numpy as np
+    P = np.asarray(points, float)
+    kx = math.cos(math.radians(float(P[:, 1].mean())))
+
+    def fn(lon: float, lat: float) -> tuple[float, float]:
+        d = ((P[:, 0] - lon) * kx) ** 2 + (P[:, 1] - lat) ** 2
+        f = min(max(float(P[int(d.argmin()), 2]) / base_aadt, lo), hi)
+        return cfg.h_o * f, cfg.h_m * f
+    return fn

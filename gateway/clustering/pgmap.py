@@ -29,6 +29,7 @@ CREATE TABLE IF NOT EXISTS map_state (id INTEGER PRIMARY KEY, day INTEGER NOT NU
 CREATE TABLE IF NOT EXISTS clusters (cid BIGSERIAL PRIMARY KEY, tx INTEGER NOT NULL, ty INTEGER NOT NULL,
                                      state JSONB NOT NULL);
 CREATE INDEX IF NOT EXISTS clusters_tile ON clusters (tx, ty);
+CREATE TABLE IF NOT EXISTS map_schema_version (version INTEGER NOT NULL);
 """
 
 
@@ -36,7 +37,7 @@ def _to_json(c: Cluster) -> str:
     return json.dumps({"w": c.w, "v": c.v, "Si": c.Si, "t0": c.t0, "kind": c.kind, "day": c.day,
                        "last_report_day": c.last_report_day, "count": c.count, "labels": dict(c.labels),
                        "demoted_day": c.demoted_day, "peak_rate": c.peak_rate, "report_days": c.report_days,
-                       "since_demotion": c.since_demotion})
+                       "since_demotion": c.since_demotion, "h_o": c.h_o, "h_m": c.h_m})
 
 
 def _from_json(cid: int, d: dict) -> Cluster:
@@ -44,6 +45,7 @@ def _from_json(cid: int, d: dict) -> Cluster:
                 d["count"], Counter(d["labels"]))
     c.demoted_day, c.peak_rate, c.report_days, c.since_demotion = (d["demoted_day"], d["peak_rate"],
                                                                     d["report_days"], d["since_demotion"])
+    c.h_o, c.h_m = d.get("h_o"), d.get("h_m")
     return c
 
 
@@ -58,6 +60,8 @@ class PgClusterMap:
         with self.con.transaction():
             self.con.execute("SELECT pg_advisory_xact_lock(724012)")
             self.con.execute(SCHEMA)
+            if self.con.execute("SELECT COUNT(*) FROM map_schema_version").fetchone()[0] == 0:
+                self.con.execute("INSERT INTO map_schema_version VALUES (1)")
 
     def _state(self, t: float, lat: float) -> tuple[int, float, float]:
         """Map day for time ``t`` (creating the map on the first report, advancing the day when needed)."""
