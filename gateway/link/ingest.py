@@ -25,11 +25,9 @@ from collections import Counter
 from dataclasses import dataclass, field
 
 import paho.mqtt.client as mqtt
-from paho.mqtt.packettypes import PacketTypes
-from paho.mqtt.properties import Properties
 
 from gateway.link import contract
-from gateway.link.uploader import BrokerConfig, make_client
+from gateway.link.uploader import BrokerConfig, NetworkThread, connect_persistent, make_client
 from gateway.store import ReportSink
 from onboard.reports import ReportError, validate_report
 
@@ -65,17 +63,17 @@ class RateLimiter:
         return True
 
 
-class IngestWorker:
+class IngestWorker(NetworkThread):
     def __init__(self, broker: BrokerConfig, sink: ReportSink, group: str = "ingest", worker_id: str = "w1",
                  rate_per_vehicle: float = 500.0, burst: float = 20_000.0,
                  max_payload: int = contract.MAX_PAYLOAD_BYTES) -> None:
+        super().__init__()
         self.broker, self.sink, self.group, self.worker_id = broker, sink, group, worker_id
+        self.thread_name = f"ingest-{worker_id}"
         self.stats = IngestStats()
         self.limiter = RateLimiter(rate_per_vehicle, burst)
         self.max_payload = max_payload
         self.subscribed = threading.Event()
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
 
     def _refuse(self, reason: str, topic: str) -> None:
         self.stats.refused[reason.split(":")[0]] += 1
@@ -117,16 +115,6 @@ class IngestWorker:
             else:
                 self.stats.duplicates += 1
 
-    def start(self) -> "IngestWorker":
-        self._thread = threading.Thread(target=self._run, name=f"ingest-{self.worker_id}", daemon=True)
-        self._thread.start()
-        return self
-
-    def stop(self, timeout: float = 5.0) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout)
-
     def _run(self) -> None:
         attempt = 0
         while not self._stop.is_set():
@@ -152,11 +140,8 @@ class IngestWorker:
 
             client.on_connect, client.on_subscribe = on_connect, on_subscribe
             client.on_message, client.on_disconnect = on_message, on_disconnect
-            props = Properties(PacketTypes.CONNECT)
-            props.SessionExpiryInterval = self.broker.session_expiry_s
             try:
-                client.connect(self.broker.host, self.broker.port, keepalive=self.broker.keepalive_s,
-                               clean_start=False, properties=props)
+                connect_persistent(client, self.broker)
             except OSError:
                 attempt += 1
                 self._stop.wait(min(5.0, 0.05 * 2 ** min(attempt, 7)))

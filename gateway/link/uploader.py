@@ -75,6 +75,34 @@ def make_client(client_id: str, cfg: BrokerConfig, manual_ack: bool = False) -> 
     return c
 
 
+def connect_persistent(client: mqtt.Client, cfg: BrokerConfig) -> None:
+    """Connect with MQTT 5 ``clean_start=False`` and a session expiry (a persistent session)."""
+    props = Properties(PacketTypes.CONNECT)
+    props.SessionExpiryInterval = cfg.session_expiry_s
+    client.connect(cfg.host, cfg.port, keepalive=cfg.keepalive_s, clean_start=False, properties=props)
+
+
+class NetworkThread:
+    """A daemon thread running the subclass's ``_run`` until :meth:`stop` (the one thread that owns
+    a paho client)."""
+
+    thread_name = "mqtt"
+
+    def __init__(self) -> None:
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def start(self):
+        self._thread = threading.Thread(target=self._run, name=self.thread_name, daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self, timeout: float = 5.0) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout)
+
+
 def json_properties() -> Properties:
     p = Properties(PacketTypes.PUBLISH)
     p.ContentType = "application/json"
@@ -82,17 +110,17 @@ def json_properties() -> Properties:
     return p
 
 
-class Uploader:
+class Uploader(NetworkThread):
     def __init__(self, vehicle_id: str, outbox_path: str, broker: BrokerConfig, window: int = 200,
                  commands: "queue.Queue | None" = None) -> None:
+        super().__init__()
         self.vehicle_id = contract.check_vehicle_id(vehicle_id)
+        self.thread_name = f"uplink-{self.vehicle_id}"
         self.outbox_path = outbox_path
         self.broker = broker
         self.window = window
         self.stats = UploaderStats()
         self.connected = threading.Event()
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
         self.backoff_s = (0.05, 5.0)
         self.unrouted_retry_s = 0.5
         self.commands = commands            # downlink mode commands go here (raw payloads), if given
@@ -111,16 +139,6 @@ class Uploader:
         except queue.Full:
             self.ephemeral_dropped += 1
             return False
-
-    def start(self) -> "Uploader":
-        self._thread = threading.Thread(target=self._run, name=f"uplink-{self.vehicle_id}", daemon=True)
-        self._thread.start()
-        return self
-
-    def stop(self, timeout: float = 5.0) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout)
 
     # -------------------------------------------------------------- thread
     def _run(self) -> None:
@@ -170,11 +188,8 @@ class Uploader:
             client.on_connect, client.on_disconnect, client.on_publish = on_connect, on_disconnect, on_publish
             client.on_message = on_message
             client.will_set(contract.status(self.vehicle_id), "offline", qos=1, retain=True)
-            props = Properties(PacketTypes.CONNECT)
-            props.SessionExpiryInterval = self.broker.session_expiry_s
             try:
-                client.connect(self.broker.host, self.broker.port, keepalive=self.broker.keepalive_s,
-                               clean_start=False, properties=props)
+                connect_persistent(client, self.broker)
             except OSError as exc:
                 self.stats.connect_failures += 1
                 attempt += 1
