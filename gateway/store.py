@@ -34,37 +34,18 @@ class ReportSink(Protocol):
     def count(self) -> int: ...
 
 
-class SqliteReportStore:
-    def __init__(self, path: str) -> None:
-        self.path = path
-        self._db = ThreadLocalSqlite(path, SCHEMA)
-        self._con = self._db.con
+def _row(r: dict, received: float) -> tuple:
+    """A report as the row both stores insert."""
+    return (r["report_id"], r["vehicle_id"], float(r["time"]), float(r["lat"]), float(r["lon"]), r["label"],
+            json.dumps(r, separators=(",", ":")), received)
+
+
+class _Reads:
+    """Reads shared by both stores (``_con()`` gives this thread's connection)."""
 
     def put(self, report: dict, received: float) -> bool:
         """Insert once: True for a new report, False for a duplicate ``report_id``."""
-        cur = self._con().execute(
-            "INSERT OR IGNORE INTO reports VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
-            (report["report_id"], report["vehicle_id"], float(report["time"]), float(report["lat"]),
-             float(report["lon"]), report["label"], json.dumps(report, separators=(",", ":")), received))
-        return cur.rowcount == 1
-
-    def put_many(self, reports: list[dict], received: float) -> list[bool]:
-        """Insert a batch in one transaction (one fsync); per report, True if new."""
-        con = self._con()
-        out = []
-        con.execute("BEGIN IMMEDIATE")
-        try:
-            for r in reports:
-                cur = con.execute(
-                    "INSERT OR IGNORE INTO reports VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
-                    (r["report_id"], r["vehicle_id"], float(r["time"]), float(r["lat"]), float(r["lon"]),
-                     r["label"], json.dumps(r, separators=(",", ":")), received))
-                out.append(cur.rowcount == 1)
-            con.execute("COMMIT")
-        except Exception:
-            con.execute("ROLLBACK")
-            raise
-        return out
+        return self.put_many([report], received)[0]
 
     def count(self) -> int:
         return self._con().execute("SELECT COUNT(*) FROM reports").fetchone()[0]
@@ -73,7 +54,30 @@ class SqliteReportStore:
         return {r[0] for r in self._con().execute("SELECT report_id FROM reports")}
 
     def all_reports(self) -> list[dict]:
-        return [json.loads(p) for (p,) in self._con().execute("SELECT payload FROM reports ORDER BY time, report_id")]
+        rows = self._con().execute("SELECT payload FROM reports ORDER BY time, report_id").fetchall()
+        return [p if isinstance(p, dict) else json.loads(p) for (p,) in rows]
+
+
+class SqliteReportStore(_Reads):
+    def __init__(self, path: str) -> None:
+        self.path = path
+        self._db = ThreadLocalSqlite(path, SCHEMA)
+        self._con = self._db.con
+
+    def put_many(self, reports: list[dict], received: float) -> list[bool]:
+        """Insert a batch in one transaction (one fsync); per report, True if new."""
+        con = self._con()
+        out = []
+        con.execute("BEGIN IMMEDIATE")
+        try:
+            for r in reports:
+                cur = con.execute("INSERT OR IGNORE INTO reports VALUES (?, ?, ?, ?, ?, ?, ?, ?)", _row(r, received))
+                out.append(cur.rowcount == 1)
+            con.execute("COMMIT")
+        except Exception:
+            con.execute("ROLLBACK")
+            raise
+        return out
 
 
 PG_SCHEMA = """
@@ -92,7 +96,7 @@ CREATE TABLE IF NOT EXISTS schema_version (version INTEGER NOT NULL);
 """
 
 
-class PostgresReportStore:
+class PostgresReportStore(_Reads):
     """The same store on PostgreSQL; one connection per thread; ``ON CONFLICT DO NOTHING`` dedups."""
 
     def __init__(self, url: str) -> None:
@@ -125,9 +129,6 @@ class PostgresReportStore:
             self._local.con = con
         return con
 
-    def put(self, report: dict, received: float) -> bool:
-        return self.put_many([report], received)[0]
-
     def put_many(self, reports: list[dict], received: float) -> list[bool]:
         con = self._con()
         out = []
@@ -135,19 +136,9 @@ class PostgresReportStore:
             for r in reports:
                 cur = con.execute(
                     "INSERT INTO reports VALUES (%s, %s, %s, %s, %s, %s, %s, %s) ON CONFLICT (report_id) DO NOTHING",
-                    (r["report_id"], r["vehicle_id"], float(r["time"]), float(r["lat"]), float(r["lon"]), r["label"],
-                     json.dumps(r, separators=(",", ":")), received))
+                    _row(r, received))
                 out.append(cur.rowcount == 1)
         return out
-
-    def count(self) -> int:
-        return self._con().execute("SELECT COUNT(*) FROM reports").fetchone()[0]
-
-    def ids(self) -> set[str]:
-        return {r[0] for r in self._con().execute("SELECT report_id FROM reports")}
-
-    def all_reports(self) -> list[dict]:
-        return [json.loads(p) for (p,) in self._con().execute("SELECT payload FROM reports ORDER BY time, report_id")]
 
 
 def open_store(url: str) -> "SqliteReportStore | PostgresReportStore":
