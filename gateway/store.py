@@ -1,4 +1,5 @@
-"""Durable store of anomaly reports, deduplicated by ``report_id``.
+"""Durable store of anomaly reports (deduplicated by ``report_id``) and of the roughness
+segments vehicles upload for the road preview (by ``segment_id``).
 
 ``sqlite:///PATH`` (the default: one file, no server, WAL) or a PostgreSQL URL
 (``postgresql://user@host:port/db``, psycopg 3) for deployments with several
@@ -26,6 +27,16 @@ CREATE TABLE IF NOT EXISTS reports (
     received REAL NOT NULL
 );
 CREATE INDEX IF NOT EXISTS reports_time ON reports (time);
+CREATE TABLE IF NOT EXISTS roughness_segments (
+    segment_id TEXT PRIMARY KEY,
+    vehicle_id TEXT NOT NULL,
+    t_start REAL NOT NULL,
+    lat REAL,
+    lon REAL,
+    payload TEXT NOT NULL,
+    received REAL NOT NULL
+);
+CREATE INDEX IF NOT EXISTS roughness_time ON roughness_segments (t_start);
 """
 
 
@@ -40,8 +51,29 @@ def _row(r: dict, received: float) -> tuple:
             json.dumps(r, separators=(",", ":")), received)
 
 
+def _seg_row(g: dict, received: float) -> tuple:
+    """A roughness segment (gateway.preview.records) as the row both stores insert."""
+    return (g["segment_id"], g["vehicle_id"], float(g["t_start"]), g.get("lat"), g.get("lon"),
+            json.dumps(g, separators=(",", ":")), received)
+
+
 class _Reads:
     """Reads shared by both stores (``_con()`` gives this thread's connection)."""
+
+    def put_segments_many(self, segments: list[dict], received: float) -> list[bool]:
+        """Insert roughness segments once each (by ``segment_id``); per segment, True if new."""
+        return self._insert_many(self._SEG_INSERT, [_seg_row(g, received) for g in segments])
+
+    def segment_count(self) -> int:
+        return self._con().execute("SELECT COUNT(*) FROM roughness_segments").fetchone()[0]
+
+    def all_segments(self, since: float | None = None) -> list[dict]:
+        """Roughness segments (oldest first), those starting at or after ``since`` when given."""
+        q = "SELECT payload FROM roughness_segments"
+        rows = (self._con().execute(q + " ORDER BY t_start, segment_id").fetchall() if since is None else
+                self._con().execute(q + f" WHERE t_start >= {self._PH} ORDER BY t_start, segment_id",
+                                    (float(since),)).fetchall())
+        return [p if isinstance(p, dict) else json.loads(p) for (p,) in rows]
 
     def put(self, report: dict, received: float) -> bool:
         """Insert once: True for a new report, False for a duplicate ``report_id``."""
@@ -64,15 +96,21 @@ class SqliteReportStore(_Reads):
         self._db = ThreadLocalSqlite(path, SCHEMA)
         self._con = self._db.con
 
+    _PH = "?"
+    _SEG_INSERT = "INSERT OR IGNORE INTO roughness_segments VALUES (?, ?, ?, ?, ?, ?, ?)"
+
     def put_many(self, reports: list[dict], received: float) -> list[bool]:
         """Insert a batch in one transaction (one fsync); per report, True if new."""
+        return self._insert_many("INSERT OR IGNORE INTO reports VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+                                 [_row(r, received) for r in reports])
+
+    def _insert_many(self, sql: str, rows: list[tuple]) -> list[bool]:
         con = self._con()
         out = []
         con.execute("BEGIN IMMEDIATE")
         try:
-            for r in reports:
-                cur = con.execute("INSERT OR IGNORE INTO reports VALUES (?, ?, ?, ?, ?, ?, ?, ?)", _row(r, received))
-                out.append(cur.rowcount == 1)
+            for row in rows:
+                out.append(con.execute(sql, row).rowcount == 1)
             con.execute("COMMIT")
         except Exception:
             con.execute("ROLLBACK")
@@ -92,6 +130,16 @@ CREATE TABLE IF NOT EXISTS reports (
     received DOUBLE PRECISION NOT NULL
 );
 CREATE INDEX IF NOT EXISTS reports_time ON reports (time);
+CREATE TABLE IF NOT EXISTS roughness_segments (
+    segment_id TEXT PRIMARY KEY,
+    vehicle_id TEXT NOT NULL,
+    t_start DOUBLE PRECISION NOT NULL,
+    lat DOUBLE PRECISION,
+    lon DOUBLE PRECISION,
+    payload JSONB NOT NULL,
+    received DOUBLE PRECISION NOT NULL
+);
+CREATE INDEX IF NOT EXISTS roughness_time ON roughness_segments (t_start);
 CREATE TABLE IF NOT EXISTS schema_version (version INTEGER NOT NULL);
 """
 
@@ -129,15 +177,21 @@ class PostgresReportStore(_Reads):
             self._local.con = con
         return con
 
+    _PH = "%s"
+    _SEG_INSERT = ("INSERT INTO roughness_segments VALUES (%s, %s, %s, %s, %s, %s, %s) "
+                   "ON CONFLICT (segment_id) DO NOTHING")
+
     def put_many(self, reports: list[dict], received: float) -> list[bool]:
+        return self._insert_many(
+            "INSERT INTO reports VALUES (%s, %s, %s, %s, %s, %s, %s, %s) ON CONFLICT (report_id) DO NOTHING",
+            [_row(r, received) for r in reports])
+
+    def _insert_many(self, sql: str, rows: list[tuple]) -> list[bool]:
         con = self._con()
         out = []
         with con.transaction():
-            for r in reports:
-                cur = con.execute(
-                    "INSERT INTO reports VALUES (%s, %s, %s, %s, %s, %s, %s, %s) ON CONFLICT (report_id) DO NOTHING",
-                    _row(r, received))
-                out.append(cur.rowcount == 1)
+            for row in rows:
+                out.append(con.execute(sql, row).rowcount == 1)
         return out
 
 

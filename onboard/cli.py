@@ -80,12 +80,7 @@ def cmd_onboard_replay(args: argparse.Namespace) -> int:
         out.parent.mkdir(parents=True, exist_ok=True)
         with out.open("w") as fh:
             for s in res.segments:
-                fh.write(json.dumps({"segment": s.index, "s_start_m": round(s.s_start_m, 2),
-                                     "s_end_m": round(s.s_end_m, 2), "t_start": s.t_start, "t_end": s.t_end,
-                                     "ri": round(s.ri, 5),
-                                     "iri_m_per_km": None if s.iri_m_per_km is None else round(s.iri_m_per_km, 3),
-                                     "mean_speed_mps": round(s.mean_speed_mps, 3),
-                                     "vehicle_id": cfg.runtime.vehicle_id}) + "\n")
+                fh.write(json.dumps(s.to_dict(cfg.runtime.vehicle_id)) + "\n")
     if args.plot:
         from onboard.plotting import plot_traces
         p = plot_traces(args.plot, res.traces, res.reports, title=f"{path.name}: {cfg.estimator.kind.upper()} estimator")

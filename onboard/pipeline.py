@@ -20,6 +20,7 @@ Per tick:
 """
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from dataclasses import dataclass, field
@@ -143,7 +144,7 @@ class OnboardPipeline:
             if dets:
                 st.detections += len(dets)
                 self._pending.extend(dets)
-            out.segments = self.roughness.step(t, s, v, w1, w2)
+            out.segments = [self._locate(g) for g in self.roughness.step(t, s, v, w1, w2)]
         out.reports = self._resolve(t, final=False)
         return out
 
@@ -153,9 +154,20 @@ class OnboardPipeline:
         dets = self.detector.flush()
         self.stats.detections += len(dets)
         self._pending.extend(dets)
-        out.segments = self.roughness.flush()
+        out.segments = [self._locate(g) for g in self.roughness.flush()]
         out.reports = self._resolve(t, final=True)
         return out
+
+    def _locate(self, seg: RoughnessSegment) -> RoughnessSegment:
+        """Attach the GPS positions of a segment's ends and its heading (for the cloud's road preview)."""
+        a, b = self.gps.position(seg.s_start_m), self.gps.position(seg.s_end_m)
+        if a is None or b is None:
+            return seg
+        heading = None
+        if (a.lat, a.lon) != (b.lat, b.lon):
+            de = math.radians(b.lon - a.lon) * math.cos(math.radians(a.lat))
+            heading = math.degrees(math.atan2(de, math.radians(b.lat - a.lat))) % 360.0
+        return dataclasses.replace(seg, lat=a.lat, lon=a.lon, lat_end=b.lat, lon_end=b.lon, heading_deg=heading)
 
     # ------------------------------------------------------------------
     def _update_mode(self, snap: Snapshot) -> None:

@@ -33,6 +33,7 @@ class Position:
     lat: float
     lon: float
     method: str          # "fit", "bridge", "dead_reckoning"
+    heading_deg: float | None = None   # direction of travel, clockwise from north (from the fit's slope)
 
 
 class Odometer:
@@ -143,6 +144,7 @@ class GpsTrack:
 
     def _fit(self, lo: int, hi: int, s: float, method: str) -> Position:
         S = np.asarray(self._s[lo:hi]); E = np.asarray(self._e[lo:hi]); N = np.asarray(self._n[lo:hi])
+        heading = None
         if len(S) == 1 or np.ptp(S) < 0.5:
             e, n = float(E.mean()), float(N.mean())
         else:
@@ -150,5 +152,7 @@ class GpsTrack:
             ce, *_ = np.linalg.lstsq(A, E, rcond=None)
             cn, *_ = np.linalg.lstsq(A, N, rcond=None)
             e, n = float(ce[0]), float(cn[0])
+            if math.hypot(ce[1], cn[1]) > 0.2:      # metres of track per metre of odometer: a usable direction
+                heading = math.degrees(math.atan2(ce[1], cn[1])) % 360.0
         lat, lon = self._to_latlon(e, n)
-        return Position(lat, lon, method)
+        return Position(lat, lon, method, heading)

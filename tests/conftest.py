@@ -1,4 +1,4 @@
-"""Shared fixtures: the shipped vehicle, the DBC, and the outside data in ../shared/data."""
+"""Shared fixtures: the shipped vehicle, the DBC, a private Mosquitto, and the outside data in ../shared/data."""
 from __future__ import annotations
 
 import os
@@ -31,3 +31,12 @@ def shared_data() -> Path:
         pytest.skip(f"outside reference data not found at {SHARED_DATA} (set V2C2V_SHARED_DATA); "
                     "CI always has it")
     return SHARED_DATA
+
+
+@pytest.fixture
+def broker():
+    """A Mosquitto of the test's own on a free loopback port (tests/mqtt_broker.py)."""
+    from tests.mqtt_broker import Broker
+    b = Broker()
+    yield b
+    b.close()

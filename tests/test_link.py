@@ -23,13 +23,6 @@ pytestmark = pytest.mark.skipif(not os.path.exists("/usr/sbin/mosquitto") and no
                                 reason="mosquitto not installed (.ci/run installs it)")
 
 
-@pytest.fixture
-def broker():
-    b = Broker()
-    yield b
-    b.close()
-
-
 def _reports(n, vehicle="veh-0007", start=1_765_523_000.0):
     return [{"schema": 1, "report_id": f"{vehicle}-{k:06d}", "vehicle_id": vehicle, "time": start + k * 0.5,
              "lat": 42.3 + k * 1e-6, "lon": -83.2, "label": "small_pothole_left", "speed_mps": 9.0,

@@ -1,4 +1,4 @@
-"""CLIs of the link: ``gateway upload``, ``gateway ingest``, ``gateway reports``."""
+"""CLIs of the link: ``gateway upload``, ``gateway ingest``, ``gateway reports``, ``gateway modes``."""
 from __future__ import annotations
 
 import json
@@ -72,7 +72,7 @@ def cmd_ingest(args) -> int:
     if args.map:
         from gateway.clustering.pgmap import PgClusterMap, PgMapSink
         sink = PgMapSink(store, PgClusterMap(args.map))
-    worker = IngestWorker(broker, sink, group=args.group, worker_id=args.worker_id)
+    worker = IngestWorker(broker, sink, group=args.group, worker_id=args.worker_id, segment_sink=store)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *a: stop.set())
     signal.signal(signal.SIGINT, lambda *a: stop.set())
@@ -81,6 +81,39 @@ def cmd_ingest(args) -> int:
         stop.wait(0.2)
     worker.stop()
     print(json.dumps({**worker.stats.as_dict(), "stored_total": store.count()}))
+    return 0
+
+
+def cmd_modes(args) -> int:
+    """Answer mode requests from the road preview (roughness segments + main clusters in the store)."""
+    from gateway.clustering.service import ClusterService
+    from gateway.link.modes_responder import ModeResponder, PreviewSource
+    from gateway.modes.quartercar import QuarterCar
+    from gateway.modes.service import ModeServiceConfig
+    from gateway.store import open_store
+    from onboard.vehicle import load_vehicle
+    broker = parse_broker_url(args.broker)
+    store = open_store(args.store)
+    vehicle = load_vehicle(args.vehicle)
+
+    def clusters() -> list[dict]:
+        svc = ClusterService()
+        svc.rebuild(store)
+        svc.advance_to(time.time())
+        return svc.features(kind="main")
+
+    source = PreviewSource(store.all_segments, clusters, refresh_s=args.refresh)
+    cfg = ModeServiceConfig(horizon_s=args.horizon, validity_s=args.validity)
+    worker = ModeResponder(broker, source, QuarterCar.from_vehicle(vehicle), vehicle.cg_to_left_m, cfg,
+                           group=args.group, worker_id=args.worker_id)
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *a: stop.set())
+    signal.signal(signal.SIGINT, lambda *a: stop.set())
+    worker.start()
+    while not stop.is_set():
+        stop.wait(0.2)
+    worker.stop()
+    print(json.dumps(worker.stats.as_dict()))
     return 0
 
 
@@ -107,6 +140,17 @@ def add_parsers(gw) -> None:
     i.add_argument("--worker-id", default="w1")
     i.add_argument("--map", help="postgresql://… : also update the shared cluster map (several workers may)")
     i.set_defaults(func=cmd_ingest)
+    m = gw.add_parser("modes", help="cloud side: answer damping-mode requests (thesis ch. 5) until SIGTERM")
+    m.add_argument("--broker", required=True)
+    m.add_argument("--store", required=True, help="sqlite:///FILE or postgresql://… (reports and roughness segments)")
+    m.add_argument("--vehicle", default=str(__import__("onboard.vehicle", fromlist=["x"]).default_vehicle_path()),
+                   help="vehicle file of the fleet (quarter-car of ch. 5)")
+    m.add_argument("--horizon", type=float, default=10.0, help="look-ahead horizon T (s)")
+    m.add_argument("--validity", type=float, default=2.0, help="how long a command holds (s, ≤ 5)")
+    m.add_argument("--refresh", type=float, default=10.0, help="rebuild the preview from the store every … s")
+    m.add_argument("--group", default="modes", help="shared-subscription group")
+    m.add_argument("--worker-id", default="m1")
+    m.set_defaults(func=cmd_modes)
     r = gw.add_parser("reports", help="query the report store")
     r.add_argument("--store", required=True)
     r.add_argument("--count", action="store_true", help="print the number of distinct reports stored")

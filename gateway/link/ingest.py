@@ -2,7 +2,9 @@
 
 Each worker subscribes to ``$share/{group}/v2c2v/v1/veh/+/up/report`` (QoS 1,
 persistent session), so the broker splits reports among the workers and keeps
-them while a worker is away.  Every payload is checked — size limit, JSON, the
+them while a worker is away; with a ``segment_sink`` also to
+``…/up/roughness``, the roughness segments the road preview is built from
+(checked against :func:`gateway.preview.records.validate_segment`).  Every payload is checked — size limit, JSON, the
 report contract, the topic's vehicle equal to the report's ``vehicle_id``, a
 per-vehicle rate limit — and refused with a counted reason, the worker going
 on; a valid report goes to the sink, which keeps each ``report_id`` once.  The
@@ -28,6 +30,7 @@ import paho.mqtt.client as mqtt
 
 from gateway.link import contract
 from gateway.link.uploader import BrokerConfig, NetworkThread, connect_persistent, make_client
+from gateway.preview.records import SegmentError, validate_segment
 from gateway.store import ReportSink
 from onboard.reports import ReportError, validate_report
 
@@ -39,11 +42,12 @@ class IngestStats:
     received: int = 0
     stored: int = 0
     duplicates: int = 0
+    segments_stored: int = 0
     refused: Counter = field(default_factory=Counter)
 
     def as_dict(self) -> dict:
         return {"received": self.received, "stored": self.stored, "duplicates": self.duplicates,
-                "refused": dict(self.refused)}
+                "segments_stored": self.segments_stored, "refused": dict(self.refused)}
 
 
 class RateLimiter:
@@ -66,9 +70,10 @@ class RateLimiter:
 class IngestWorker(NetworkThread):
     def __init__(self, broker: BrokerConfig, sink: ReportSink, group: str = "ingest", worker_id: str = "w1",
                  rate_per_vehicle: float = 500.0, burst: float = 20_000.0,
-                 max_payload: int = contract.MAX_PAYLOAD_BYTES) -> None:
+                 max_payload: int = contract.MAX_PAYLOAD_BYTES, segment_sink=None) -> None:
         super().__init__()
         self.broker, self.sink, self.group, self.worker_id = broker, sink, group, worker_id
+        self.segment_sink = segment_sink        # has put_segments_many(list, received); None: reports only
         self.thread_name = f"ingest-{worker_id}"
         self.stats = IngestStats()
         self.limiter = RateLimiter(rate_per_vehicle, burst)
@@ -81,7 +86,7 @@ class IngestWorker(NetworkThread):
             log.warning("refused a payload on %s: %s", topic, reason)
 
     def check(self, topic: str, payload: bytes, now: float) -> dict | None:
-        """Validate one message; the report, or None (refused and counted)."""
+        """Validate one message; the report (or segment), or None (refused and counted)."""
         self.stats.received += 1
         if len(payload) > self.max_payload:
             return self._refuse(f"too large: {len(payload)} bytes > {self.max_payload}", topic)
@@ -90,8 +95,11 @@ class IngestWorker(NetworkThread):
         except (UnicodeDecodeError, json.JSONDecodeError) as exc:
             return self._refuse(f"not JSON: {exc}", topic)
         try:
-            rep = validate_report(obj, now=now)
-        except ReportError as exc:
+            if topic.endswith("/up/roughness"):
+                rep = validate_segment(obj)
+            else:
+                rep = validate_report(obj, now=now)
+        except (ReportError, SegmentError) as exc:
             return self._refuse(f"invalid: {exc}", topic)
         vid = contract.vehicle_of(topic)
         if vid != rep["vehicle_id"]:
@@ -107,6 +115,12 @@ class IngestWorker(NetworkThread):
             self._store([rep], now)
 
     def _store(self, reps: list[dict], now: float) -> None:
+        segs = [r for r in reps if "segment_id" in r and "report_id" not in r]
+        if segs:
+            reps = [r for r in reps if not ("segment_id" in r and "report_id" not in r)]
+            self.stats.segments_stored += sum(self.segment_sink.put_segments_many(segs, now))
+        if not reps:
+            return
         many = getattr(self.sink, "put_many", None)
         results = many(reps, now) if many is not None else [self.sink.put(r, now) for r in reps]
         for ok in results:
@@ -128,6 +142,8 @@ class IngestWorker(NetworkThread):
                     down.set()
                     return
                 c.subscribe(contract.shared_ingest(self.group), qos=1)
+                if self.segment_sink is not None:
+                    c.subscribe(contract.shared_ingest(self.group, "roughness"), qos=1)
 
             def on_subscribe(c, userdata, mid, rcs, props):
                 self.subscribed.set()

@@ -49,10 +49,8 @@ class VehicleLink:
         enqueue_report(self.outbox, report.to_dict(), time.time())
 
     def on_segment(self, seg) -> None:
-        key = f"{self.vehicle_id}-seg-{seg.t_start:.2f}"
-        payload = {"schema": 1, "vehicle_id": self.vehicle_id, "segment_id": key, "t_start": seg.t_start,
-                   "t_end": seg.t_end, "s_start_m": seg.s_start_m, "s_end_m": seg.s_end_m, "ri": seg.ri,
-                   "iri_m_per_km": seg.iri_m_per_km, "mean_speed_mps": seg.mean_speed_mps}
+        payload = seg.to_dict(self.vehicle_id)
+        key = payload["segment_id"]
         self.outbox.put(key, contract.up(self.vehicle_id, "roughness"), payload, time.time())
 
     def on_tick(self, out, runtime) -> None:
@@ -67,8 +65,10 @@ class VehicleLink:
         payload = {"schema": 1, "request_id": rid, "vehicle_id": self.vehicle_id, "t_v2c": t_v2c,
                    "x_hat": [float(v) for v in out.x_hat], "sigma": np.asarray(pipe.estimator.covariance).tolist(),
                    "speed_mps": float(snap_speed), "wheel_speed_rps": float(snap_speed / pipe.vehicle.effective_radius_m),
-                   "lat": pos.lat if pos else None, "lon": pos.lon if pos else None, "heading_deg": None,
-                   "odometer_m": pipe.odometer.now, "mode_now": int(out.mode)}
+                   "lat": pos.lat if pos else None, "lon": pos.lon if pos else None,
+                   "heading_deg": pos.heading_deg if pos else None,
+                   "odometer_m": pipe.odometer.now, "mode_now": int(out.mode),
+                   "w_hat": None if out.w_hat is None else [float(v) for v in out.w_hat]}
         if self.uploader.send_ephemeral(contract.up(self.vehicle_id, "mode_request"), payload):
             self.gate.sent_requests[rid] = t_v2c
             self.requests_sent += 1

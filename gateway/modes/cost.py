@@ -293,3 +293,33 @@ def select_mode(prob: CostProblem, modes: list[int] | None = None) -> tuple[list
     modes = list(range(len(prob.qc.damping))) if modes is None else modes
     costs = [cost_exact(prob, m) for m in modes]
     return costs, modes[int(np.argmin(costs))]
+
+
+# ------------------------------------------------------- delay prediction
+@lru_cache(maxsize=256)
+def _predict_mats(qc: QuarterCar, mode: int, h: float):
+    A = qc.A(mode)
+    Eh, F = _foh_aug(A, h)
+    # ∫₀ʰ e^{As} B_r B_rᵀ e^{Aᵀs} ds: Van Loan with F = Aᵀ
+    Qd, _ = _van_loan(A.T, np.outer(B_ROAD, B_ROAD), h)
+    return Eh[:4, :4], Eh[:4, 4], Eh[:4, 5], 0.5 * (Qd + Qd.T)
+
+
+def predict_state(qc: QuarterCar, mode: int, mu: np.ndarray, sigma: np.ndarray, rdot: np.ndarray, dt: float,
+                  b_w: float) -> tuple[np.ndarray, np.ndarray]:
+    """The state at ``t0`` predicted from the estimate at ``t_s`` (5.25)–(5.26), exactly.
+
+    Over ``[t_s, t0]`` (``len(rdot) − 1`` steps of ``dt``) the mode in force ``mode``
+    (``i⁻``) applies: ``μ̇ = A μ + B_r ṙ_o``, ``Σ̇ = AΣ + ΣAᵀ + B_w B_wᵀ`` with
+    ``B_w = b_w·B_r`` (5.26 prints ``B Bᵀ``); steps are exact with ``ṙ_o`` linear
+    between samples and the noise integral ``∫e^{As}B_wB_wᵀe^{Aᵀs}ds`` from Van Loan.
+    """
+    Phi, G0, G1, Qd = _predict_mats(qc, mode, float(dt))
+    m = np.asarray(mu, float).copy()
+    S = np.asarray(sigma, float).copy()
+    u = np.asarray(rdot, float)
+    Qs = (b_w * b_w) * Qd
+    for k in range(len(u) - 1):
+        m = Phi @ m + G0 * u[k] + G1 * (u[k + 1] - u[k]) / dt
+        S = Phi @ S @ Phi.T + Qs
+    return m, 0.5 * (S + S.T)

@@ -14,7 +14,15 @@ smoothed by a 250 mm moving average; IRI = accumulated |ż_s − ż_u| per metre
 travelled, reported in m/km.  We discretise the model exactly for the step
 ``dx/v`` with the profile linear between samples (first-order hold), which
 is what the standard's slope-input formulation does; the initial state takes
-the mean slope of the first 11 m.  Pure numerics.
+the mean slope of the first 11 m.
+
+Road preview for the cloud (thesis chapter 5): each segment also carries the
+deterministic part of its profile — the road slope ``dr/ds`` averaged over
+``preview_dx_m`` (1 m) bins of the estimated profile, the segment's mean grade
+removed — and the intensity of what that leaves: the residual road velocity
+``e(t) = ŵ(t) − v(t)·slope(s(t))`` treated as white noise of intensity ``B``
+sampled every ``dt`` (``var(e) = B²/dt``), reported as ``b0 = B·v_car,0/v̄`` at
+``v_car,0 = 20 m/s`` since (5.5) scales the noise with speed.  Pure numerics.
 """
 from __future__ import annotations
 
@@ -83,16 +91,40 @@ class RoughnessSegment:
     iri_m_per_km: float | None
     mean_speed_mps: float
     samples: int
+    slope_dx_m: float = 1.0
+    slope: tuple[float, ...] = ()          # road slope per slope_dx_m bin from s_start_m, mean grade removed
+    noise_b0: float | None = None          # residual road-velocity intensity at v0_mps (5.5)
+    v0_mps: float = 20.0
+    lat: float | None = None               # front-axle position at s_start_m / s_end_m (set by the pipeline)
+    lon: float | None = None
+    lat_end: float | None = None
+    lon_end: float | None = None
+    heading_deg: float | None = None
+
+    def to_dict(self, vehicle_id: str) -> dict:
+        """The roughness-segment payload of the link (docs/link.md)."""
+        r = lambda x, n: None if x is None else round(float(x), n)
+        return {"schema": 1, "vehicle_id": vehicle_id, "segment_id": f"{vehicle_id}-seg-{self.t_start:.2f}",
+                "index": self.index, "t_start": self.t_start, "t_end": self.t_end,
+                "s_start_m": round(self.s_start_m, 2), "s_end_m": round(self.s_end_m, 2),
+                "lat": r(self.lat, 7), "lon": r(self.lon, 7), "lat_end": r(self.lat_end, 7),
+                "lon_end": r(self.lon_end, 7), "heading_deg": r(self.heading_deg, 2),
+                "ri": round(self.ri, 5), "iri_m_per_km": r(self.iri_m_per_km, 3),
+                "mean_speed_mps": round(self.mean_speed_mps, 3), "slope_dx_m": self.slope_dx_m,
+                "slope": [round(x, 6) for x in self.slope], "noise_b0": r(self.noise_b0, 6), "v0_mps": self.v0_mps}
 
 
 class RoughnessAccumulator:
     """Collect ŵ per odometer segment; emit a :class:`RoughnessSegment` as each one ends."""
 
-    def __init__(self, segment_m: float = 100.0, profile_dx_m: float = 0.25) -> None:
+    def __init__(self, segment_m: float = 100.0, profile_dx_m: float = 0.25, slope_dx_m: float = 1.0,
+                 v0_mps: float = 20.0) -> None:
         if not segment_m > 0:
             raise ValueError(f"roughness segment length must be > 0, got {segment_m}")
         self.segment_m = segment_m
         self.profile_dx_m = profile_dx_m
+        self.slope_dx_m = slope_dx_m
+        self.v0_mps = v0_mps
         self._reset_segment(0, 0.0)
         self._elev = [0.0, 0.0]
         self._last_t: float | None = None
@@ -106,6 +138,9 @@ class RoughnessAccumulator:
         self._vsum = 0.0
         self._prof_s: list[float] = []
         self._prof_z: list[float] = []
+        self._w: list[float] = []
+        self._v: list[float] = []
+        self._t: list[float] = []
 
     def step(self, t: float, s: float, v: float, w1: float, w2: float) -> list[RoughnessSegment]:
         out: list[RoughnessSegment] = []
@@ -128,6 +163,9 @@ class RoughnessAccumulator:
         self._vsum += v
         self._prof_s.append(s)
         self._prof_z.append(0.5 * (self._elev[0] + self._elev[1]))
+        self._w.append(0.5 * (w1 + w2))
+        self._v.append(v)
+        self._t.append(t)
         self._t_last = t
         return out
 
@@ -147,8 +185,36 @@ class RoughnessAccumulator:
                 Su, idx = np.unique(S, return_index=True)
                 z = np.interp(grid, Su, np.asarray(self._prof_z)[idx])
                 iri_val = iri(z, self.profile_dx_m)
+        slope, b0 = self._preview(S, s_end)
         return RoughnessSegment(self._index, self._s0, s_end, float(self._t0), float(self._t_last), ri, iri_val,
-                                self._vsum / self._n, self._n)
+                                self._vsum / self._n, self._n, self.slope_dx_m, slope, b0, self.v0_mps)
+
+    def _preview(self, S: np.ndarray, s_end: float) -> tuple[tuple[float, ...], float | None]:
+        """Slope per bin (mean grade removed) and the residual intensity b0 (module docstring)."""
+        W, V, T = np.asarray(self._w), np.asarray(self._v), np.asarray(self._t)
+        ok = V > 0.5
+        if ok.sum() < 20 or len(S) != len(W):
+            return (), None
+        dx = self.slope_dx_m
+        nb = max(1, int(math.ceil((s_end - self._s0) / dx - 1e-9)))
+        k = np.clip(((S - self._s0) / dx).astype(int), 0, nb - 1)
+        raw = np.bincount(k[ok], weights=W[ok] / V[ok], minlength=nb)
+        cnt = np.bincount(k[ok], minlength=nb)
+        filled = cnt > 0
+        if filled.sum() < 2:
+            return (), None
+        idx = np.arange(nb)
+        slope_raw = np.interp(idx, idx[filled], raw[filled] / cnt[filled])
+        resid = W[ok] - V[ok] * slope_raw[k[ok]]
+        dts = np.diff(T)
+        dt = float(np.median(dts)) if len(dts) else 0.0
+        b0 = None
+        if dt > 0 and len(resid) > 10:
+            B = float(np.std(resid)) * math.sqrt(dt)
+            b0 = B * self.v0_mps / float(np.mean(V[ok]))
+        slope = slope_raw - slope_raw[filled].mean()
+        slope[~filled] = 0.0
+        return tuple(float(x) for x in slope), b0
 
     def flush(self) -> list[RoughnessSegment]:
         seg = self._finish(self._prof_s[-1] if self._prof_s else self._s0, self._last_t or 0.0)

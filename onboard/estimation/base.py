@@ -42,6 +42,11 @@ class EstimatorConfig:
     bias_states: bool = True               # estimate BodyAccelZ / RollRate bias as states
     bias_walk: dict[str, float] = field(default_factory=lambda: {"BodyAccelZ": 0.5, "RollRate": 0.05})
     apply_mean_jump: bool = True           # the (Γ + FD)λμ_η term of (3.8)
+    # standard deviation of the JDP estimate's error per state [q1, q2, ż, θ̇], measured against the
+    # simulator's truth (tests/test_preview.py checks it); reported to the cloud with mode requests
+    # (§5.4): the fixed-gain JDP has no error covariance of its own — Q of Theorem 3.1 bounds the
+    # error under the jump model and is ~100× larger
+    jdp_error_sd: tuple[float, float, float, float] = (0.0015, 0.0015, 0.015, 0.0045)
 
     def __post_init__(self) -> None:
         if self.kind not in ("jdp", "kf"):
@@ -51,6 +56,8 @@ class EstimatorConfig:
                 raise ConfigError(f"estimator.{name}: must be > 0, got {getattr(self, name)}")
         if self.lam < 0:
             raise ConfigError(f"estimator.lam: must be >= 0, got {self.lam}")
+        if len(self.jdp_error_sd) != 4 or not all(v > 0 for v in self.jdp_error_sd):
+            raise ConfigError(f"estimator.jdp_error_sd: four standard deviations > 0, got {self.jdp_error_sd}")
         for k, v in self.sigma_xi_by_output.items():
             if k not in ("SuspDeflFL", "SuspDeflFR", "BodyAccelZ", "RollRate"):
                 raise ConfigError(f"estimator.sigma_xi_by_output.{k}: not a measured output of the half-car")
@@ -130,7 +137,7 @@ class StateEstimator(ABC):
     @property
     @abstractmethod
     def covariance(self) -> np.ndarray:
-        """Steady or current error covariance of x̂ (4 × 4)."""
+        """Error covariance of x̂ (4 × 4): the KF's own, the JDP's as measured (``jdp_error_sd``)."""
 
 
 def make_estimator(vehicle: Vehicle, cfg: EstimatorConfig, period_s: float) -> StateEstimator:

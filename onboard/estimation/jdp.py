@@ -56,7 +56,7 @@ class JDPEstimator(StateEstimator):
     def __init__(self, vehicle, cfg: EstimatorConfig, period_s: float) -> None:
         self._filters: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
         self.gains: list[np.ndarray] = []
-        self._covs: list[np.ndarray] = []
+        self.q_bounds: list[np.ndarray] = []   # Q[:4, :4] of Theorem 3.1 per mode (an error bound)
         super().__init__(vehicle, cfg, period_s)
         mu = np.asarray(cfg.mu_eta, float)
         for m in self.models:
@@ -69,7 +69,7 @@ class JDPEstimator(StateEstimator):
             Phi, G0, G1 = foh(Acl, B, period_s)
             self._filters.append((Phi, G0, G1, c))
             self.gains.append(F)
-            self._covs.append(Q[:4, :4])
+            self.q_bounds.append(Q[:4, :4])
         self._ne = self.models[0].A.shape[0]
         self.reset()
 
@@ -95,4 +95,5 @@ class JDPEstimator(StateEstimator):
 
     @property
     def covariance(self) -> np.ndarray:
-        return self._covs[self.vehicle.default_mode]
+        """The measured error covariance (``jdp_error_sd``), not Q of Theorem 3.1 (a bound, see config)."""
+        return np.diag(np.square(self.cfg.jdp_error_sd))

@@ -139,6 +139,13 @@ def random_features(spec: DriveSpec, length_m: float, rng: np.random.Generator, 
     return out
 
 
+def route(spec: DriveSpec, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """East/north (m) of the drive's gently curving route at distances ``s``: its own random
+    stream, so every simulator of the same spec (offline drive, real-time ECU) puts the road in
+    the same place."""
+    return _route(s, np.random.default_rng([spec.seed, 1]))
+
+
 def _route(s: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """East/north (m) of a gently curving route as a function of distance ``s``."""
     heading0 = rng.uniform(0, 2 * np.pi)
@@ -233,7 +240,7 @@ def simulate_drive(spec: DriveSpec, plant_vehicle: Vehicle, sensors_vehicle: Veh
     sig["DampingModeActual"] = np.full(K, mode)
 
     # ---- GPS at 10 Hz with slowly varying error and outages
-    east, north = _route(s, rng)
+    east, north = route(spec, s)
     gstep = int(round(0.1 / dt))
     gidx = np.arange(gstep - 1, n, gstep)
     G = len(gidx)

@@ -9,7 +9,6 @@ tens of milliseconds), after which ``DampingModeActual`` reports it.
 from __future__ import annotations
 
 import logging
-import math
 import threading
 import time
 from dataclasses import dataclass
@@ -20,7 +19,7 @@ from onboard.runtime.bus import CanPort
 from onboard.runtime.ratekeeper import Ratekeeper
 from onboard.vehicle import Vehicle
 from replay.logs import PHASE, FrameEncoder
-from replay.sim.drive import DriveSpec, enu_to_latlon, road_inputs
+from replay.sim.drive import DriveSpec, enu_to_latlon, road_inputs, route
 from replay.sim.plant import FullCarPlant, PlantStepper
 
 log = logging.getLogger(__name__)
@@ -61,8 +60,7 @@ class SimEcu:
         self.stepper = PlantStepper(self.plant, self.inputs.r[0])
         self._rng = rng
         self.accel_bias = 0.1
-        heading = rng.uniform(0, 2 * math.pi)
-        self._dir = (math.sin(heading), math.cos(heading))
+        self._east, self._north = route(self.spec, self.inputs.s)
 
     def start(self) -> "SimEcu":
         self._thread = threading.Thread(target=self.run, name="sim-ecu", daemon=True)
@@ -129,9 +127,8 @@ class SimEcu:
             if k % 10 == 0:
                 if "DampingModeStatus" not in self.silent:
                     self._send("DampingModeStatus", now + PHASE["DampingModeStatus"], {"DampingModeActual": self.mode})
-                s = float(self.inputs.s[sl][-1])
-                lat, lon = enu_to_latlon(np.array([self._dir[0] * s]), np.array([self._dir[1] * s]),
-                                         self.spec.origin_latlon)
+                i = (k + 1) * sub - 1
+                lat, lon = enu_to_latlon(self._east[i:i + 1], self._north[i:i + 1], self.spec.origin_latlon)
                 if "GpsPosition" not in self.silent:
                     self._send("GpsPosition", now + 0.0003, {"GpsLatitude": float(lat[0]), "GpsLongitude": float(lon[0])})
                     self._send("GpsStatus", now + 0.0004, {"GpsFixValid": 1})

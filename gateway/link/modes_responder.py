@@ -1,0 +1,163 @@
+"""Cloud side of the mode service (thesis §5.4, Fig. 5.1) on the link.
+
+:class:`ModeResponder` workers share ``$share/{group}/v2c2v/v1/veh/+/up/mode_request``;
+each request is checked (size, JSON, :func:`~gateway.modes.service.parse_request`,
+the topic's vehicle equal to the request's), answered from the road preview ahead
+of the car (:class:`PreviewSource`) by :func:`~gateway.modes.service.decide`, and
+the command published on ``…/{vid}/down/mode`` (QoS 1) with ``t_c2v`` stamped at
+sending.  A request that cannot be answered is counted with its reason and left
+unanswered — the car keeps its fallback mode.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import threading
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Callable
+
+import paho.mqtt.client as mqtt
+
+from gateway.link import contract
+from gateway.link.uploader import BrokerConfig, NetworkThread, connect_persistent, dumps, json_properties, make_client
+from gateway.modes.quartercar import QuarterCar
+from gateway.modes.service import ModeRequestError, ModeServiceConfig, decide, parse_request, preview_distance
+from gateway.preview.index import PreviewConfig, PreviewIndex
+
+log = logging.getLogger(__name__)
+
+
+class PreviewSource:
+    """The preview index and the main clusters, rebuilt from their sources every ``refresh_s``."""
+
+    def __init__(self, segments: Callable[[], list[dict]], clusters: Callable[[], list[dict]],
+                 cfg: PreviewConfig | None = None, refresh_s: float = 10.0) -> None:
+        self._segments, self._clusters = segments, clusters
+        self.cfg = cfg or PreviewConfig()
+        self.refresh_s = refresh_s
+        self._at: float | None = None
+        self.index = PreviewIndex([], self.cfg)
+        self.clusters: list[dict] = []
+
+    def get(self, now: float) -> tuple[PreviewIndex, list[dict]]:
+        if self._at is None or now - self._at >= self.refresh_s:
+            self.index = PreviewIndex(self._segments(), self.cfg)
+            self.clusters = self._clusters()
+            self._at = now
+            log.info("road preview: %d segments, %d main clusters", len(self.index), len(self.clusters))
+        return self.index, self.clusters
+
+
+@dataclass
+class ResponderStats:
+    received: int = 0
+    answered: int = 0
+    refused: Counter = field(default_factory=Counter)
+    modes: Counter = field(default_factory=Counter)      # answers per mode
+    coverage_sum: float = 0.0                            # preview coverage, summed over the answers
+    compute_s: list = field(default_factory=list)
+
+    def as_dict(self) -> dict:
+        c = sorted(self.compute_s)
+        p = lambda q: round(1000 * c[min(len(c) - 1, int(q * len(c)))], 2) if c else None
+        return {"received": self.received, "answered": self.answered, "refused": dict(self.refused),
+                "modes": dict(self.modes),
+                "mean_coverage": round(self.coverage_sum / self.answered, 3) if self.answered else None,
+                "compute_ms_p50": p(0.5), "compute_ms_p99": p(0.99)}
+
+
+class ModeResponder(NetworkThread):
+    def __init__(self, broker: BrokerConfig, source: PreviewSource, qc: QuarterCar, l1: float,
+                 cfg: ModeServiceConfig | None = None, group: str = "modes", worker_id: str = "m1",
+                 clock: Callable[[], float] = time.time) -> None:
+        super().__init__()
+        self.broker, self.source, self.qc, self.l1 = broker, source, qc, l1
+        self.cfg = cfg or ModeServiceConfig()
+        self.group, self.worker_id, self.clock = group, worker_id, clock
+        self.thread_name = f"modes-{worker_id}"
+        self.stats = ResponderStats()
+        self.subscribed = threading.Event()
+
+    def _refuse(self, reason: str, topic: str) -> None:
+        self.stats.refused[reason.split(":")[0]] += 1
+        if sum(self.stats.refused.values()) <= 100:
+            log.warning("mode request on %s not answered: %s", topic, reason)
+
+    def answer(self, topic: str, payload: bytes, now: float) -> dict | None:
+        """The command for one request, or None (reason counted)."""
+        self.stats.received += 1
+        if len(payload) > contract.MAX_PAYLOAD_BYTES:
+            return self._refuse(f"too large: {len(payload)} bytes", topic)
+        try:
+            req = parse_request(json.loads(payload))
+        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            return self._refuse(f"not JSON: {exc}", topic)
+        except ModeRequestError as exc:
+            return self._refuse(f"invalid: {exc}", topic)
+        if contract.vehicle_of(topic) != req["vehicle_id"]:
+            return self._refuse(f"vehicle mismatch: topic {contract.vehicle_of(topic)!r}", topic)
+        t0 = time.perf_counter()
+        index, clusters = self.source.get(now)
+        dist = preview_distance(self.cfg, req["speed_mps"], max(0.0, now - req["t_v2c"]))
+        preview = index.query(req["lat"], req["lon"], req["heading_deg"], dist, clusters, self.cfg.gps_sigma_m)
+        try:
+            dec = decide(req, preview, self.qc, self.l1, now, self.cfg)
+        except ModeRequestError as exc:
+            return self._refuse(f"unanswerable: {exc}", topic)
+        self.stats.compute_s.append(time.perf_counter() - t0)
+        self.stats.coverage_sum += dec.coverage
+        if len(self.stats.compute_s) > 100_000:
+            del self.stats.compute_s[:50_000]
+        return dec.command
+
+    def _run(self) -> None:
+        attempt = 0
+        while not self._stop.is_set():
+            client = make_client(f"v2c2v-modes-{self.group}-{self.worker_id}", self.broker)
+            down = threading.Event()
+
+            def on_connect(c, userdata, flags, rc, props):
+                if rc.is_failure:
+                    log.warning("modes: broker refused connection: %s", rc)
+                    down.set()
+                    return
+                c.subscribe(contract.shared_ingest(self.group, "mode_request"), qos=1)
+
+            def on_subscribe(c, userdata, mid, rcs, props):
+                self.subscribed.set()
+
+            def on_message(c, userdata, msg):
+                cmd = self.answer(msg.topic, msg.payload, self.clock())
+                if cmd is None:
+                    return
+                sent = self.clock()
+                cmd["t_c2v"] = sent
+                cmd["valid_from"] = min(cmd["valid_from"], sent)
+                c.publish(contract.down(cmd["vehicle_id"], "mode"), dumps(cmd), qos=1, properties=json_properties())
+                self.stats.answered += 1
+                self.stats.modes[cmd["mode"]] += 1
+
+            def on_disconnect(c, userdata, flags, rc, props):
+                down.set()
+
+            client.on_connect, client.on_subscribe = on_connect, on_subscribe
+            client.on_message, client.on_disconnect = on_message, on_disconnect
+            try:
+                connect_persistent(client, self.broker)
+            except OSError:
+                attempt += 1
+                self._stop.wait(min(5.0, 0.05 * 2 ** min(attempt, 7)))
+                continue
+            attempt = 0
+            while not self._stop.is_set() and not down.is_set():
+                if client.loop(timeout=0.02) != mqtt.MQTT_ERR_SUCCESS:
+                    break
+            self.subscribed.clear()
+            try:
+                client.disconnect()
+            except Exception:
+                pass
+            if not self._stop.is_set():
+                self._stop.wait(0.1)
