@@ -110,3 +110,50 @@ def test_cloud_selected_modes_reach_the_damper_and_fall_back(tmp_path, broker, v
     st = responder.stats.as_dict()
     assert st["refused"].get("invalid", 0) <= 3      # the first requests, before the first GPS fix
     assert link.gate.stats.accepted >= 2 and max(link.gate.stats.rtt_s) < 1.0
+
+
+def test_gateway_modes_cli_answers_and_stops_cleanly(tmp_path, broker, vehicle):
+    """``v2c2v gateway modes`` as a process: a request in, a command out on the car's topic, a bad
+    request counted, SIGTERM → its statistics as JSON."""
+    import signal
+    import subprocess
+    import sys
+
+    import numpy as np
+    import paho.mqtt.client as mqtt
+    from paho.mqtt.enums import CallbackAPIVersion
+    store = SqliteReportStore(str(tmp_path / "cloud.db"))
+    sim = simulate_drive(DriveSpec(**SPEC), vehicle)
+    cfg = PipelineConfig()
+    segs = [g.to_dict("veh-0001") for g in replay_frames(drive_frames(sim), vehicle, cfg,
+                                                         make_tracker(vehicle, cfg)).segments]
+    store.put_segments_many(segs, time.time())
+    proc = subprocess.Popen([sys.executable, "-m", "onboard.cli", "gateway", "modes", "--broker", broker.url,
+                             "--store", f"sqlite:///{tmp_path / 'cloud.db'}", "--horizon", "5"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    got = []
+    c = mqtt.Client(CallbackAPIVersion.VERSION2, protocol=mqtt.MQTTv5)
+    c.on_message = lambda cl, u, m: got.append(json.loads(m.payload))
+    c.connect("127.0.0.1", broker.port)
+    c.subscribe(contract.down("veh-0002", "mode"), qos=1)
+    c.loop_start()
+    s = segs[1]
+    req = {"schema": 1, "request_id": "q-1", "vehicle_id": "veh-0002", "x_hat": [0, 0, 0, 0],
+           "sigma": (np.eye(4) * 1e-6).tolist(), "speed_mps": 12.0, "lat": s["lat"], "lon": s["lon"],
+           "heading_deg": s["heading_deg"], "mode_now": 2, "odometer_m": 100.0}
+    try:
+        def ask():
+            c.publish(contract.up("veh-0002", "mode_request"), json.dumps({**req, "t_v2c": time.time()}), qos=1)
+            return _wait(lambda: got, 1.0)
+        assert _wait(ask, 20)                                  # the service subscribes after it starts
+        c.publish(contract.up("veh-0002", "mode_request"), json.dumps({**req, "vehicle_id": "veh-0003", "t_v2c": time.time()}), qos=1)
+        time.sleep(0.5)
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=20)
+        c.loop_stop(); c.disconnect()
+    cmd = got[0]
+    assert cmd["vehicle_id"] == "veh-0002" and cmd["request_id"] == "q-1" and 0 <= cmd["mode"] < vehicle.n_modes
+    assert cmd["valid_from"] <= cmd["t_c2v"] + 1e-6 < cmd["valid_until"] <= cmd["t_c2v"] + 5.0
+    stats = json.loads(out.strip().splitlines()[-1])
+    assert proc.returncode == 0 and stats["answered"] >= 1 and stats["refused"].get("vehicle mismatch") == 1

@@ -96,8 +96,8 @@ def test_potholes_ahead_with_hit_probabilities():
     on, off, corner = got["c-0.0-120.0"], got["c-3.0-160.0"], got["c-40.0-300.5"]
     assert abs(on.distance_m - 70.0) < 1.5 and abs(corner.distance_m - 290.0) < 6.0
     h = 0.5 * (0.35 + 0.22)
-    sig = math.hypot(0.3, 0.5)
-    assert on.prob == pytest.approx(math.erf(h / sig / math.sqrt(2)), abs=0.05)
+    in_lane = math.erf(h / 0.3 / math.sqrt(2))            # lane keeping σ 0.3 m; the cluster centre is sharp
+    assert on.prob == pytest.approx(in_lane, abs=0.03)     # on our path: in our lane for certain
     assert off.prob < 0.01 < on.prob
     assert corner.length_m > on.length_m                # large pothole geometry
     assert [p.distance_m for p in pv.potholes] == sorted(p.distance_m for p in pv.potholes)

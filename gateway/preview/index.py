@@ -12,7 +12,8 @@ line passes within ``lateral_tol_m`` and whose direction is within
 offset), walks it, at the car's own lateral offset from it, to the end of the
 closest segment, and averages the slope of every segment that covers the same points (the
 crowdsourced deterministic part: GPS errors of a few metres blur wavelengths
-shorter than that, which the noise intensity then carries).  Where no segment
+shorter than that, so the averaged slope is low-passed at ``min_wavelength_m``
+and shorter waves are left to the noise intensity, which covers all wavelengths).  Where no segment
 covers the road the walk goes straight on, the slope counts as zero and the
 noise intensity as the prior ``default_b0``.  Distances ahead are road
 metres (the vehicles' odometers), not map metres: each segment's GPS length is
@@ -25,13 +26,17 @@ plane around the first segment (equirectangular: fine over a city or region).
 
 **Potholes.**  Main clusters labelled ``large_pothole_*`` / ``small_pothole_*``
 within ``cluster_lateral_max_m`` of the walked path.  A cluster's position is
-where the centres of the cars that hit it were (the reports' front-axle centre),
-so this car hits it when its own centre passes within ``h`` of that position,
-``h`` half the pothole width plus half a tyre width.  With the lateral offset
-``δ`` of the cluster from the path and ``σ² = σ_lane² + σ_gps² + σ_c²/n`` (lane
-keeping, the car's GPS error, the standard error of the cluster centre from its
-covariance and report count), ``p = Φ((h − δ)/σ) − Φ((−h − δ)/σ)``.  Each
-pothole's geometry (length, depth, edge difference) is the label's default.
+where the centres of the cars that hit it were (the reports' front-axle centre).
+A car in the same lane hits it when its centre passes within ``h`` of that
+position (``h`` half the pothole width plus half a tyre width); its lateral
+position in the lane varies with ``σ² = σ_lane² + σ_c²/n`` (lane keeping, the
+standard error of the cluster centre from its covariance and report count), so
+``p_lane = Φ(h/σ) − Φ(−h/σ)``.  Whether the car is in that lane follows from the
+cluster's offset ``δ`` from the path, measured with the car's GPS error
+``σ_gps``: ``P(lane) = Φ((w_lane/2 − |δ|)/σ_gps)``, and ``p = p_lane · P(lane)``
+(5.32).  (The GPS error says where we think the car is, not where it drives, so
+it does not widen ``p_lane``.)  Each pothole's geometry (length, depth, edge
+difference) is the label's default.
 """
 from __future__ import annotations
 
@@ -39,6 +44,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.ndimage import gaussian_filter1d
 from scipy.special import ndtr
 
 EARTH_R = 6_378_137.0
@@ -57,9 +63,12 @@ class PreviewConfig:
     lateral_tol_m: float = 6.0
     heading_tol_deg: float = 35.0
     max_turn_deg: float = 120.0          # at a road's end, follow the segment that turns least, up to this
-    default_b0: float = 0.004            # noise intensity at v0 where nothing is reported (ISO 8608 class A–B)
+    default_b0: float = 0.011            # noise intensity at v0 where nothing is reported (ISO 8608 class A–B)
     v0_mps: float = 20.0                 # speed the intensities refer to (5.5)
+    noise_speed_exponent: float = 0.5    # B_w = b0 (v/v0)^e: 0.5 for a white-slope road, 1 as printed in (5.5)
+    min_wavelength_m: float = 6.0        # shorter waves are not trusted as deterministic (GPS alignment)
     lane_sigma_m: float = 0.3
+    lane_width_m: float = 3.5
     tyre_width_m: float = 0.22
     cluster_lateral_max_m: float = 4.0
     cell_m: float = 50.0
@@ -87,6 +96,7 @@ class RoadPreview:
     v0_mps: float
     potholes: tuple[PotholeAhead, ...]
     path_en: np.ndarray      # (n+1, 2) the walked path in the index's local plane (m)
+    noise_speed_exponent: float = 0.5
 
     @property
     def coverage(self) -> float:
@@ -100,8 +110,9 @@ class RoadPreview:
         return speed_mps * np.interp(s, grid, self.slope, left=0.0, right=0.0)
 
     def b_w(self, speed_mps: float) -> float:
-        """The noise scale at this speed, (5.5): ``b₀ · v_car / v_car,0``."""
-        return self.b0 * speed_mps / self.v0_mps
+        """The noise scale at this speed: ``b₀ (v_car / v_car,0)^e`` — (5.5) prints ``e = 1``; a road
+        whose slope is white (ISO 8608) has ``ṙ = v r'`` of intensity ``∝ v``, so ``e = ½``."""
+        return self.b0 * (speed_mps / self.v0_mps) ** self.noise_speed_exponent
 
 
 class PreviewIndex:
@@ -244,9 +255,13 @@ class PreviewIndex:
             k += m
         covered = cnt > 0
         slope[covered] /= cnt[covered]
+        if cfg.min_wavelength_m > 2 * step:
+            # Gaussian low-pass, −3 dB at min_wavelength_m: σ = λ √ln2 / 2π
+            slope = gaussian_filter1d(slope, cfg.min_wavelength_m * math.sqrt(math.log(2)) / (2 * math.pi) / step,
+                                      mode="constant")
         b0 = b0_sum / b0_n if b0_n else cfg.default_b0
         return RoadPreview(step, slope, covered, float(b0), cfg.v0_mps,
-                           self._potholes(path, clusters, gps_sigma_m), path)
+                           self._potholes(path, clusters, gps_sigma_m), path, cfg.noise_speed_exponent)
 
     def _potholes(self, path: np.ndarray, clusters: list[dict], gps_sigma_m: float) -> tuple[PotholeAhead, ...]:
         cfg = self.cfg
@@ -280,9 +295,10 @@ class PreviewIndex:
             cov = np.asarray(props.get("cov_deg2", [[0, 0], [0, 0]]), float)
             J = np.diag([self._kx, self._ky])
             var_c = float(nrm @ (J @ cov @ J) @ nrm) / max(1, int(props.get("report_count", 1)))
-            sig = math.sqrt(cfg.lane_sigma_m ** 2 + gps_sigma_m ** 2 + var_c)
+            sig = math.sqrt(cfg.lane_sigma_m ** 2 + var_c)
             half = 0.5 * (geo["width_m"] + cfg.tyre_width_m)
-            p = float(ndtr((half - lateral) / sig) - ndtr((-half - lateral) / sig))
+            p_lane = float(ndtr(half / sig) - ndtr(-half / sig))
+            p = p_lane * float(ndtr((0.5 * cfg.lane_width_m - abs(lateral)) / max(gps_sigma_m, 1e-3)))
             out.append(PotholeAhead(str(props.get("cluster_id", "")), label, s, lateral, p,
                                     geo["length_m"], geo["depth_m"], geo["edge_diff_m"]))
         return tuple(sorted(out, key=lambda x: x.distance_m))

@@ -19,10 +19,14 @@ the mean slope of the first 11 m.
 Road preview for the cloud (thesis chapter 5): each segment also carries the
 deterministic part of its profile — the road slope ``dr/ds`` averaged over
 ``preview_dx_m`` (1 m) bins of the estimated profile, the segment's mean grade
-removed — and the intensity of what that leaves: the residual road velocity
-``e(t) = ŵ(t) − v(t)·slope(s(t))`` treated as white noise of intensity ``B``
-sampled every ``dt`` (``var(e) = B²/dt``), reported as ``b0 = B·v_car,0/v̄`` at
-``v_car,0 = 20 m/s`` since (5.5) scales the noise with speed.  Pure numerics.
+removed — and the road's noise intensity ``b0`` at ``v_car,0 = 20 m/s``.  A road
+whose slope is white (ISO 8608, waviness w = 2) with two-sided spatial PSD ``S``
+gives a white road velocity ``ṙ = v·r'`` of intensity ``b² = v·S``; the variance
+of 1 m bin means of a white slope is ``S/dx``, and a sixth of the mean square of
+second differences estimates it without the long waves (a swell, the grade):
+``b0 = √(v0 · mean(Δ²slope²)/6 · dx)``.
+(The residual of ŵ about the binned slope would underestimate it threefold: the
+observer's bandwidth cuts the wheel-hop band.)  Pure numerics.
 """
 from __future__ import annotations
 
@@ -93,7 +97,7 @@ class RoughnessSegment:
     samples: int
     slope_dx_m: float = 1.0
     slope: tuple[float, ...] = ()          # road slope per slope_dx_m bin from s_start_m, mean grade removed
-    noise_b0: float | None = None          # residual road-velocity intensity at v0_mps (5.5)
+    noise_b0: float | None = None          # road-velocity noise intensity at v0_mps (module docstring)
     v0_mps: float = 20.0
     lat: float | None = None               # front-axle position at s_start_m / s_end_m (set by the pipeline)
     lon: float | None = None
@@ -140,7 +144,6 @@ class RoughnessAccumulator:
         self._prof_z: list[float] = []
         self._w: list[float] = []
         self._v: list[float] = []
-        self._t: list[float] = []
 
     def step(self, t: float, s: float, v: float, w1: float, w2: float) -> list[RoughnessSegment]:
         out: list[RoughnessSegment] = []
@@ -165,7 +168,6 @@ class RoughnessAccumulator:
         self._prof_z.append(0.5 * (self._elev[0] + self._elev[1]))
         self._w.append(0.5 * (w1 + w2))
         self._v.append(v)
-        self._t.append(t)
         self._t_last = t
         return out
 
@@ -190,8 +192,8 @@ class RoughnessAccumulator:
                                 self._vsum / self._n, self._n, self.slope_dx_m, slope, b0, self.v0_mps)
 
     def _preview(self, S: np.ndarray, s_end: float) -> tuple[tuple[float, ...], float | None]:
-        """Slope per bin (mean grade removed) and the residual intensity b0 (module docstring)."""
-        W, V, T = np.asarray(self._w), np.asarray(self._v), np.asarray(self._t)
+        """Slope per bin (mean grade removed) and the noise intensity b0 (module docstring)."""
+        W, V = np.asarray(self._w), np.asarray(self._v)
         ok = V > 0.5
         if ok.sum() < 20 or len(S) != len(W):
             return (), None
@@ -205,13 +207,12 @@ class RoughnessAccumulator:
             return (), None
         idx = np.arange(nb)
         slope_raw = np.interp(idx, idx[filled], raw[filled] / cnt[filled])
-        resid = W[ok] - V[ok] * slope_raw[k[ok]]
-        dts = np.diff(T)
-        dt = float(np.median(dts)) if len(dts) else 0.0
         b0 = None
-        if dt > 0 and len(resid) > 10:
-            B = float(np.std(resid)) * math.sqrt(dt)
-            b0 = B * self.v0_mps / float(np.mean(V[ok]))
+        d2 = np.diff(slope_raw, 2)[filled[2:] & filled[1:-1] & filled[:-2]]
+        if len(d2) > 10:
+            # white slope: var of 1-bin means = S/dx; second differences (var = 6·var) ignore long waves
+            psd = float(np.mean(d2 * d2)) / 6.0 * dx
+            b0 = math.sqrt(self.v0_mps * psd)
         slope = slope_raw - slope_raw[filled].mean()
         slope[~filled] = 0.0
         return tuple(float(x) for x in slope), b0

@@ -60,6 +60,7 @@ class DriveSpec:
     gps_white_m: float = 0.5
     gps_outages: int | None = None            # None: random 0..2
     damping_mode: int | None = None           # None: the vehicle's default
+    undulation: tuple[float, ...] | None = None     # (amplitude m, wavelength m[, from m, to m]): a long-wave swell
     ranges: FeatureRanges = field(default_factory=FeatureRanges)
 
 
@@ -143,7 +144,10 @@ def route(spec: DriveSpec, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """East/north (m) of the drive's gently curving route at distances ``s``: its own random
     stream, so every simulator of the same spec (offline drive, real-time ECU) puts the road in
     the same place."""
-    return _route(s, np.random.default_rng([spec.seed, 1]))
+    s = np.asarray(s, float)
+    grid = np.arange(0.0, max(float(s.max()), 0.0) + 2.0, 0.5)
+    east, north = _route(grid, np.random.default_rng([spec.seed, 1]))
+    return np.interp(s, grid, east), np.interp(s, grid, north)
 
 
 def _route(s: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
@@ -186,6 +190,14 @@ def road_inputs(spec: DriveSpec, plant_vehicle: Vehicle, rng: np.random.Generato
     length = s[-1] + 50.0
     dx = 0.01
     left, right = iso8608_profile(length, dx, spec.road_class, rng)
+    if spec.undulation is not None:
+        amp, wl, *where = spec.undulation
+        x = np.arange(len(left)) * dx
+        swell = amp * np.sin(2 * np.pi * x / wl)
+        if where:                                   # only on [from, to], faded in and out over a wavelength
+            x0, x1 = where
+            swell *= np.clip(np.minimum(x - x0, x1 - x) / wl, 0.0, 1.0)
+        left, right = left + swell, right + swell
     road = Road(dx, left, right)
     feats = spec.features if spec.features is not None else random_features(spec, s[-1], rng)
     for f in feats:

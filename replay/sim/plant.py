@@ -133,7 +133,7 @@ class PlantStepper:
 
     ``advance(r, rdot, mode)`` integrates one block of substeps (road heights
     per substep, FL FR RL RR) under damping ``mode`` and returns the sensor
-    values at the block's end (accelerometer averaged over the block).
+    values at the block's end (accelerometers averaged over the block).
     """
 
     def __init__(self, plant: FullCarPlant, r0: np.ndarray) -> None:
@@ -161,4 +161,5 @@ class PlantStepper:
         off = (v.cg_to_left_m - v.cg_to_right_m) / 2.0
         defl = p.T @ x[:3] - x[3:7]
         return {"defl": defl, "accel_z": float(acc[0] + v.front_axle_m * acc[1] + off * acc[2]),
+                "accel_corners": p.T @ acc,             # body vertical acceleration above FL FR RL RR
                 "roll_rate": float(x[9]), "hub_vel": x[10:14].copy()}
