@@ -339,6 +339,9 @@ def build_parser() -> argparse.ArgumentParser:
     me.add_argument("--check", action="store_true", help="also evaluate with RK4 and print the largest difference")
     me.set_defaults(func=lambda a: __import__("gateway.modes.scenario", fromlist=["x"]).cmd_modes_evaluate(a))
 
+    from gateway.routing.cli import add_parser as _route_parser
+    _route_parser(sub)
+
     sm = sub.add_parser("sim", help="the vehicle-and-road simulator").add_subparsers(dest="sim_cmd", required=True)
     e = sm.add_parser("ecu", help="run the simulator as a real-time ECU on a bus (HIL-style bench)")
     e.add_argument("--interface", choices=("socketcan", "virtual"), default="virtual")

@@ -1,0 +1,1 @@
+"""Safety- and comfort-based route planning (thesis chapters 6–7)."""
