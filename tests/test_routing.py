@@ -198,3 +198,26 @@ def test_bad_turn_cost_files_are_refused(tmp_path):
     nx.write_graphml(G, gp)
     with pytest.raises(GraphFileError, match="time"):
         load_generic(gp)
+
+
+def test_the_route_mip_agrees_with_the_planner(tmp_path):
+    """(6.11)–(6.14), corrected, on the edge-based graph with scipy's HiGHS: the same optimal cost."""
+    from gateway.routing.mip import mip_cost
+    rng = np.random.default_rng(11)
+    n_checked = 0
+    for k in range(4):
+        G, turns = random_graph(rng, n=10, p=0.3)
+        gp, tp = write(tmp_path, G, turns, k)
+        planner, names = load_generic(gp, tp)
+        for _ in range(5):
+            s, d = (int(x) for x in rng.choice(len(names), 2, replace=False))
+            w = WEIGHTS[int(rng.integers(len(WEIGHTS)))]
+            try:
+                r = planner.route(s, d, w)
+            except RouteError:
+                with pytest.raises(RouteError):
+                    mip_cost(planner, s, d, w)
+                continue
+            assert mip_cost(planner, s, d, w) == pytest.approx(r.cost, rel=1e-7, abs=1e-7)
+            n_checked += 1
+    assert n_checked >= 10

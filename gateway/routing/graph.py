@@ -221,3 +221,63 @@ def graph_from_ways(ways: list[dict], node_tags: dict[int, dict], control_reach_
                      np.array(cols["speed"]), np.array(cols["lanes"], float), cols["highway"], cols["surface"],
                      np.array(cols["curv"]), np.array(cols["b_out"]), np.array(cols["b_in"]), cols["geom"],
                      cols["name"], np.array(cols["way"], np.int64))
+
+
+def contract(g: RoadGraph) -> RoadGraph:
+    """Merge chains through nodes that are not junctions: exactly two neighbours, no signal or stop,
+    and the same number of ways in as out (a one-way or a two-way street continuing) — where two
+    OSM ways meet end to end.  Lengths and times add (speed = length / time), the lanes are the
+    fewest, class and surface those of the longest piece, curvature counts the turns at the joints."""
+    nb = [set() for _ in range(g.n_nodes)]
+    for a, b in zip(g.u, g.v):
+        nb[a].add(int(b)); nb[b].add(int(a))
+    n_in = np.bincount(g.v, minlength=g.n_nodes)
+    n_out = np.bincount(g.u, minlength=g.n_nodes)
+    through = np.array([len(nb[m]) == 2 for m in range(g.n_nodes)]) & ~g.signals & ~g.stop & (n_in == n_out)
+    outs = [[] for _ in range(g.n_nodes)]
+    for e in range(g.n_edges):
+        outs[g.u[e]].append(e)
+    used = np.zeros(g.n_edges, bool)
+    chains = []
+
+    def follow(e):
+        chain = [e]
+        used[e] = True
+        cur = e
+        while through[g.v[cur]]:
+            nxt = [f for f in outs[g.v[cur]] if g.v[f] != g.u[cur] and not used[f]]
+            if len(nxt) != 1:
+                break
+            cur = nxt[0]
+            used[cur] = True
+            chain.append(cur)
+        return chain
+
+    for e in range(g.n_edges):
+        if not used[e] and not through[g.u[e]]:
+            chains.append(follow(e))
+    for e in range(g.n_edges):                 # rings of through-nodes: start anywhere
+        if not used[e]:
+            chains.append(follow(e))
+    keep_nodes = sorted({int(g.u[c[0]]) for c in chains} | {int(g.v[c[-1]]) for c in chains})
+    remap = {n: i for i, n in enumerate(keep_nodes)}
+    cols = {k: [] for k in ("u", "v", "L", "t", "lanes", "hw", "surf", "curv", "bo", "bi", "geom", "name", "way")}
+    for c in chains:
+        c = np.asarray(c)
+        L = g.length_m[c]
+        joints = np.abs((g.bearing_out[c[1:]] - g.bearing_in[c[:-1]] + 180.0) % 360.0 - 180.0)
+        main = int(c[np.argmax(L)])
+        cols["u"].append(remap[int(g.u[c[0]])]); cols["v"].append(remap[int(g.v[c[-1]])])
+        cols["L"].append(float(L.sum())); cols["t"].append(float((L / g.speed_mps[c]).sum()))
+        cols["lanes"].append(float(g.lanes[c].min())); cols["hw"].append(g.highway[main])
+        cols["surf"].append(g.surface[main])
+        cols["curv"].append(float((g.curvature[c] * L).sum() + np.radians(joints).sum()) / max(float(L.sum()), 1.0))
+        cols["bo"].append(float(g.bearing_out[c[0]])); cols["bi"].append(float(g.bearing_in[c[-1]]))
+        cols["geom"].append(np.vstack([g.geometry[c[0]]] + [g.geometry[x][1:] for x in c[1:]]))
+        cols["name"].append(g.name[main] if g.name else ""); cols["way"].append(int(g.way_id[main]) if g.way_id is not None else 0)
+    kn = np.array(keep_nodes, np.int64)
+    L = np.array(cols["L"])
+    return RoadGraph(g.node_id[kn], g.lat[kn], g.lon[kn], g.signals[kn], g.stop[kn], np.array(cols["u"], np.int64),
+                     np.array(cols["v"], np.int64), L, L / np.array(cols["t"]), np.array(cols["lanes"]), cols["hw"],
+                     cols["surf"], np.array(cols["curv"]), np.array(cols["bo"]), np.array(cols["bi"]), cols["geom"],
+                     cols["name"], np.array(cols["way"], np.int64))

@@ -7,7 +7,9 @@ raceways are left out, as is ``access=no|private`` and ``area=yes``.  Direction:
 one-way by default.  Speed: ``maxspeed`` (km/h, ``mph``, or a ``XX:urban`` style
 zone → the class default), else the class default below.  Lanes: ``lanes``
 (per direction: half of a two-way total, at least 1), else 1.  Junction controls:
-nodes tagged ``highway=traffic_signals`` / ``highway=stop``.
+nodes tagged ``highway=traffic_signals`` / ``highway=stop``.  Ways are split at shared
+nodes, then chains through nodes that are no junction (two ways meeting end to end) are
+merged (:func:`~gateway.routing.graph.contract`).
 """
 from __future__ import annotations
 
@@ -15,7 +17,7 @@ import logging
 import re
 from pathlib import Path
 
-from gateway.routing.graph import RoadGraph, graph_from_ways
+from gateway.routing.graph import RoadGraph, contract, graph_from_ways
 
 log = logging.getLogger(__name__)
 
@@ -81,6 +83,6 @@ def load_osm(path: str | Path) -> RoadGraph:
         raise MapError(f"{p}: not a readable OSM file: {exc}") from None
     if not ways:
         raise MapError(f"{p}: no drivable ways")
-    g = graph_from_ways(ways, node_tags)
+    g = contract(graph_from_ways(ways, node_tags))
     log.info("%s: %d ways → %d junctions, %d directed edges", p.name, len(ways), g.n_nodes, g.n_edges)
     return g

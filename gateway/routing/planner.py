@@ -5,10 +5,11 @@ paths from node ``s`` to node ``d``, with ``RWT(e) = S(RI(e))·t(e)`` (7.2)–(7
 travel time when ``a = b = 1`` — and ``IIC`` a cost on each transition between edges
 (Table 7.2).  Exactly: Dijkstra on the *edge-based* graph, whose vertices are the road
 edges and whose arcs are the transitions, so a turn's cost belongs to the arc that makes
-it; a virtual source vertex reaches every edge out of ``s`` at that edge's cost, and the
-answer is the cheapest edge into ``d``.  The structure (CSR of transitions) is built once;
-a request only recomputes the arc weights (one vectorised expression) and runs scipy's
-compiled Dijkstra, so per-request weights cost nothing extra.  Costs must be ≥ 0 (RRI,
+it.  An arc ``e → f`` costs leaving ``e`` (its own cost and the turn), so all edges out
+of ``s`` start at 0 in one multi-source run and the answer is the cheapest
+``dist(e) + cost(e)`` over the edges into ``d``.  The structure (CSR of transitions) is
+built once; a request only rewrites the arc weights in place (one vectorised expression)
+and runs scipy's compiled Dijkstra, so per-request weights cost nothing extra.  Costs must be ≥ 0 (RRI,
 RAC, IIC and times are); an arc of cost 0 is stored as 1e-12 (scipy drops explicit
 zeros) and every reported cost is summed from the metrics, not from that.
 
@@ -102,14 +103,29 @@ class Planner:
         in_order = np.argsort(self.v, kind="stable")
         self._in = np.split(in_order, np.searchsorted(self.v[in_order], np.arange(1, self.n_nodes)))
         self._pair = {(int(a), int(b)): k for k, (a, b) in enumerate(zip(self.t_src, self.t_dst))}
+        # int32 indices and float64 data: what csgraph works in, so a query converts nothing
+        self._rwt_cache: dict[Sigmoid, np.ndarray] = {}
+        self._A = csr_matrix((np.ones(len(self.t_src)), self.t_dst.astype(np.int32), self._indptr.astype(np.int32)),
+                             shape=(E, E))
 
     @property
     def n_edges(self) -> int:
         return len(self.u)
 
+    def rwt(self, sigmoid: Sigmoid) -> np.ndarray:
+        """RWT (7.2) per edge for this sigmoid (cached: requests reuse a few profiles' sigmoids)."""
+        got = self._rwt_cache.get(sigmoid)
+        if got is None:
+            factor = np.ones(self.n_edges) if sigmoid.a == sigmoid.b == 1.0 else \
+                np.where(np.isnan(self.roughness), 1.0, sigmoid(np.nan_to_num(self.roughness)))
+            got = self.time * factor
+            if len(self._rwt_cache) > 64:
+                self._rwt_cache.clear()
+            self._rwt_cache[sigmoid] = got
+        return got
+
     def edge_cost(self, w: Weights) -> np.ndarray:
-        rwt = self.time * np.where(np.isnan(self.roughness), 1.0, w.sigmoid(np.nan_to_num(self.roughness)))
-        return w.time * rwt + w.risk * self.risk + w.anomaly * self.anomaly
+        return w.time * self.rwt(w.sigmoid) + w.risk * self.risk + w.anomaly * self.anomaly
 
     def route(self, s: int, d: int, w: Weights | None = None) -> Route:
         w = w or Weights()
@@ -119,20 +135,18 @@ class Planner:
         if s == d:
             return Route([int(s)], [], 0.0, {"time": 0.0, "risk": 0.0, "anomaly": 0.0, "turn": 0.0})
         ec = self.edge_cost(w)
-        E = self.n_edges
-        starts = self._out[s]
-        data = np.maximum(ec[self.t_dst] + w.turn * self.t_turn, 1e-12)
-        data = np.concatenate([data, np.maximum(ec[starts], 1e-12)])
-        indices = np.concatenate([self.t_dst, starts])
-        indptr = np.concatenate([self._indptr, [self._indptr[-1] + len(starts)]])
-        A = csr_matrix((data, indices, indptr), shape=(E + 1, E + 1))
-        dist, pred = dijkstra(A, directed=True, indices=E, return_predecessors=True)
-        ends = self._in[d]
-        if len(ends) == 0 or not np.isfinite(dist[ends]).any():
+        starts, ends = self._out[s], self._in[d]
+        if len(starts) == 0 or len(ends) == 0:
             raise RouteError(f"node {d} cannot be reached from node {s}")
-        last = int(ends[np.argmin(dist[ends])])
-        edges = [last]
-        while pred[edges[-1]] != E:
+        # an arc e → f costs what leaving e costs: e's own cost and the turn; the last edge's cost
+        # is added at the end, so every start edge begins at 0 and one multi-source run suffices
+        self._A.data[:] = np.maximum(ec[self.t_src] + w.turn * self.t_turn, 1e-12)
+        dist, pred, _ = dijkstra(self._A, directed=True, indices=starts, min_only=True, return_predecessors=True)
+        tot = dist[ends] + ec[ends]
+        if not np.isfinite(tot).any():
+            raise RouteError(f"node {d} cannot be reached from node {s}")
+        edges = [int(ends[np.argmin(tot)])]
+        while pred[edges[-1]] >= 0:
             edges.append(int(pred[edges[-1]]))
         edges.reverse()
         return self._route_of(edges, w)
@@ -140,7 +154,7 @@ class Planner:
     def _route_of(self, edges: list[int], w: Weights) -> Route:
         e = np.asarray(edges, np.int64)
         ks = [self._pair[(a, b)] for a, b in zip(edges[:-1], edges[1:])]
-        rwt = self.edge_cost(Weights(1.0, 0.0, 0.0, 0.0, w.sigmoid))[e]
+        rwt = self.rwt(w.sigmoid)[e]
         totals = {"time": float(self.time[e].sum()), "risk": float(self.risk[e].sum()),
                   "anomaly": float(self.anomaly[e].sum()), "turn": float(self.t_turn[ks].sum()) if ks else 0.0,
                   "rwt": float(rwt.sum())}

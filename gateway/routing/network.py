@@ -1,0 +1,68 @@
+"""A planner on a real road map: the OSM graph with its risk (ch. 6) and comfort (ch. 7) metrics.
+
+Edge metrics: travel time (length / speed limit), RRI (6.2) with the §6.4 corrections,
+RI (crowdsourced or the surface prior) for RWT, RAC from the anomaly map; transition
+cost: IIC.  The named profiles of Remark 6.2 weigh them (times in seconds: a unit of
+RRI is worth ``risk`` seconds, a unit of RAC or IIC ``anomaly`` / ``turn`` seconds —
+Table 7.1's large pothole (8) at α₁ = 0.1 min is 48 s).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from gateway.routing.comfort import COMFORT_SIGMOID, edge_anomaly_cost, edge_roughness, intersection_cost
+from gateway.routing.graph import RoadGraph
+from gateway.routing.planner import Planner, Route, Weights
+from gateway.routing.risk import Conditions, SafetyModel, edge_risk
+
+PROFILES = {
+    "fastest": Weights(time=1.0),
+    "balanced": Weights(time=1.0, risk=60.0, anomaly=3.0, turn=0.5, sigmoid=COMFORT_SIGMOID),
+    "safe": Weights(time=1.0, risk=400.0, anomaly=3.0, turn=0.5),
+    "comfortable": Weights(time=1.0, risk=20.0, anomaly=6.0, turn=2.0, sigmoid=COMFORT_SIGMOID),
+}
+
+
+@dataclass
+class RoadNetwork:
+    graph: RoadGraph
+    conditions: Conditions = field(default_factory=Conditions)
+    segments: list = field(default_factory=list)
+    clusters: list = field(default_factory=list)
+    model: SafetyModel | None = None
+
+    def __post_init__(self) -> None:
+        g = self.graph
+        self.model = self.model or SafetyModel.shipped()
+        self.trans = g.transitions()
+        self.risk = edge_risk(g.highway, g.length_m, g.speed_mps, self.model, self.conditions)
+        self.roughness, self.crowd_rough = edge_roughness(g, self.segments)
+        self.anomaly = edge_anomaly_cost(g, self.clusters)
+        self.iic = intersection_cost(g, self.trans)
+        self.planner = Planner(g.n_nodes, g.u, g.v, g.time_s, self.trans.src, self.trans.dst, self.iic,
+                               self.risk, self.anomaly, self.roughness)
+
+    @classmethod
+    def from_osm(cls, path: str | Path, **kw) -> "RoadNetwork":
+        from gateway.routing.osm import load_osm
+        return cls(load_osm(path), **kw)
+
+    def route(self, a: tuple[float, float], b: tuple[float, float], w: Weights) -> Route:
+        s = self.graph.nearest_node(*a)
+        d = self.graph.nearest_node(*b)
+        return self.planner.route(s, d, w)
+
+    def geojson(self, r: Route, name: str = "") -> dict:
+        g = self.graph
+        coords = []
+        for e in r.edges:
+            pts = [[float(lo), float(la)] for la, lo in g.geometry[e]]
+            coords.extend(pts if not coords else pts[1:])
+        return {"type": "Feature", "geometry": {"type": "LineString", "coordinates": coords},
+                "properties": {"profile": name, "nodes": [int(g.node_id[n]) for n in r.nodes], "cost": r.cost,
+                               "totals": {"time_s": r.totals["time"], "rwt_s": r.totals["rwt"], "risk": r.totals["risk"],
+                                          "anomaly": r.totals["anomaly"], "turn": r.totals["turn"],
+                                          "length_m": float(g.length_m[r.edges].sum()) if r.edges else 0.0}}}
