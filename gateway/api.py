@@ -5,6 +5,9 @@
     GET  /clusters?bbox=&kind=           main clusters (or outliers, or all) as a GeoJSON FeatureCollection
     GET  /clusters/{cluster_id}          one cluster as a GeoJSON Feature
     POST /clusters/{cluster_id}/repaired road agencies: mark repaired (Authorization: Bearer TOKEN)
+    GET  /route?from=LAT,LON&to=LAT,LON&profile=&weather=&hour=&weekday=
+                                         planned routes (with --map): a GeoJSON FeatureCollection, one
+                                         LineString per profile with its per-metric totals
     GET  /                               a map page (SVG, no tiles, no internet needed)
 
 Bad requests get a 4xx with a reason, never a 5xx.
@@ -33,10 +36,41 @@ def parse_bbox(text: str) -> tuple[float, float, float, float]:
     return lo0, la0, lo1, la1
 
 
-def create_app(service: ClusterService, token: str | None = None, ingest_stats=None) -> FastAPI:
+def _latlon(text: str, name: str) -> tuple[float, float]:
+    try:
+        lat, lon = (float(x) for x in text.split(","))
+    except ValueError:
+        raise HTTPException(422, f"{name} must be LAT,LON") from None
+    if not (abs(lat) <= 90 and abs(lon) <= 180):
+        raise HTTPException(422, f"{name} is not a position")
+    return lat, lon
+
+
+def create_app(service: ClusterService, token: str | None = None, ingest_stats=None, network=None) -> FastAPI:
     app = FastAPI(title="v2c2v anomaly map", version="1",
                   description="Road anomaly clusters (ARSCA, thesis chapter 4) from crowdsourced vehicle reports.")
     started = time.time()
+
+    @app.get("/route")
+    def route(from_: str = Query(..., alias="from"), to: str = Query(...), profile: str = "all",
+              weather: str = "clear", hour: int | None = None, weekday: int | None = None) -> dict:
+        if network is None:
+            raise HTTPException(404, "no road map loaded (serve --map FILE.osm.pbf)")
+        from gateway.routing.network import PROFILES
+        from gateway.routing.planner import RouteError
+        from gateway.routing.risk import Conditions
+        a, b = _latlon(from_, "from"), _latlon(to, "to")
+        names = list(PROFILES) if profile == "all" else [profile]
+        if any(n not in PROFILES for n in names):
+            raise HTTPException(422, f"profile must be all or one of {', '.join(PROFILES)}")
+        try:
+            cond = Conditions(weather=weather, hour=hour, weekday=weekday)
+            feats = [network.geojson(network.route(a, b, PROFILES[n], cond), n) for n in names]
+        except RouteError as exc:
+            raise HTTPException(404, str(exc)) from None
+        except ValueError as exc:
+            raise HTTPException(422, str(exc)) from None
+        return {"type": "FeatureCollection", "features": feats}
 
     @app.get("/health")
     def health() -> dict:
@@ -148,7 +182,12 @@ def cmd_serve(args) -> int:
     worker = None
     if args.broker:
         worker = IngestWorker(parse_broker_url(args.broker), MapSink(store, service), group=args.group).start()
-    app = create_app(service, token=args.token, ingest_stats=(lambda: worker.stats) if worker else None)
+    network = None
+    if args.map:
+        from gateway.routing.network import RoadNetwork
+        network = RoadNetwork.from_osm(args.map, clusters=service.features(kind="main"), segments=store.all_segments())
+    app = create_app(service, token=args.token, ingest_stats=(lambda: worker.stats) if worker else None,
+                     network=network)
     server = uvicorn.Server(uvicorn.Config(app, host=args.host, port=args.port, log_level="warning"))
     try:
         server.run()            # uvicorn handles SIGINT/SIGTERM: finishes requests, then returns

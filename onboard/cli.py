@@ -329,6 +329,7 @@ def build_parser() -> argparse.ArgumentParser:
     sv.add_argument("--token", help="Bearer token for the maintenance call (omit: maintenance disabled)")
     sv.add_argument("--group", default="ingest")
     sv.add_argument("--thesis", action="store_true", help="faithful Algorithm 4.1")
+    sv.add_argument("--map", help="OpenStreetMap extract (.osm.pbf): also serve /route")
     sv.set_defaults(func=lambda a: __import__("gateway.api", fromlist=["x"]).cmd_serve(a))
 
     md = sub.add_parser("modes", help="damping-mode selection (thesis chapter 5)").add_subparsers(

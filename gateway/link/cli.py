@@ -1,4 +1,4 @@
-"""CLIs of the link: ``gateway upload``, ``gateway ingest``, ``gateway reports``, ``gateway modes``."""
+"""CLIs of the link: ``gateway upload``, ``gateway ingest``, ``gateway reports``, ``gateway modes``, ``gateway routes``."""
 from __future__ import annotations
 
 import json
@@ -117,6 +117,33 @@ def cmd_modes(args) -> int:
     return 0
 
 
+def cmd_routes(args) -> int:
+    """Answer route requests on the road map until SIGTERM."""
+    from gateway.link.route_responder import RouteResponder
+    from gateway.routing.network import RoadNetwork
+    broker = parse_broker_url(args.broker)
+    clusters, segments = [], []
+    if args.store:
+        from gateway.clustering.service import ClusterService
+        from gateway.store import open_store
+        store = open_store(args.store)
+        svc = ClusterService()
+        svc.rebuild(store)
+        svc.advance_to(time.time())
+        clusters, segments = svc.features(kind="main"), store.all_segments()
+    worker = RouteResponder(broker, RoadNetwork.from_osm(args.map, clusters=clusters, segments=segments),
+                            group=args.group, worker_id=args.worker_id)
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *a: stop.set())
+    signal.signal(signal.SIGINT, lambda *a: stop.set())
+    worker.start()
+    while not stop.is_set():
+        stop.wait(0.2)
+    worker.stop()
+    print(json.dumps(worker.stats.as_dict()))
+    return 0
+
+
 def cmd_reports(args) -> int:
     from gateway.store import open_store
     store = open_store(args.store)
@@ -151,6 +178,13 @@ def add_parsers(gw) -> None:
     m.add_argument("--group", default="modes", help="shared-subscription group")
     m.add_argument("--worker-id", default="m1")
     m.set_defaults(func=cmd_modes)
+    ro = gw.add_parser("routes", help="cloud side: answer route requests (thesis ch. 6–7) until SIGTERM")
+    ro.add_argument("--broker", required=True)
+    ro.add_argument("--map", required=True, help="OpenStreetMap extract (.osm.pbf)")
+    ro.add_argument("--store", help="sqlite:///FILE or postgresql://…: potholes and roughness for comfort")
+    ro.add_argument("--group", default="routes")
+    ro.add_argument("--worker-id", default="r1")
+    ro.set_defaults(func=cmd_routes)
     r = gw.add_parser("reports", help="query the report store")
     r.add_argument("--store", required=True)
     r.add_argument("--count", action="store_true", help="print the number of distinct reports stored")

@@ -1,4 +1,5 @@
-"""Cloud side of the mode service (thesis §5.4, Fig. 5.1) on the link.
+"""Cloud request/answer workers on the link: the mode service (thesis §5.4, Fig. 5.1), and the
+:class:`Responder` base that the route service shares.
 
 :class:`ModeResponder` workers share ``$share/{group}/v2c2v/v1/veh/+/up/mode_request``;
 each request is checked (size, JSON, :func:`~gateway.modes.service.parse_request`,
@@ -68,76 +69,65 @@ class ResponderStats:
                 "compute_ms_p50": p(0.5), "compute_ms_p99": p(0.99)}
 
 
-class ModeResponder(NetworkThread):
-    def __init__(self, broker: BrokerConfig, source: PreviewSource, qc: QuarterCar, l1: float,
-                 cfg: ModeServiceConfig | None = None, group: str = "modes", worker_id: str = "m1",
-                 clock: Callable[[], float] = time.time) -> None:
+class Responder(NetworkThread):
+    """A request/answer worker on a shared subscription: ``…/up/{kind_in}`` in, ``…/{vid}/down/{kind_out}``
+    out (QoS 1); :meth:`answer` turns one request into its answer (or None, the reason counted)."""
+
+    kind_in = ""
+    kind_out = ""
+
+    def __init__(self, broker: BrokerConfig, group: str, worker_id: str, clock: Callable[[], float]) -> None:
         super().__init__()
-        self.broker, self.source, self.qc, self.l1 = broker, source, qc, l1
-        self.cfg = cfg or ModeServiceConfig()
-        self.group, self.worker_id, self.clock = group, worker_id, clock
-        self.thread_name = f"modes-{worker_id}"
+        self.broker, self.group, self.worker_id, self.clock = broker, group, worker_id, clock
+        self.thread_name = f"{group}-{worker_id}"
         self.stats = ResponderStats()
         self.subscribed = threading.Event()
+
+    def answer(self, topic: str, payload: bytes, now: float) -> dict | None:
+        raise NotImplementedError
 
     def _refuse(self, reason: str, topic: str) -> None:
         self.stats.refused[reason.split(":")[0]] += 1
         if sum(self.stats.refused.values()) <= 100:
-            log.warning("mode request on %s not answered: %s", topic, reason)
+            log.warning("%s on %s not answered: %s", self.kind_in, topic, reason)
 
-    def answer(self, topic: str, payload: bytes, now: float) -> dict | None:
-        """The command for one request, or None (reason counted)."""
+    def _decode(self, topic: str, payload: bytes):
+        """The JSON object of a request, or None (refused: too large, not JSON)."""
         self.stats.received += 1
         if len(payload) > contract.MAX_PAYLOAD_BYTES:
             return self._refuse(f"too large: {len(payload)} bytes", topic)
         try:
-            req = parse_request(json.loads(payload))
+            return json.loads(payload)
         except (UnicodeDecodeError, json.JSONDecodeError) as exc:
             return self._refuse(f"not JSON: {exc}", topic)
-        except ModeRequestError as exc:
-            return self._refuse(f"invalid: {exc}", topic)
-        if contract.vehicle_of(topic) != req["vehicle_id"]:
-            return self._refuse(f"vehicle mismatch: topic {contract.vehicle_of(topic)!r}", topic)
-        t0 = time.perf_counter()
-        index, clusters = self.source.get(now)
-        dist = preview_distance(self.cfg, req["speed_mps"], max(0.0, now - req["t_v2c"]))
-        preview = index.query(req["lat"], req["lon"], req["heading_deg"], dist, clusters, self.cfg.gps_sigma_m)
-        try:
-            dec = decide(req, preview, self.qc, self.l1, now, self.cfg)
-        except ModeRequestError as exc:
-            return self._refuse(f"unanswerable: {exc}", topic)
-        self.stats.compute_s.append(time.perf_counter() - t0)
-        self.stats.coverage_sum += dec.coverage
-        if len(self.stats.compute_s) > 100_000:
-            del self.stats.compute_s[:50_000]
-        return dec.command
+
+    def _sent(self, msg: dict) -> None:
+        """Stamp an answer just before it goes out (subclasses add their fields)."""
 
     def _run(self) -> None:
         attempt = 0
         while not self._stop.is_set():
-            client = make_client(f"v2c2v-modes-{self.group}-{self.worker_id}", self.broker)
+            client = make_client(f"v2c2v-{self.group}-{self.worker_id}", self.broker)
             down = threading.Event()
 
             def on_connect(c, userdata, flags, rc, props):
                 if rc.is_failure:
-                    log.warning("modes: broker refused connection: %s", rc)
+                    log.warning("%s: broker refused connection: %s", self.group, rc)
                     down.set()
                     return
-                c.subscribe(contract.shared_ingest(self.group, "mode_request"), qos=1)
+                c.subscribe(contract.shared_ingest(self.group, self.kind_in), qos=1)
 
             def on_subscribe(c, userdata, mid, rcs, props):
                 self.subscribed.set()
 
             def on_message(c, userdata, msg):
-                cmd = self.answer(msg.topic, msg.payload, self.clock())
-                if cmd is None:
+                out = self.answer(msg.topic, msg.payload, self.clock())
+                if out is None:
                     return
-                sent = self.clock()
-                cmd["t_c2v"] = sent
-                cmd["valid_from"] = min(cmd["valid_from"], sent)
-                c.publish(contract.down(cmd["vehicle_id"], "mode"), dumps(cmd), qos=1, properties=json_properties())
+                self._sent(out)
+                c.publish(contract.down(out["vehicle_id"], self.kind_out), dumps(out), qos=1,
+                          properties=json_properties())
                 self.stats.answered += 1
-                self.stats.modes[cmd["mode"]] += 1
 
             def on_disconnect(c, userdata, flags, rc, props):
                 down.set()
@@ -161,3 +151,45 @@ class ModeResponder(NetworkThread):
                 pass
             if not self._stop.is_set():
                 self._stop.wait(0.1)
+
+
+class ModeResponder(Responder):
+    kind_in, kind_out = "mode_request", "mode"
+
+    def __init__(self, broker: BrokerConfig, source: PreviewSource, qc: QuarterCar, l1: float,
+                 cfg: ModeServiceConfig | None = None, group: str = "modes", worker_id: str = "m1",
+                 clock: Callable[[], float] = time.time) -> None:
+        super().__init__(broker, group, worker_id, clock)
+        self.source, self.qc, self.l1 = source, qc, l1
+        self.cfg = cfg or ModeServiceConfig()
+
+    def answer(self, topic: str, payload: bytes, now: float) -> dict | None:
+        """The command for one request, or None (reason counted)."""
+        obj = self._decode(topic, payload)
+        if obj is None:
+            return None
+        try:
+            req = parse_request(obj)
+        except ModeRequestError as exc:
+            return self._refuse(f"invalid: {exc}", topic)
+        if contract.vehicle_of(topic) != req["vehicle_id"]:
+            return self._refuse(f"vehicle mismatch: topic {contract.vehicle_of(topic)!r}", topic)
+        t0 = time.perf_counter()
+        index, clusters = self.source.get(now)
+        dist = preview_distance(self.cfg, req["speed_mps"], max(0.0, now - req["t_v2c"]))
+        preview = index.query(req["lat"], req["lon"], req["heading_deg"], dist, clusters, self.cfg.gps_sigma_m)
+        try:
+            dec = decide(req, preview, self.qc, self.l1, now, self.cfg)
+        except ModeRequestError as exc:
+            return self._refuse(f"unanswerable: {exc}", topic)
+        self.stats.compute_s.append(time.perf_counter() - t0)
+        if len(self.stats.compute_s) > 100_000:
+            del self.stats.compute_s[:50_000]
+        self.stats.coverage_sum += dec.coverage
+        self.stats.modes[dec.mode] += 1
+        return dec.command
+
+    def _sent(self, cmd: dict) -> None:
+        sent = self.clock()
+        cmd["t_c2v"] = sent
+        cmd["valid_from"] = min(cmd["valid_from"], sent)

@@ -7,8 +7,8 @@
   stiffness must match the RI scale the estimator produces (errata, ch. 7: the printed
   x₀ = 0.08, k = 80 against RI values of 0.62–1.03 saturates).  Our pipeline gives, at
   15 m/s, RI ≈ 0.040, 0.076 and 0.149 on ISO 8608 classes A, B and C (the three
-  surfaces); :func:`calibrate_sigmoid` puts x₀ on the middle one and k so that the
-  smoothest and roughest sit at 12 % and 88 % of the way from a to b.
+  surfaces); :func:`calibrate_sigmoid` fits x₀ and k so that they sit, in the least-squares
+  sense in logit space, at 12 %, 50 % and 88 % of the way from a to b.
 * **Road anomaly cost** (7.4)–(7.5): ``RAC(e) = Σ p_hit · c_label`` over the main clusters
   within ``match_m`` of the edge, with Table 7.1's costs (large pothole 8, small 4, speed
   bump 8, road joint 2) and the in-lane hit probability of
@@ -45,11 +45,14 @@ P_STOP = {"stop": 1.0, "signals": 0.5}
 
 
 def calibrate_sigmoid(ri_smooth: float, ri_mid: float, ri_rough: float, a: float = 0.8, b: float = 1.2) -> Sigmoid:
-    """(7.3) with x₀ at the middle surface and the outer two at 12 % / 88 % of the way from a to b."""
-    if not ri_smooth < ri_mid < ri_rough:
+    """(7.3) fitted to the three surfaces: in logit space ``k(x − x₀)`` is the least-squares line
+    through the smooth, middle and rough surfaces' RI at 12 %, 50 % and 88 % of the way from a to b."""
+    x = np.array([ri_smooth, ri_mid, ri_rough], float)
+    if not np.all(np.diff(x) > 0):
         raise ValueError("RI of the three surfaces must increase")
-    k = 2.0 * math.log(0.88 / 0.12) / (ri_rough - ri_smooth)
-    return Sigmoid(a, b, ri_mid, k)
+    y = np.log(np.array([0.12, 0.5, 0.88]) / (1 - np.array([0.12, 0.5, 0.88])))
+    k, c = np.polyfit(x, y, 1)
+    return Sigmoid(a, b, float(-c / k), float(k))
 
 
 COMFORT_SIGMOID = calibrate_sigmoid(RI_ISO["A"], RI_ISO["B"], RI_ISO["C"])

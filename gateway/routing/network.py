@@ -8,7 +8,7 @@ Table 7.1's large pothole (8) at α₁ = 0.1 min is 48 s).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -50,10 +50,36 @@ class RoadNetwork:
         from gateway.routing.osm import load_osm
         return cls(load_osm(path), **kw)
 
-    def route(self, a: tuple[float, float], b: tuple[float, float], w: Weights) -> Route:
+    def route(self, a: tuple[float, float], b: tuple[float, float], w: Weights,
+              conditions: Conditions | None = None) -> Route:
+        """The best route between the junctions nearest to ``a`` and ``b``.  ``conditions`` other than the
+        network's scale every edge's RRI by the same factor (§6.4), which is the same as scaling the risk
+        weight: no rebuild per request; the reported risk total is the corrected one."""
         s = self.graph.nearest_node(*a)
         d = self.graph.nearest_node(*b)
-        return self.planner.route(s, d, w)
+        ratio = 1.0 if conditions is None else conditions.factor() / self.conditions.factor()
+        r = self.planner.route(s, d, replace(w, risk=w.risk * ratio) if ratio != 1.0 else w)
+        if ratio != 1.0:
+            r.totals["risk"] *= ratio
+        return r
+
+    def alternatives(self, a: tuple[float, float], b: tuple[float, float], conditions: Conditions | None = None,
+                     alphas: tuple[float, ...] = (0.0, 20.0, 60.0, 150.0, 400.0, 1000.0)) -> list[tuple[float, Route]]:
+        """Pareto-different routes in (time, risk): the time–risk trade-off swept over α (6.10); routes that
+        repeat or are dominated by another are dropped."""
+        found: list[tuple[float, Route]] = []
+        for al in alphas:
+            r = self.route(a, b, Weights(time=1.0, risk=al, anomaly=3.0, turn=0.5), conditions)
+            if any(r.edges == x.edges for _, x in found):
+                continue
+            found.append((al, r))
+        keep = []
+        for al, r in found:
+            t, k = r.totals["time"], r.totals["risk"]
+            if not any((x.totals["time"] <= t and x.totals["risk"] <= k) and (x.totals["time"] < t or x.totals["risk"] < k)
+                       for _, x in found):
+                keep.append((al, r))
+        return keep
 
     def geojson(self, r: Route, name: str = "") -> dict:
         g = self.graph

@@ -1,0 +1,67 @@
+"""The route service on the link: ``…/up/route_request`` in, ``…/{vid}/down/route`` out (docs/link.md).
+
+A request: ``schema`` 1, ``request_id``, ``vehicle_id``, ``from`` and ``to`` as ``[lat, lon]``,
+``profile`` (one of :data:`~gateway.routing.network.PROFILES`), optional ``weather``,
+``hour``, ``weekday`` (§6.4).  The answer: ``schema``, ``vehicle_id``, ``request_id``,
+``profile``, ``nodes`` (OSM node ids), ``geometry`` (``[lon, lat]`` points), ``totals``.
+"""
+from __future__ import annotations
+
+import time
+from typing import Callable
+
+from gateway.link import contract
+from gateway.link.modes_responder import Responder
+from gateway.link.uploader import BrokerConfig
+from gateway.routing.network import PROFILES, RoadNetwork
+from gateway.routing.planner import RouteError
+from gateway.routing.risk import Conditions
+
+
+def parse_route_request(obj: object) -> tuple[dict, Conditions]:
+    if not isinstance(obj, dict) or obj.get("schema") != 1:
+        raise ValueError("a route request is a JSON object with schema 1")
+    for k in ("request_id", "vehicle_id"):
+        if not isinstance(obj.get(k), str) or not obj[k]:
+            raise ValueError(f"{k}: must be a non-empty string")
+    for k in ("from", "to"):
+        v = obj.get(k)
+        if not (isinstance(v, list) and len(v) == 2 and all(isinstance(x, (int, float)) and not isinstance(x, bool)
+                                                            for x in v) and abs(v[0]) <= 90 and abs(v[1]) <= 180):
+            raise ValueError(f"{k}: must be [lat, lon]")
+    prof = obj.get("profile", "balanced")
+    if prof not in PROFILES:
+        raise ValueError(f"profile: one of {', '.join(PROFILES)}, got {prof!r}")
+    cond = Conditions(weather=obj.get("weather", "clear"), hour=obj.get("hour"), weekday=obj.get("weekday"))
+    return obj, cond
+
+
+class RouteResponder(Responder):
+    kind_in, kind_out = "route_request", "route"
+
+    def __init__(self, broker: BrokerConfig, network: RoadNetwork, group: str = "routes", worker_id: str = "r1",
+                 clock: Callable[[], float] = time.time) -> None:
+        super().__init__(broker, group, worker_id, clock)
+        self.network = network
+
+    def answer(self, topic: str, payload: bytes, now: float) -> dict | None:
+        obj = self._decode(topic, payload)
+        if obj is None:
+            return None
+        try:
+            req, cond = parse_route_request(obj)
+        except ValueError as exc:
+            return self._refuse(f"invalid: {exc}", topic)
+        if contract.vehicle_of(topic) != req["vehicle_id"]:
+            return self._refuse(f"vehicle mismatch: topic {contract.vehicle_of(topic)!r}", topic)
+        t0 = time.perf_counter()
+        prof = req.get("profile", "balanced")
+        try:
+            r = self.network.route(tuple(req["from"]), tuple(req["to"]), PROFILES[prof], cond)
+        except RouteError as exc:
+            return self._refuse(f"unanswerable: {exc}", topic)
+        self.stats.compute_s.append(time.perf_counter() - t0)
+        gj = self.network.geojson(r, prof)
+        return {"schema": 1, "vehicle_id": req["vehicle_id"], "request_id": req["request_id"], "profile": prof,
+                "nodes": gj["properties"]["nodes"], "geometry": gj["geometry"]["coordinates"],
+                "totals": gj["properties"]["totals"]}
