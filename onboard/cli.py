@@ -342,6 +342,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     from gateway.routing.cli import add_parser as _route_parser
     _route_parser(sub)
+    from onboard.pothole.cli import add_parser as _pothole_parser
+    _pothole_parser(sub)
 
     sm = sub.add_parser("sim", help="the vehicle-and-road simulator").add_subparsers(dest="sim_cmd", required=True)
     e = sm.add_parser("ecu", help="run the simulator as a real-time ECU on a bus (HIL-style bench)")

@@ -114,6 +114,15 @@ def pothole_reset(qc: QuarterCar, length_m: float, edge_diff_m: float, speed_mps
     return np.array([-(r_eff + edge_diff_m), -v_down, r_eff, 0.0])
 
 
+def multiphase_pothole_reset(v: Vehicle, length_m: float, edge_diff_m: float, speed_mps: float,
+                             depth_m: float) -> np.ndarray:
+    """The reset calibrated on the chapter 2 multi-phase model (:mod:`onboard.pothole.reset`) for a corner
+    of vehicle ``v``: the state difference at the rear-edge impact against rolling on."""
+    from onboard.pothole.multiphase import WheelParams
+    from onboard.pothole.reset import multiphase_reset
+    return multiphase_reset(length_m, edge_diff_m, speed_mps, depth_m, WheelParams.from_vehicle(v))
+
+
 def thesis_reset_5_10(qc: QuarterCar, length_m: float, edge_diff_m: float, speed_mps: float) -> float:
     """Δ of (5.10) as printed (for comparison only: not physical, see the module docstring)."""
     _, l2, r = pothole_geometry(length_m, edge_diff_m, qc.radius_m)

@@ -1,0 +1,128 @@
+"""The multi-phase pothole model (thesis (2.1)–(2.10)) and the UKF mode-confidence detector ((2.11)–(2.15))."""
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from onboard.pothole.geometry import Pothole, geometry
+from onboard.pothole.multiphase import (FLAT, FRONT_EDGE, REAR_EDGE, Road, WheelParams, _forces, accelerations,
+                                        contact_force, energy, equilibrium, frictionless, simulate)
+from onboard.pothole.ukf import DetectorConfig, ModeConfidenceDetector, sensor_samples
+
+R = 0.3
+
+
+def test_geometry_of_small_and_large_potholes():
+    g = geometry(Pothole(0, 0.3, 0.1, 0.05), R)
+    assert not g.large and g.l1 + g.l2 == pytest.approx(0.3)
+    assert math.sqrt(R * R - g.l1 ** 2) - math.sqrt(R * R - g.l2 ** 2) == pytest.approx(0.05)        # (2.1)
+    assert g.phi0 == pytest.approx(math.asin(g.l1 / R)) and g.theta0 == pytest.approx(math.asin(g.l2 / R))  # (2.2)–(2.3)
+    sym = geometry(Pothole(0, 0.3, 0.1, 0.0), R)
+    assert sym.l1 == pytest.approx(0.15) == pytest.approx(sym.l2)
+    big = geometry(Pothole(0, 1.0, 0.05, 0.02), R)                                 # the wheel reaches the bottom
+    assert big.large
+    assert big.phi0 == pytest.approx(math.acos((R - 0.05) / R)) and big.theta0 == pytest.approx(math.acos((R - 0.07) / R))
+    assert big.d == pytest.approx(1.0 - R * math.sin(big.phi0) - R * math.sin(big.theta0))            # (2.4c)
+    assert geometry(Pothole(0, 0.3, 0.01, 0.0), R).large                           # shallow: the tyre touches the bottom
+    with pytest.raises(ValueError):
+        Pothole(0, 0.3, 0.02, -0.05)
+
+
+def test_small_pothole_mode_sequence_and_response():
+    tr = simulate(Pothole(0.0, 0.3, 0.1, 0.03), 10.0)
+    assert tr.sequence == [FLAT, FRONT_EDGE, REAR_EDGE, FLAT]                      # Fig. 2.7
+    t12, t23, t31 = (s[0] for s in tr.switches)
+    assert t12 == pytest.approx(0.1, abs=2e-3)                                     # centre over the front edge at 1 m / 10 m/s
+    assert 0 < t23 - t12 < 0.3 / 10.0 and 0 < t31 - t23 < 0.05
+    assert tr.az.max() > 5.0 and tr.y[:, 11].min() < tr.y[0, 11] - 0.5            # the hit: a jolt and a slowed wheel
+    assert tr.fx.min() < -1000                                                     # the rear edge pushes back
+
+
+def test_large_pothole_reaches_the_bottom_and_either_edge_may_be_higher():
+    assert simulate(Pothole(0.0, 1.0, 0.06, 0.0), 10.0).sequence == [1, 2, 1, 3, 1]
+    assert simulate(Pothole(0.0, 1.0, 0.06, -0.03), 10.0).sequence == [1, 2, 1, 3, 1]   # rear edge lower
+    assert simulate(Pothole(0.0, 0.3, 0.1, -0.02), 8.0).sequence == [1, 2, 3, 1]
+
+
+def test_energy_is_conserved_without_damping_friction_or_drag():
+    p = frictionless(WheelParams())
+    for pot in (Pothole(0.0, 0.3, 0.1, 0.03), Pothole(0.0, 1.0, 0.06, 0.0)):
+        E = energy(simulate(pot, 10.0, p))
+        assert (E.max() - E.min()) / E.mean() < 1e-6
+
+
+def test_a_vanishing_pothole_leaves_the_flat_road_response_unchanged():
+    flat = simulate(None, 13.4, x_start=-1.0, t_end=0.25)
+    prev = None
+    for depth in (1e-3, 1e-4, 1e-5):
+        tr = simulate(Pothole(0.0, 0.3, depth, 0.0), 13.4, t_end=0.25)
+        n = min(len(tr.t), len(flat.t))
+        diff = float(np.abs(tr.az[:n] - flat.az[:n]).max())
+        if prev is not None:
+            assert diff < 0.2 * prev                                                # → 0 with the depth
+        prev = diff
+    assert prev < 0.01
+
+
+def test_vectorised_and_scalar_dynamics_agree():
+    p = WheelParams()
+    road = Road(Pothole(0.0, 0.3, 0.1, 0.03))
+    y0, tau = equilibrium(p, 10.0)
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        y = y0 + rng.normal(0, 1, 12) * np.array([0.01, 0.01, 0.01, 0.2, 0.01, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 1.0])
+        acc, Fx, Fz, _ = _forces(y, p, road, tau)
+        c = road.contacts(y[3:5], p.radius)
+        if c:
+            n, a, _ = c[0]
+            fx, fz, f = contact_force(n[None], np.array([a]), y[None, 9:11], y[None, 11], p)
+            A = accelerations(y[None], fx, fz, f, np.array([a]), p, tau)[0]
+            assert np.allclose(A, acc, rtol=1e-9, atol=1e-9) and fx[0] == pytest.approx(Fx)
+
+
+def test_ukf_mode_confidence_detects_a_small_pothole_at_1khz_with_noise():
+    """Fig. 2.14: at 1 kHz the interval modes run 1 → 2 → 3 → 1 at the crossing (most noise draws); a flat
+    road gives no detection; at 100 Hz the crossing falls inside one or two intervals and is missed (§2.5)."""
+    p = WheelParams()
+    tr = simulate(Pothole(0.0, 0.3, 0.1, 0.03), 10.0, p, x_start=-0.5, t_end=0.2)
+    flat = simulate(None, 10.0, p, x_start=-0.5, t_end=0.2)
+    t2, t31 = tr.switches[0][0], tr.switches[-1][0]
+    hits = {1000.0: 0, 100.0: 0}
+    for seed in range(5):
+        rng = np.random.default_rng(seed)
+        for rate in hits:
+            cfg = DetectorConfig(rate_hz=rate)
+            t, Y = sensor_samples(tr, rate, rng, cfg)
+            res = ModeConfidenceDetector(p, 10.0, cfg).run(t, Y)
+            ok = [d for d in res.detections if t2 - 0.005 <= d[0] <= t2 + 0.03 and d[1] <= t31 + 0.03]
+            hits[rate] += bool(ok)
+            if rate == 1000.0 and ok:
+                i = next(k for k, (tt, m, _) in enumerate(res.modes) if tt >= ok[0][0] - 1e-9)
+                seg = [m for _, m, _ in res.modes[i - 3:]]
+                assert seg[:3] == [1, 1, 1] and 3 in seg                     # from steady rolling, through mode 3
+            tf, Yf = sensor_samples(flat, rate, rng, cfg)
+            assert ModeConfidenceDetector(p, 10.0, cfg).run(tf, Yf).detections == []
+    assert hits[1000.0] >= 3 and hits[100.0] < hits[1000.0]
+
+
+def test_pothole_cli(tmp_path):
+    out = tmp_path / "p.csv"
+    r = subprocess.run([sys.executable, "-m", "onboard.cli", "pothole", "simulate", "--diameter", "0.3", "--edge-drop",
+                        "0.1", "--edge-diff", "0.03", "--speed", "10", "--out", str(out), "--plot", str(tmp_path / "p.png")],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    res = json.loads(r.stdout)
+    assert res["modes"] == [1, 2, 3, 1] and not res["pothole"]["large"] and (tmp_path / "p.png").stat().st_size > 5000
+    d = subprocess.run([sys.executable, "-m", "onboard.cli", "pothole", "detect", str(out)], capture_output=True, text=True)
+    assert d.returncode == 0, d.stderr
+    det = json.loads(d.stdout)
+    assert det["rate_hz"] == pytest.approx(1000.0) and len(det["detections"]) == 1
+    (tmp_path / "bad.csv").write_text("t,vx\n0,1\n")
+    b = subprocess.run([sys.executable, "-m", "onboard.cli", "pothole", "detect", str(tmp_path / "bad.csv")],
+                       capture_output=True, text=True)
+    assert b.returncode == 2 and "columns" in b.stderr
