@@ -119,8 +119,9 @@ class Fixed:
 class Cloud:
     """Every ``period`` s: a request with the true state (plus the JDP's error), answered by the service."""
 
-    def __init__(self, spec, vehicle, index, clusters, cfg: ModeServiceConfig, period: float) -> None:
+    def __init__(self, spec, vehicle, index, clusters, cfg: ModeServiceConfig, period: float, reset_table=None) -> None:
         self.spec, self.vehicle, self.index, self.clusters, self.cfg, self.period = spec, vehicle, index, clusters, cfg, period
+        self.reset_table = reset_table
         self.initial = vehicle.default_mode
         self.qc = QuarterCar.from_vehicle(vehicle)
         self.err = np.asarray(PipelineConfig().estimator.jdp_error_sd)
@@ -147,7 +148,7 @@ class Cloud:
         t0 = time.perf_counter()
         dist = preview_distance(self.cfg, req["speed_mps"], UPLINK_S)
         pv = self.index.query(req["lat"], req["lon"], heading, dist, self.clusters, self.cfg.gps_sigma_m)
-        dec = decide(req, pv, self.qc, v.cg_to_left_m, 1000.0 + t + UPLINK_S, self.cfg)
+        dec = decide(req, pv, self.qc, v.cg_to_left_m, 1000.0 + t + UPLINK_S, self.cfg, self.reset_table)
         self.compute_s.append(time.perf_counter() - t0)
         self.modes.append(dec.mode)
         return (t + UPLINK_S + DOWNLINK_S, dec.mode)
@@ -158,7 +159,14 @@ def main() -> None:
     ap.add_argument("--roads", type=int, default=10)
     ap.add_argument("--horizon", type=float, default=5.0)
     ap.add_argument("--period", type=float, default=1.0)
+    ap.add_argument("--reset-table", help="pothole resets of the multi-phase model (v2c2v pothole reset-table); "
+                                          "default: the free-fall reset")
     args = ap.parse_args()
+    table = None
+    if args.reset_table:
+        import json
+        from onboard.pothole.reset import ResetTable
+        table = ResetTable.from_json(json.loads(open(args.reset_table).read()))
     logging.basicConfig(level=logging.ERROR)
     vehicle = load_vehicle()
     cfg = ModeServiceConfig(horizon_s=args.horizon, downlink_s=DOWNLINK_S)
@@ -171,7 +179,7 @@ def main() -> None:
         index, clusters = crowd(spec, vehicle)
         for m in range(n_modes):
             J[k, m] = drive(spec, vehicle, Fixed(m), np.random.default_rng(k))
-        cloud = Cloud(spec, vehicle, index, clusters, cfg, args.period)
+        cloud = Cloud(spec, vehicle, index, clusters, cfg, args.period, table)
         J[k, n_modes] = drive(spec, vehicle, cloud, np.random.default_rng(k))
         picks.append(np.bincount(cloud.modes, minlength=n_modes))
         compute += cloud.compute_s

@@ -102,7 +102,8 @@ def cmd_sim_drive(args: argparse.Namespace) -> int:
         f = 1.0 + args.plant_off
         plant = vehicle.scaled(sprung_mass_kg=f, spring_rate_n_per_m=1 / f, damping_modes_ns_per_m=f)
     spec = DriveSpec(duration_s=args.duration, seed=args.seed, road_class=args.road_class,
-                     speed_mps=args.speed, speed_range_mps=(args.min_speed, args.max_speed))
+                     speed_mps=args.speed, speed_range_mps=(args.min_speed, args.max_speed),
+                     pothole_model=args.pothole_model)
     res = simulate_drive(spec, plant, vehicle)
     write_log(drive_frames(res, rng_seed=args.seed), args.out)
     truth = Path(args.truth_out) if args.truth_out else Path(args.out).with_suffix(".truth.json")
@@ -367,6 +368,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--max-speed", type=float, default=20.0)
     s.add_argument("--vehicle", help="vehicle file")
     s.add_argument("--plant-off", type=float, default=0.0, help="plant parameters off the file by this fraction")
+    s.add_argument("--pothole-model", choices=("envelope", "multiphase"), default="envelope",
+                   help="how pothole crossings are rendered: tyre enveloping, or the chapter 2 multi-phase model")
     s.set_defaults(func=cmd_sim_drive)
     return ap
 

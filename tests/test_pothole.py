@@ -126,3 +126,43 @@ def test_pothole_cli(tmp_path):
     b = subprocess.run([sys.executable, "-m", "onboard.cli", "pothole", "detect", str(tmp_path / "bad.csv")],
                        capture_output=True, text=True)
     assert b.returncode == 2 and "columns" in b.stderr
+
+
+def test_the_simulator_renders_potholes_with_the_multiphase_model(vehicle):
+    """``sim drive --pothole-model multiphase``: the crossing is the multi-phase ring's path, the rest of the
+    road unchanged, and the onboard pipeline still finds the pothole."""
+    from onboard.config import PipelineConfig
+    from onboard.replay_run import make_tracker, replay_frames
+    from replay.logs import drive_frames
+    from replay.sim.drive import DriveSpec, simulate_drive
+    from replay.sim.road import Feature
+    out = {}
+    for model in ("envelope", "multiphase"):
+        spec = DriveSpec(duration_s=10, speed_mps=10.0, road_class="A", seed=2, gps_outages=0, pothole_model=model,
+                         features=[Feature("large_pothole_left", 50.0, 0.8, "left", -0.07)])
+        out[model] = simulate_drive(spec, vehicle)
+    a, b = (out[m].signals["SuspDeflFL"] for m in ("envelope", "multiphase"))
+    far = out["envelope"].truth_traces["t"] < out["envelope"].truth_features[0]["time"] - 1.0
+    assert np.allclose(a[far], b[far], atol=1e-9)                         # identical away from the pothole
+    assert np.abs(a - b).max() > 1e-3                                       # different over it
+    cfg = PipelineConfig()
+    res = replay_frames(drive_frames(out["multiphase"]), vehicle, cfg, make_tracker(vehicle, cfg))
+    assert any("pothole" in r.label for r in res.reports)
+    with pytest.raises(ValueError, match="pothole_model"):
+        simulate_drive(DriveSpec(duration_s=2, pothole_model="ftire"), vehicle)
+
+
+def test_reset_table_for_the_mode_service(vehicle):
+    """The chapter 5 reset from the multi-phase model: tabulated, interpolated, and used by the service."""
+    from onboard.pothole.reset import ResetTable, multiphase_reset
+    w = WheelParams.from_vehicle(vehicle)
+    tab = ResetTable.build(w, lengths=(0.3, 0.6), depths=(0.05, 0.1), speeds=(8.0, 14.0))
+    assert np.allclose(tab(0.3, 0.1, 8.0), multiphase_reset(0.3, 0.0, 8.0, 0.1, w))
+    mid = tab(0.45, 0.075, 11.0)
+    assert np.allclose(mid, tab.values.mean(axis=(0, 1, 2)))                # trilinear at the centre
+    assert np.allclose(tab(5.0, 1.0, 90.0), tab.values[-1, -1, -1])        # clipped to the grid
+    back = ResetTable.from_json(json.loads(json.dumps(tab.to_json())))
+    assert np.allclose(back(0.4, 0.06, 9.0), tab(0.4, 0.06, 9.0), atol=1e-6)
+    from gateway.modes.quartercar import QuarterCar, pothole_reset
+    free = pothole_reset(QuarterCar.from_vehicle(vehicle), 0.3, 0.0, 8.0, 0.1)
+    assert abs(tab(0.3, 0.1, 8.0)[1]) < abs(free[1])                        # no free fall past the front edge

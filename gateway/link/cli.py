@@ -104,8 +104,15 @@ def cmd_modes(args) -> int:
 
     source = PreviewSource(store.all_segments, clusters, refresh_s=args.refresh)
     cfg = ModeServiceConfig(horizon_s=args.horizon, validity_s=args.validity)
+    table = None
+    if args.reset_table:
+        from onboard.pothole.reset import ResetTable
+        try:
+            table = ResetTable.from_json(json.loads(Path(args.reset_table).read_text()))
+        except (OSError, ValueError, KeyError) as exc:
+            raise ValueError(f"--reset-table {args.reset_table}: {exc}") from None
     worker = ModeResponder(broker, source, QuarterCar.from_vehicle(vehicle), vehicle.cg_to_left_m, cfg,
-                           group=args.group, worker_id=args.worker_id)
+                           group=args.group, worker_id=args.worker_id, reset_table=table)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *a: stop.set())
     signal.signal(signal.SIGINT, lambda *a: stop.set())
@@ -175,6 +182,7 @@ def add_parsers(gw) -> None:
     m.add_argument("--horizon", type=float, default=10.0, help="look-ahead horizon T (s)")
     m.add_argument("--validity", type=float, default=2.0, help="how long a command holds (s, ≤ 5)")
     m.add_argument("--refresh", type=float, default=10.0, help="rebuild the preview from the store every … s")
+    m.add_argument("--reset-table", help="multi-phase pothole resets (v2c2v pothole reset-table); default: free fall")
     m.add_argument("--group", default="modes", help="shared-subscription group")
     m.add_argument("--worker-id", default="m1")
     m.set_defaults(func=cmd_modes)

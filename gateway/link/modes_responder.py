@@ -158,9 +158,10 @@ class ModeResponder(Responder):
 
     def __init__(self, broker: BrokerConfig, source: PreviewSource, qc: QuarterCar, l1: float,
                  cfg: ModeServiceConfig | None = None, group: str = "modes", worker_id: str = "m1",
-                 clock: Callable[[], float] = time.time) -> None:
+                 clock: Callable[[], float] = time.time, reset_table=None) -> None:
         super().__init__(broker, group, worker_id, clock)
         self.source, self.qc, self.l1 = source, qc, l1
+        self.reset_table = reset_table
         self.cfg = cfg or ModeServiceConfig()
 
     def answer(self, topic: str, payload: bytes, now: float) -> dict | None:
@@ -179,7 +180,7 @@ class ModeResponder(Responder):
         dist = preview_distance(self.cfg, req["speed_mps"], max(0.0, now - req["t_v2c"]))
         preview = index.query(req["lat"], req["lon"], req["heading_deg"], dist, clusters, self.cfg.gps_sigma_m)
         try:
-            dec = decide(req, preview, self.qc, self.l1, now, self.cfg)
+            dec = decide(req, preview, self.qc, self.l1, now, self.cfg, self.reset_table)
         except ModeRequestError as exc:
             return self._refuse(f"unanswerable: {exc}", topic)
         self.stats.compute_s.append(time.perf_counter() - t0)

@@ -137,9 +137,11 @@ def preview_distance(cfg: ModeServiceConfig, speed: float, uplink_s: float) -> f
 
 
 def decide(req: dict, preview: RoadPreview, qc: QuarterCar, l1: float, now: float,
-           cfg: ModeServiceConfig) -> ModeDecision:
+           cfg: ModeServiceConfig, reset_table=None) -> ModeDecision:
     """The best mode for a parsed request (:func:`parse_request`) given the road preview ahead;
-    ``l1`` is the vehicle's CG-to-left-wheel distance (the corner the quarter-car stands for)."""
+    ``l1`` is the vehicle's CG-to-left-wheel distance (the corner the quarter-car stands for).
+    ``reset_table`` (:class:`onboard.pothole.reset.ResetTable`) gives the pothole resets of the chapter 2
+    multi-phase model; without it, the free-fall reset of :func:`~gateway.modes.quartercar.pothole_reset`."""
     v = req["speed_mps"]
     if v < cfg.min_speed_mps:
         raise ModeRequestError(f"too slow to preview: {v:.2f} m/s < {cfg.min_speed_mps} m/s")
@@ -169,7 +171,8 @@ def decide(req: dict, preview: RoadPreview, qc: QuarterCar, l1: float, now: floa
                 if 0.0 <= t_hit <= T and p.prob > 0:
                     key = (p.length_m, p.edge_diff_m, p.depth_m)
                     if key not in resets:
-                        resets[key] = tuple(pothole_reset(qc, p.length_m, p.edge_diff_m, v, p.depth_m))
+                        resets[key] = tuple(reset_table(p.length_m, p.depth_m, v) if reset_table is not None else
+                                            pothole_reset(qc, p.length_m, p.edge_diff_m, v, p.depth_m))
                     pots.append(Pothole(t_hit, resets[key], min(1.0, p.prob)))
             prob = CostProblem(qc, cfg.q1, cfg.q2, T, dt, rdot, b_w, mu0, sig0, tuple(pots))
             total += (w / len(delays)) * np.array([cost_exact(prob, m) for m in range(n_modes)])

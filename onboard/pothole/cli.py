@@ -95,6 +95,24 @@ def cmd_detect(args) -> int:
     return 0
 
 
+def cmd_reset_table(args) -> int:
+    """Build the multi-phase reset table of a vehicle for the mode service (chapter 5)."""
+    from tqdm import tqdm
+    from onboard.pothole.reset import ResetTable
+    from onboard.vehicle import load_vehicle
+    vehicle = load_vehicle(args.vehicle)
+    from onboard.pothole.multiphase import WheelParams
+    bar = tqdm(total=6 * 4 * 5, desc="reset table", unit="run")
+    table = ResetTable.build(WheelParams.from_vehicle(vehicle), progress=bar.update)
+    bar.close()
+    table.source = f"v2c2v pothole reset-table --vehicle {args.vehicle or 'default'} ({vehicle.name})"
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(table.to_json()) + "\n")
+    print(json.dumps({"written": str(out), "vehicle": vehicle.name, "entries": int(table.values[..., 0].size)}))
+    return 0
+
+
 def add_parser(sub) -> None:
     ph = sub.add_parser("pothole", help="the chapter 2 multi-phase pothole model and UKF detector").add_subparsers(
         dest="pothole_cmd", required=True)
@@ -112,3 +130,7 @@ def add_parser(sub) -> None:
     d.add_argument("log")
     d.add_argument("--vehicle")
     d.set_defaults(func=cmd_detect)
+    t = ph.add_parser("reset-table", help="tabulate the multi-phase pothole reset for the mode service (ch. 5)")
+    t.add_argument("--vehicle")
+    t.add_argument("--out", required=True)
+    t.set_defaults(func=cmd_reset_table)

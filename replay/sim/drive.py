@@ -62,6 +62,7 @@ class DriveSpec:
     damping_mode: int | None = None           # None: the vehicle's default
     undulation: tuple[float, ...] | None = None     # (amplitude m, wavelength m[, from m, to m]): a long-wave swell
     ranges: FeatureRanges = field(default_factory=FeatureRanges)
+    pothole_model: str = "envelope"           # or "multiphase": pothole crossings by the chapter 2 model
 
 
 @dataclass
@@ -206,11 +207,37 @@ def road_inputs(spec: DriveSpec, plant_vehicle: Vehicle, rng: np.random.Generato
     envl = envelope(road.left, dx, R)
     envr = envelope(road.right, dx, R)
     xs = np.arange(len(envl)) * dx
+    if spec.pothole_model == "multiphase":
+        multiphase_potholes(road, {"left": envl, "right": envr}, xs, s, v, plant_vehicle)
+    elif spec.pothole_model != "envelope":
+        raise ValueError(f"pothole_model must be envelope or multiphase, got {spec.pothole_model!r}")
     wb = plant_vehicle.wheelbase_m
     r = np.column_stack([np.interp(s, xs, envl), np.interp(s, xs, envr),
                          np.interp(s - wb, xs, envl), np.interp(s - wb, xs, envr)])
     rdot = np.gradient(r, dt, axis=0)
     return RoadInputs(v, s, r, rdot, road)
+
+
+def multiphase_potholes(road: Road, env: dict[str, np.ndarray], xs: np.ndarray, s: np.ndarray, v: np.ndarray,
+                        vehicle: Vehicle) -> None:
+    """Replace the enveloped road over each pothole by the path of the multi-phase model's tyre ring
+    (thesis ch. 2, :mod:`onboard.pothole.multiphase`) at the speed the car has there: the height its
+    centre traces above its static height is the effective road the plant's wheel meets."""
+    from onboard.pothole.geometry import Pothole
+    from onboard.pothole.multiphase import WheelParams, equilibrium, simulate
+    w = WheelParams.from_vehicle(vehicle)
+    z_static = equilibrium(w, 10.0)[0][4]
+    for f in road.features:
+        if not f.kind.startswith(("large_pothole", "small_pothole")):
+            continue
+        speed = float(np.interp(f.x_start_m, s, v))
+        tr = simulate(Pothole(f.x_start_m, f.length_m, max(-f.height_m, 0.0), 0.0), max(speed, 1.0), w, x_start=-0.5,
+                      t_end=(0.5 + f.length_m + 1.0) / max(speed, 1.0))
+        X, Z = tr.y[:, 3], tr.y[:, 4] - z_static
+        sel = (xs >= X[0]) & (xs <= X[-1])
+        for side in (("left", "right") if f.side == "both" else (f.side,)):
+            base = env[side]
+            base[sel] = np.interp(xs[sel], X, Z) + np.interp(xs[sel], [X[0], X[-1]], [base[sel][0], base[sel][-1]])
 
 
 def simulate_drive(spec: DriveSpec, plant_vehicle: Vehicle, sensors_vehicle: Vehicle | None = None) -> DriveResult:
