@@ -20,8 +20,11 @@ class ThreadLocalSqlite:
         """This thread's connection (autocommit mode; callers open their own transactions)."""
         c = getattr(self._local, "con", None)
         if c is None:
-            c = sqlite3.connect(self.path, timeout=30.0, isolation_level=None)
-            c.execute("PRAGMA journal_mode=WAL")
+            try:
+                c = sqlite3.connect(self.path, timeout=30.0, isolation_level=None)
+                c.execute("PRAGMA journal_mode=WAL")
+            except sqlite3.Error as exc:
+                raise ValueError(f"cannot open the SQLite database {self.path!r}: {exc}") from None
             c.execute("PRAGMA synchronous=FULL")
             self._local.con = c
         return c

@@ -217,3 +217,16 @@ def test_route_requests_over_the_broker(monaco, broker):
     assert len(got) == 1 and got[0]["request_id"] == "q1" and got[0]["profile"] == "safe"
     assert len(got[0]["geometry"]) > 10 and got[0]["totals"]["time_s"] > 60
     assert w.stats.refused["invalid"] == 1 and w.stats.refused["not JSON"] == 1
+
+
+def test_bad_inputs_get_clear_errors(tmp_path):
+    bad = tmp_path / "bad.osm.pbf"
+    bad.write_bytes(b"not a pbf")
+    for args, why in [(["route", "--map", str(tmp_path / "none.osm.pbf"), "--from", "1,2", "--to", "3,4"], "no such file"),
+                      (["route", "--map", str(bad), "--from", "1,2", "--to", "3,4"], "not a readable OSM file"),
+                      (["route", "--graph", str(bad), "--map", str(bad), "--from", "a", "--to", "b"], "--graph"),
+                      (["pothole", "simulate", "--diameter", "-1", "--edge-drop", "0.1", "--speed", "10"], "length > 0"),
+                      (["gateway", "modes", "--broker", "mqtt://127.0.0.1:1", "--store", f"sqlite:///{tmp_path}/no/dir/x.db"],
+                       "cannot open the SQLite database")]:
+        r = subprocess.run([sys.executable, "-m", "onboard.cli", *args], capture_output=True, text=True)
+        assert r.returncode == 2 and why in r.stderr and "Traceback" not in r.stderr, (args, r.stderr)

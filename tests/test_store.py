@@ -79,3 +79,22 @@ def test_cli_count_and_bad_urls(store_url):
     cp = subprocess.run([sys.executable, "-m", "onboard.cli", "gateway", "reports", "--store", "mysql://x", "--count"],
                         capture_output=True, text=True)
     assert cp.returncode == 2 and "store URL must be" in cp.stderr
+
+
+def _seg(k, t0=1.765e9):
+    return {"schema": 1, "vehicle_id": "veh-1", "segment_id": f"veh-1-seg-{k}", "t_start": t0 + 10 * k,
+            "t_end": t0 + 10 * k + 7, "lat": 42.3 + k * 1e-3, "lon": -83.2, "lat_end": 42.3 + (k + 1) * 1e-3,
+            "lon_end": -83.2, "ri": 0.05, "mean_speed_mps": 14.0, "s_start_m": 100.0 * k, "s_end_m": 100.0 * (k + 1),
+            "slope_dx_m": 1.0, "slope": [0.001 * (i % 7) for i in range(100)], "noise_b0": 0.011, "v0_mps": 20.0}
+
+
+def test_roughness_segments_stored_once_and_read_back_in_time_order(store_url):
+    s = open_store(store_url)
+    assert s.put_segments_many([_seg(2), _seg(1), _seg(2)], 0.0) == [True, True, False]
+    assert s.put_segments_many([_seg(3)], 1.0) == [True]
+    assert s.segment_count() == 3
+    got = open_store(store_url).all_segments()
+    assert [g["segment_id"] for g in got] == ["veh-1-seg-1", "veh-1-seg-2", "veh-1-seg-3"]
+    assert got[0]["slope"] == _seg(1)["slope"]                       # the payload round-trips
+    assert [g["segment_id"] for g in s.all_segments(since=1.765e9 + 20)] == ["veh-1-seg-2", "veh-1-seg-3"]
+    assert s.count() == 0                                            # reports untouched
