@@ -15,8 +15,9 @@ modes 2 and 3 about as well as by flat rolling, and the interval modes flicker f
 What each mode means to its filter (the pothole parameters ν of (2.12) are hypotheses about
 where the contact is, placed at each interval's start from the estimate): mode 1 rolls on
 flat ground at the height under the wheel (the tread at its static compression); mode 2 rolls about an edge just behind the contact
-point (the road falls away ahead); mode 3 meets an edge ahead, touching the ring at the angle
-``theta_hit`` ahead of the bottom point.  The dynamics are those of
+point (the road falls away ahead); mode 3 meets an edge ahead, touching the ring at an angle
+``theta_hit_deg`` ahead of the bottom point — several angles, equally likely, a mode's likelihood
+the mean of its hypotheses' (the unknown ν marginalised).  The dynamics are those of
 :mod:`onboard.pothole.multiphase` with that single contact.  Pure numerics.
 """
 from __future__ import annotations
@@ -38,8 +39,8 @@ class DetectorConfig:
     sd_vx: float = 0.05            # measurement noise (m/s, m/s², rad/s)
     sd_az: float = 0.5
     sd_omega: float = 0.2
-    behind_m: float = 0.01         # mode 2: the edge this far behind the contact point
-    theta_hit_deg: float = 25.0    # mode 3: the edge met this far ahead of the bottom point
+    behind_m: tuple[float, ...] = (0.01,)             # mode 2: the edge this far behind the contact point
+    theta_hit_deg: tuple[float, ...] = (20.0, 35.0)   # mode 3: the edge met this far ahead of the bottom point
     process_sd: float = 0.02       # process noise scale
     max_crossing_s: float = 0.3
     min_confidence: float = 0.5
@@ -141,35 +142,40 @@ class ModeConfidenceDetector:
         P = np.diag([1e-6, 1e-6, 1e-6, 1e-6, 1e-6, 1e-6, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-2])
         per = c.interval_samples or max(1, int(round(c.interval_s * c.rate_hz)))
         out = Detection()
-        th = math.radians(c.theta_hit_deg)
+        ths = [math.radians(a) for a in np.atleast_1d(c.theta_hit_deg)]
+        behind = list(np.atleast_1d(c.behind_m))
         conf_prev = np.array([1 / 3, 1 / 3, 1 / 3])          # the thesis's initial confidences
         for k0 in range(0, len(t) - per + 1, per):
             ground = x[4] - (p.radius + self.a0)             # the road under the wheel, from the estimate
             O = x[3:5]
-            corners = {FLAT: np.zeros(2), FRONT_EDGE: np.array([O[0] - c.behind_m, ground]),
-                       REAR_EDGE: O + (p.radius + self.a0) * np.array([math.sin(th), -math.cos(th)])}
-            filters = {m: self._filter(x, P, m, ground, corners[m]) for m in (FLAT, FRONT_EDGE, REAR_EDGE)}
+            # the hypotheses ν of each mode (equally likely a priori; a mode's likelihood is their mean)
+            hyps = [(FLAT, np.zeros(2))] + [(FRONT_EDGE, np.array([O[0] - b, ground])) for b in behind] + \
+                   [(REAR_EDGE, O + (p.radius + self.a0) * np.array([math.sin(a), -math.cos(a)])) for a in ths]
+            filters = [(m, self._filter(x, P, m, ground, corner)) for m, corner in hyps]
             # p(m^j | Y_{k−1}) of (2.11): 1/3 each interval as the thesis, or carried through the transitions
             prior = np.full(3, 1 / 3) if self.T is None or k0 == 0 else self.T.T @ conf_prev
-            logp = {m: math.log(max(prior[m - 1], 1e-300)) for m in filters}
+            ll = np.zeros(len(filters))
             for k in range(k0, k0 + per):
                 z = Y[k]
-                for m, f in filters.items():
+                for i, (m, f) in enumerate(filters):
                     f.predict()
                     H = batch_measure(f.sigmas_f, *f._args)
                     it = iter(H)
                     f.update(z, hx=lambda s, it=it: next(it))
-                    logp[m] += float(f.log_likelihood)
-            mx = max(logp.values())
-            w = {m: math.exp(v - mx) for m, v in logp.items()}
-            tot = sum(w.values())
-            conf = [w[m] / tot for m in (FLAT, FRONT_EDGE, REAR_EDGE)]
+                    ll[i] += float(f.log_likelihood)
+            logp = np.empty(3)
+            for m in (FLAT, FRONT_EDGE, REAR_EDGE):
+                sel = ll[[i for i, (mm, _) in enumerate(filters) if mm == m]]
+                logp[m - 1] = math.log(max(prior[m - 1], 1e-300)) + sel.max() + math.log(np.mean(np.exp(sel - sel.max())))
+            w = np.exp(logp - logp.max())
+            conf = list(w / w.sum())
             conf_prev = np.array(conf)
             best = int(np.argmax(conf)) + 1
             if conf[best - 1] < c.min_confidence:
                 best = FLAT
             out.modes.append((float(t[k0 + per - 1]), best, conf))
-            x, P = filters[best].x.copy(), filters[best].P.copy()
+            i_best = max((i for i, (mm, _) in enumerate(filters) if mm == best), key=lambda i: ll[i])
+            x, P = filters[i_best][1].x.copy(), filters[i_best][1].P.copy()
             P = 0.5 * (P + P.T) + np.eye(12) * 1e-9
         out.detections = _matches(out.modes, c.max_crossing_s, c.min_flat_before, c.refractory_s)
         return out
