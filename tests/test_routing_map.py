@@ -40,6 +40,15 @@ def test_monaco_graph(monaco):
     assert set(np.unique(t.turn)) == {STRAIGHT, RIGHT, LEFT, UTURN}
     assert np.all(g.v[t.src] == g.u[t.dst])
     assert 0 < np.median(g.curvature) < 0.2
+    pe, pl, ps, ph = g.pieces()                                  # merged edges keep their homogeneous pieces
+    assert len(pe) > g.n_edges and np.allclose(np.bincount(pe, weights=pl, minlength=g.n_edges), g.length_m)
+    from gateway.routing.risk import edge_risk
+    per_piece = edge_risk(ph, pl, ps, monaco.model, monaco.conditions)
+    assert np.allclose(np.bincount(pe, weights=per_piece, minlength=g.n_edges), monaco.risk)   # (6.9): a sum
+    merged = np.flatnonzero(np.bincount(pe, minlength=g.n_edges) > 1)
+    whole = edge_risk([g.highway[e] for e in merged], g.length_m[merged], g.speed_mps[merged], monaco.model,
+                      monaco.conditions)
+    assert not np.allclose(whole, monaco.risk[merged])           # not the risk of one long segment
 
 
 def test_turns_are_classified_from_bearings():

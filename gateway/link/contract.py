@@ -10,8 +10,10 @@ Topics are scoped per vehicle so a broker ACL can confine each car to its own::
     v2c2v/v1/veh/{vehicle_id}/down/mode          cloud → vehicle  QoS 1  mode command
     v2c2v/v1/veh/{vehicle_id}/down/route         cloud → vehicle  QoS 1  route
 
-The cloud ingest subscribes with an MQTT 5 shared subscription,
-``$share/{group}/v2c2v/v1/veh/+/up/report``, so several workers split the load.
+The cloud's workers take MQTT 5 shared subscriptions, so several split the load:
+``$share/ingest/…/+/up/report`` and ``…/up/roughness`` (the ingest),
+``$share/modes/…/+/up/mode_request`` (the mode service), ``$share/routes/…/+/up/route_request``
+(the route service).
 Every payload is JSON (``Content-Type: application/json``, payload format
 indicator 1) carrying its own ``schema`` version.
 """

@@ -65,6 +65,16 @@ class RoadGraph:
     geometry: list[np.ndarray]     # (k, 2) lat, lon per edge
     name: list[str] = field(default_factory=list)
     way_id: np.ndarray | None = None
+    piece_edge: np.ndarray | None = None   # (K,) for the homogeneous pieces an edge was merged from (6.9):
+    piece_length_m: np.ndarray | None = None   # the edge each belongs to, its length, speed and class
+    piece_speed_mps: np.ndarray | None = None
+    piece_highway: list[str] | None = None
+
+    def pieces(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[str]]:
+        """(edge index, length, speed, class) of every homogeneous piece (an edge is one when not merged)."""
+        if self.piece_edge is None:
+            return np.arange(self.n_edges), self.length_m, self.speed_mps, list(self.highway)
+        return self.piece_edge, self.piece_length_m, self.piece_speed_mps, list(self.piece_highway)
 
     @property
     def time_s(self) -> np.ndarray:
@@ -227,7 +237,8 @@ def contract(g: RoadGraph) -> RoadGraph:
     """Merge chains through nodes that are not junctions: exactly two neighbours, no signal or stop,
     and the same number of ways in as out (a one-way or a two-way street continuing) — where two
     OSM ways meet end to end.  Lengths and times add (speed = length / time), the lanes are the
-    fewest, class and surface those of the longest piece, curvature counts the turns at the joints."""
+    fewest, class and surface those of the longest piece, curvature counts the turns at the joints;
+    the pieces are kept (``pieces()``) so an edge's risk index sums theirs (6.9)."""
     nb = [set() for _ in range(g.n_nodes)]
     for a, b in zip(g.u, g.v):
         nb[a].add(int(b)); nb[b].add(int(a))
@@ -277,7 +288,12 @@ def contract(g: RoadGraph) -> RoadGraph:
         cols["name"].append(g.name[main] if g.name else ""); cols["way"].append(int(g.way_id[main]) if g.way_id is not None else 0)
     kn = np.array(keep_nodes, np.int64)
     L = np.array(cols["L"])
+    pe, pl, ps, ph = g.pieces()
+    new_of_old = np.empty(g.n_edges, np.int64)
+    for k, c in enumerate(chains):
+        new_of_old[np.asarray(c)] = k
     return RoadGraph(g.node_id[kn], g.lat[kn], g.lon[kn], g.signals[kn], g.stop[kn], np.array(cols["u"], np.int64),
                      np.array(cols["v"], np.int64), L, L / np.array(cols["t"]), np.array(cols["lanes"]), cols["hw"],
                      cols["surf"], np.array(cols["curv"]), np.array(cols["bo"]), np.array(cols["bi"]), cols["geom"],
-                     cols["name"], np.array(cols["way"], np.int64))
+                     cols["name"], np.array(cols["way"], np.int64), new_of_old[pe], np.asarray(pl), np.asarray(ps),
+                     list(ph))

@@ -38,7 +38,8 @@ class RoadNetwork:
         g = self.graph
         self.model = self.model or SafetyModel.shipped()
         self.trans = g.transitions()
-        self.risk = edge_risk(g.highway, g.length_m, g.speed_mps, self.model, self.conditions)
+        pe, pl, ps, ph = g.pieces()
+        self.risk = edge_risk(ph, pl, ps, self.model, self.conditions, pe, g.n_edges)      # (6.9)
         self.roughness, self.crowd_rough = edge_roughness(g, self.segments)
         self.anomaly = edge_anomaly_cost(g, self.clusters)
         self.iic = intersection_cost(g, self.trans)

@@ -109,7 +109,12 @@ class SafetyModel:
 
 
 def edge_risk(highway: list[str], length_m: np.ndarray, speed_mps: np.ndarray, model: SafetyModel,
-              conditions: Conditions | None = None) -> np.ndarray:
+              conditions: Conditions | None = None, edge: np.ndarray | None = None,
+              n_edges: int | None = None) -> np.ndarray:
+    """RRI (6.2) of homogeneous pieces; with ``edge`` (the edge of each piece), summed per edge (6.9)."""
     aadt = np.array([DEFAULT_AADT.get(h, 500) for h in highway], float)
     wide = np.array([h in WIDE_SHOULDER for h in highway])
-    return model.rri(aadt, length_m, speed_mps, wide, conditions)
+    r = model.rri(aadt, length_m, speed_mps, wide, conditions)
+    if edge is None:
+        return r
+    return np.bincount(np.asarray(edge), weights=r, minlength=n_edges or int(np.max(edge)) + 1)
