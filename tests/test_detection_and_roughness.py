@@ -102,7 +102,7 @@ def test_iri_matches_astm_e1926_reference_algorithm(shared_data):
     ref = 1000.0 * float(np.mean(rs))
     ours = iri(y, dx)
     assert ours == pytest.approx(ref, rel=0.01)
-    assert 1.0 < ours < 8.0
+    assert ours == pytest.approx(3.33, abs=0.01)          # profile_1: 3.33 m/km (docs/estimation.md)
 
 
 def test_iri_of_a_sinusoid_matches_the_golden_car_frequency_response():

@@ -147,7 +147,10 @@ def test_gateway_modes_cli_answers_and_stops_cleanly(tmp_path, broker, vehicle):
             return _wait(lambda: got, 1.0)
         assert _wait(ask, 20)                                  # the service subscribes after it starts
         c.publish(contract.up("veh-0002", "mode_request"), json.dumps({**req, "vehicle_id": "veh-0003", "t_v2c": time.time()}), qos=1)
-        time.sleep(0.5)
+        # one worker, one session: requests are handled in order, so once this answer is back the
+        # mismatched request before it has been handled too
+        c.publish(contract.up("veh-0002", "mode_request"), json.dumps({**req, "request_id": "q-2", "t_v2c": time.time()}), qos=1)
+        assert _wait(lambda: any(g["request_id"] == "q-2" for g in got), 10)
     finally:
         proc.send_signal(signal.SIGTERM)
         out, err = proc.communicate(timeout=20)

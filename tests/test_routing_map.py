@@ -207,21 +207,22 @@ def test_route_requests_over_the_broker(monaco, broker):
     from gateway.link.uploader import parse_broker_url
     w = RouteResponder(parse_broker_url(broker.url), monaco).start()
     assert w.subscribed.wait(10)
-    got = []
+    import threading
+    got, ready = [], threading.Event()
     c = mqtt.Client(CallbackAPIVersion.VERSION2, protocol=mqtt.MQTTv5)
     c.on_message = lambda cl, u, m: got.append(json.loads(m.payload))
+    c.on_subscribe = lambda *a: ready.set()
     c.connect("127.0.0.1", broker.port)
     c.subscribe(contract.down("veh-0005", "route"), qos=1)
     c.loop_start()
-    time.sleep(0.3)
+    assert ready.wait(10)                                          # the answer topic is subscribed
     req = {"schema": 1, "request_id": "q1", "vehicle_id": "veh-0005", "from": list(A), "to": list(B), "profile": "safe"}
     c.publish(contract.up("veh-0005", "route_request"), json.dumps(req), qos=1)
     c.publish(contract.up("veh-0005", "route_request"), json.dumps({**req, "profile": "scenic"}), qos=1)
     c.publish(contract.up("veh-0005", "route_request"), b"\xff", qos=1)
-    t0 = time.monotonic()
-    while not got and time.monotonic() - t0 < 10:
+    t0 = time.monotonic()                      # poll (with a deadline) until all three are handled
+    while (not got or sum(w.stats.refused.values()) < 2) and time.monotonic() - t0 < 10:
         time.sleep(0.05)
-    time.sleep(0.3)
     c.loop_stop(); c.disconnect(); w.stop()
     assert len(got) == 1 and got[0]["request_id"] == "q1" and got[0]["profile"] == "safe"
     assert len(got[0]["geometry"]) > 10 and got[0]["totals"]["time_s"] > 60

@@ -73,6 +73,13 @@ def cmd_ingest(args) -> int:
         from gateway.clustering.pgmap import PgClusterMap, PgMapSink
         sink = PgMapSink(store, PgClusterMap(args.map))
     worker = IngestWorker(broker, sink, group=args.group, worker_id=args.worker_id, segment_sink=store)
+    _run_until_signal(worker)
+    print(json.dumps({**worker.stats.as_dict(), "stored_total": store.count()}))
+    return 0
+
+
+def _run_until_signal(worker) -> None:
+    """Run a network worker until SIGTERM or SIGINT, then stop it cleanly."""
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *a: stop.set())
     signal.signal(signal.SIGINT, lambda *a: stop.set())
@@ -80,13 +87,19 @@ def cmd_ingest(args) -> int:
     while not stop.is_set():
         stop.wait(0.2)
     worker.stop()
-    print(json.dumps({**worker.stats.as_dict(), "stored_total": store.count()}))
-    return 0
+
+
+def _main_clusters(store) -> list[dict]:
+    """The anomaly map's main clusters now, replayed from the stored reports (contract GeoJSON features)."""
+    from gateway.clustering.service import ClusterService
+    svc = ClusterService()
+    svc.rebuild(store)
+    svc.advance_to(time.time())
+    return svc.features(kind="main")
 
 
 def cmd_modes(args) -> int:
     """Answer mode requests from the road preview (roughness segments + main clusters in the store)."""
-    from gateway.clustering.service import ClusterService
     from gateway.link.modes_responder import ModeResponder, PreviewSource
     from gateway.modes.quartercar import QuarterCar
     from gateway.modes.service import ModeServiceConfig
@@ -96,13 +109,7 @@ def cmd_modes(args) -> int:
     store = open_store(args.store)
     vehicle = load_vehicle(args.vehicle)
 
-    def clusters() -> list[dict]:
-        svc = ClusterService()
-        svc.rebuild(store)
-        svc.advance_to(time.time())
-        return svc.features(kind="main")
-
-    source = PreviewSource(store.all_segments, clusters, refresh_s=args.refresh)
+    source = PreviewSource(store.all_segments, lambda: _main_clusters(store), refresh_s=args.refresh)
     cfg = ModeServiceConfig(horizon_s=args.horizon, validity_s=args.validity)
     table = None
     if args.reset_table:
@@ -113,13 +120,7 @@ def cmd_modes(args) -> int:
             raise ValueError(f"--reset-table {args.reset_table}: {exc}") from None
     worker = ModeResponder(broker, source, QuarterCar.from_vehicle(vehicle), vehicle.cg_to_left_m, cfg,
                            group=args.group, worker_id=args.worker_id, reset_table=table)
-    stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *a: stop.set())
-    signal.signal(signal.SIGINT, lambda *a: stop.set())
-    worker.start()
-    while not stop.is_set():
-        stop.wait(0.2)
-    worker.stop()
+    _run_until_signal(worker)
     print(json.dumps(worker.stats.as_dict()))
     return 0
 
@@ -131,22 +132,12 @@ def cmd_routes(args) -> int:
     broker = parse_broker_url(args.broker)
     clusters, segments = [], []
     if args.store:
-        from gateway.clustering.service import ClusterService
         from gateway.store import open_store
         store = open_store(args.store)
-        svc = ClusterService()
-        svc.rebuild(store)
-        svc.advance_to(time.time())
-        clusters, segments = svc.features(kind="main"), store.all_segments()
+        clusters, segments = _main_clusters(store), store.all_segments()
     worker = RouteResponder(broker, RoadNetwork.from_osm(args.map, clusters=clusters, segments=segments),
                             group=args.group, worker_id=args.worker_id)
-    stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *a: stop.set())
-    signal.signal(signal.SIGINT, lambda *a: stop.set())
-    worker.start()
-    while not stop.is_set():
-        stop.wait(0.2)
-    worker.stop()
+    _run_until_signal(worker)
     print(json.dumps(worker.stats.as_dict()))
     return 0
 

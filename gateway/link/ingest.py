@@ -21,15 +21,14 @@ from __future__ import annotations
 
 import json
 import logging
-import threading
 import time
 from collections import Counter
 from dataclasses import dataclass, field
 
-import paho.mqtt.client as mqtt
 
 from gateway.link import contract
-from gateway.link.uploader import BrokerConfig, NetworkThread, connect_persistent, make_client
+from gateway.link.subscriber import SubscriberThread
+from gateway.link.uploader import BrokerConfig
 from gateway.preview.records import SegmentError, validate_segment
 from gateway.store import ReportSink
 from onboard.reports import ReportError, validate_report
@@ -67,18 +66,17 @@ class RateLimiter:
         return True
 
 
-class IngestWorker(NetworkThread):
+class IngestWorker(SubscriberThread):
     def __init__(self, broker: BrokerConfig, sink: ReportSink, group: str = "ingest", worker_id: str = "w1",
                  rate_per_vehicle: float = 500.0, burst: float = 20_000.0,
                  max_payload: int = contract.MAX_PAYLOAD_BYTES, segment_sink=None) -> None:
-        super().__init__()
-        self.broker, self.sink, self.group, self.worker_id = broker, sink, group, worker_id
+        super().__init__(broker)
+        self.sink, self.group, self.worker_id = sink, group, worker_id
         self.segment_sink = segment_sink        # has put_segments_many(list, received); None: reports only
         self.thread_name = f"ingest-{worker_id}"
         self.stats = IngestStats()
         self.limiter = RateLimiter(rate_per_vehicle, burst)
         self.max_payload = max_payload
-        self.subscribed = threading.Event()
 
     def _refuse(self, reason: str, topic: str) -> None:
         self.stats.refused[reason.split(":")[0]] += 1
@@ -130,58 +128,29 @@ class IngestWorker(NetworkThread):
                 self.stats.duplicates += 1
 
     def _run(self) -> None:
-        attempt = 0
-        while not self._stop.is_set():
-            client = make_client(f"v2c2v-ingest-{self.group}-{self.worker_id}", self.broker, manual_ack=True)
-            down = threading.Event()
-            batch: list = []          # (mid, qos, report or None) received, not yet acknowledged
+        batch: list = []          # (mid, qos, report or None) received, not yet acknowledged
 
-            def on_connect(c, userdata, flags, rc, props):
-                if rc.is_failure:
-                    log.warning("ingest: broker refused connection: %s", rc)
-                    down.set()
-                    return
-                c.subscribe(contract.shared_ingest(self.group), qos=1)
-                if self.segment_sink is not None:
-                    c.subscribe(contract.shared_ingest(self.group, "roughness"), qos=1)
+        def on_message(c, msg):
+            batch.append((msg.mid, msg.qos, self.check(msg.topic, msg.payload, time.time())))
 
-            def on_subscribe(c, userdata, mid, rcs, props):
-                self.subscribed.set()
-
-            def on_message(c, userdata, msg):
-                batch.append((msg.mid, msg.qos, self.check(msg.topic, msg.payload, time.time())))
-
-            def on_disconnect(c, userdata, flags, rc, props):
-                down.set()
-
-            client.on_connect, client.on_subscribe = on_connect, on_subscribe
-            client.on_message, client.on_disconnect = on_message, on_disconnect
+        def tick(client) -> bool:
+            if not batch:
+                return True
+            todo, batch[:] = list(batch), []
+            reps = [r for _, _, r in todo if r is not None]
             try:
-                connect_persistent(client, self.broker)
-            except OSError:
-                attempt += 1
-                self._stop.wait(min(5.0, 0.05 * 2 ** min(attempt, 7)))
-                continue
-            attempt = 0
-            while not self._stop.is_set() and not down.is_set():
-                if client.loop(timeout=0.01) != mqtt.MQTT_ERR_SUCCESS:
-                    break
-                if batch:
-                    todo, batch[:] = list(batch), []
-                    reps = [r for _, _, r in todo if r is not None]
-                    try:
-                        if reps:
-                            self._store(reps, time.time())
-                    except Exception:   # not stored: not acknowledged; the broker redelivers after reconnect
-                        log.exception("ingest: storing a batch failed; reconnecting for redelivery")
-                        break
-                    for mid, qos, _ in todo:
-                        if qos > 0:
-                            client.ack(mid, qos)
-            self.subscribed.clear()
-            try:
-                client.disconnect()
-            except Exception:
-                pass
-            if not self._stop.is_set():
-                self._stop.wait(0.1)
+                if reps:
+                    self._store(reps, time.time())
+            except Exception:   # not stored: not acknowledged; the broker redelivers after reconnect
+                log.exception("ingest: storing a batch failed; reconnecting for redelivery")
+                return False
+            for mid, qos, _ in todo:
+                if qos > 0:
+                    client.ack(mid, qos)
+            return True
+
+        topics = [contract.shared_ingest(self.group)]
+        if self.segment_sink is not None:
+            topics.append(contract.shared_ingest(self.group, "roughness"))
+        self._serve(f"v2c2v-ingest-{self.group}-{self.worker_id}", topics, on_message, tick, manual_ack=True,
+                    on_session=batch.clear)

@@ -13,16 +13,16 @@ from __future__ import annotations
 
 import json
 import logging
-import threading
 import time
+from abc import ABC, abstractmethod
 from collections import Counter
 from dataclasses import dataclass, field
 from typing import Callable
 
-import paho.mqtt.client as mqtt
 
 from gateway.link import contract
-from gateway.link.uploader import BrokerConfig, NetworkThread, connect_persistent, dumps, json_properties, make_client
+from gateway.link.subscriber import SubscriberThread
+from gateway.link.uploader import BrokerConfig, dumps, json_properties
 from gateway.modes.quartercar import QuarterCar
 from gateway.modes.service import ModeRequestError, ModeServiceConfig, decide, parse_request, preview_distance
 from gateway.preview.index import PreviewConfig, PreviewIndex
@@ -69,7 +69,7 @@ class ResponderStats:
                 "compute_ms_p50": p(0.5), "compute_ms_p99": p(0.99)}
 
 
-class Responder(NetworkThread):
+class Responder(SubscriberThread, ABC):
     """A request/answer worker on a shared subscription: ``…/up/{kind_in}`` in, ``…/{vid}/down/{kind_out}``
     out (QoS 1); :meth:`answer` turns one request into its answer (or None, the reason counted)."""
 
@@ -77,14 +77,14 @@ class Responder(NetworkThread):
     kind_out = ""
 
     def __init__(self, broker: BrokerConfig, group: str, worker_id: str, clock: Callable[[], float]) -> None:
-        super().__init__()
-        self.broker, self.group, self.worker_id, self.clock = broker, group, worker_id, clock
+        super().__init__(broker)
+        self.group, self.worker_id, self.clock = group, worker_id, clock
         self.thread_name = f"{group}-{worker_id}"
         self.stats = ResponderStats()
-        self.subscribed = threading.Event()
 
+    @abstractmethod
     def answer(self, topic: str, payload: bytes, now: float) -> dict | None:
-        raise NotImplementedError
+        """The answer to one request (with its ``vehicle_id``), or None with the reason counted."""
 
     def _refuse(self, reason: str, topic: str) -> None:
         self.stats.refused[reason.split(":")[0]] += 1
@@ -105,52 +105,16 @@ class Responder(NetworkThread):
         """Stamp an answer just before it goes out (subclasses add their fields)."""
 
     def _run(self) -> None:
-        attempt = 0
-        while not self._stop.is_set():
-            client = make_client(f"v2c2v-{self.group}-{self.worker_id}", self.broker)
-            down = threading.Event()
+        def on_message(c, msg):
+            out = self.answer(msg.topic, msg.payload, self.clock())
+            if out is None:
+                return
+            self._sent(out)
+            c.publish(contract.down(out["vehicle_id"], self.kind_out), dumps(out), qos=1, properties=json_properties())
+            self.stats.answered += 1
 
-            def on_connect(c, userdata, flags, rc, props):
-                if rc.is_failure:
-                    log.warning("%s: broker refused connection: %s", self.group, rc)
-                    down.set()
-                    return
-                c.subscribe(contract.shared_ingest(self.group, self.kind_in), qos=1)
-
-            def on_subscribe(c, userdata, mid, rcs, props):
-                self.subscribed.set()
-
-            def on_message(c, userdata, msg):
-                out = self.answer(msg.topic, msg.payload, self.clock())
-                if out is None:
-                    return
-                self._sent(out)
-                c.publish(contract.down(out["vehicle_id"], self.kind_out), dumps(out), qos=1,
-                          properties=json_properties())
-                self.stats.answered += 1
-
-            def on_disconnect(c, userdata, flags, rc, props):
-                down.set()
-
-            client.on_connect, client.on_subscribe = on_connect, on_subscribe
-            client.on_message, client.on_disconnect = on_message, on_disconnect
-            try:
-                connect_persistent(client, self.broker)
-            except OSError:
-                attempt += 1
-                self._stop.wait(min(5.0, 0.05 * 2 ** min(attempt, 7)))
-                continue
-            attempt = 0
-            while not self._stop.is_set() and not down.is_set():
-                if client.loop(timeout=0.02) != mqtt.MQTT_ERR_SUCCESS:
-                    break
-            self.subscribed.clear()
-            try:
-                client.disconnect()
-            except Exception:
-                pass
-            if not self._stop.is_set():
-                self._stop.wait(0.1)
+        self._serve(f"v2c2v-{self.group}-{self.worker_id}", [contract.shared_ingest(self.group, self.kind_in)],
+                    on_message, poll_s=0.02)
 
 
 class ModeResponder(Responder):
