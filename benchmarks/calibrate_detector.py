@@ -114,7 +114,7 @@ def main() -> None:
             try:
                 cfg = dataclasses.replace(base.detector, th1_mps=th1, th2_mps=th2,
                                           th_perc=float(rng.uniform(0.15, 0.6)),
-                                          roughness_k=float(rng.uniform(2.0, 8.0)))
+                                          roughness_k=float(rng.uniform(2.0, 5.0)))
             except Exception:
                 continue
             rec, prec, lab = evaluate(cfg, caches, v.wheelbase_m)

@@ -15,6 +15,7 @@ Run: python benchmarks/detection_accuracy.py [--drives 8] [--off 0.2]
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 from collections import Counter, defaultdict
 
@@ -45,18 +46,30 @@ def plant_for(v, off: float, seed: int):
                     roll_inertia_kgm2=f(), tire_stiffness_n_per_m=f(), unsprung_mass_kg=f())
 
 
+BASELINE_THRESHOLDS = (0.2, 0.25, 0.3, 0.4, 0.5, 0.6, 0.8, 1.0)
+
+
 def deflection_rate_baseline(r, th: float) -> list[dict]:
-    """A simple threshold on |dq/dt| of the front-left deflection (no model)."""
-    q = r.signals["SuspDeflFL"]
-    dq = np.abs(np.gradient(q, 0.01))
+    """A simple threshold on |dq/dt| of the front deflections the car has (no model, no labels)."""
+    fronts = [c for c in ("FL", "FR") if c in r.plant_vehicle.sensors.susp_defl] or ["FL"]
+    dq = np.max([np.abs(np.gradient(r.signals[f"SuspDefl{c}"], 0.01)) for c in fronts], axis=0)
     out, last = [], -1e9
-    lat = np.interp(r.t, r.gps_t[r.gps["GpsFixValid"] > 0], r.gps["GpsLatitude"][r.gps["GpsFixValid"] > 0])
-    lon = np.interp(r.t, r.gps_t[r.gps["GpsFixValid"] > 0], r.gps["GpsLongitude"][r.gps["GpsFixValid"] > 0])
+    ok = r.gps["GpsFixValid"] > 0
+    lat = np.interp(r.t, r.gps_t[ok], r.gps["GpsLatitude"][ok])
+    lon = np.interp(r.t, r.gps_t[ok], r.gps["GpsLongitude"][ok])
     for k in np.nonzero(dq > th)[0]:
         if r.t[k] - last > 0.6:
             out.append({"lat": lat[k], "lon": lon[k], "label": "small_pothole_left"})
             last = r.t[k]
     return out
+
+
+def best_baseline(scores: dict[float, dict]) -> tuple[float, dict]:
+    """The baseline's threshold with the best F1 on this very suite (tuned in hindsight: generous to it)."""
+    def f1(sc: dict) -> float:
+        return 2 * sc["tp"] / max(2 * sc["tp"] + sc["fp"] + (sc["n_true"] - sc["tp"]), 1)
+    th = max(scores, key=lambda k: f1(scores[k]))
+    return th, scores[th]
 
 
 def main() -> None:
@@ -65,12 +78,16 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=120.0)
     ap.add_argument("--off", type=float, default=0.2, help="plant off the file by about this fraction")
     ap.add_argument("--estimators", default="jdp,kf")
+    ap.add_argument("--defl", default="FL,RL",
+                    help="suspension deflection sensors of the car (vehicle file [sensors].susp_defl)")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     v = load_vehicle()
+    v = dataclasses.replace(v, sensors=dataclasses.replace(v.sensors, susp_defl=tuple(args.defl.split(","))))
     for off in (0.0, args.off):
         totals: dict[str, dict] = {}
         by_class: dict[str, dict] = {}
+        base: dict[float, dict] = {}
         for spec in suite(args.drives, args.duration):
             plant = plant_for(v, off, spec.seed)
             r = simulate_drive(spec, plant, v)
@@ -83,8 +100,10 @@ def main() -> None:
                 if kind == "jdp":
                     key = f"jdp, road class {spec.road_class}"
                     by_class[key] = merge(by_class.get(key, {}), sc)
-            totals["baseline dq/dt"] = merge(totals.get("baseline dq/dt", {}),
-                                             score(r.truth_features, deflection_rate_baseline(r, 0.25)))
+            for th in BASELINE_THRESHOLDS:
+                base[th] = merge(base.get(th, {}), score(r.truth_features, deflection_rate_baseline(r, th)))
+        th, sc = best_baseline(base)
+        totals[f"baseline |dq/dt| > {th:g} m/s"] = sc
         print(f"--- plant {'nominal' if not off else f'~{off:.0%} off the vehicle file'}, {args.drives} drives x {args.duration:.0f} s")
         for name, s in {**totals, **dict(sorted(by_class.items()))}.items():
             print(fmt(name, s))

@@ -47,6 +47,28 @@ def bare_timer(seconds: float) -> dict:
     return rk.stats.summary()
 
 
+def spin_gaps(seconds: float) -> dict:
+    """Second baseline: a thread that never sleeps, reading the clock in a tight loop.
+
+    Every gap between two consecutive reads is time the process was not running.
+    On a machine that schedules us promptly the largest gap is well under a
+    millisecond; gaps of tens of ms mean the host (hypervisor, sandbox) takes
+    the CPU away, and no loop design can then keep a 2 ms lag bound.
+    """
+    import numpy as np
+    gaps = []
+    t0 = last = time.monotonic()
+    while last - t0 < seconds:
+        now = time.monotonic()
+        if now - last > 1e-4:
+            gaps.append(now - last)
+        last = now
+    g = np.asarray(gaps) * 1000.0
+    return {"stalls_over_0.1ms": len(g), "stalls_over_2ms": int((g > 2.0).sum()),
+            "stall_ms_p99": float(np.percentile(g, 99)) if len(g) else 0.0,
+            "stall_ms_max": float(g.max()) if len(g) else 0.0}
+
+
 def loop_timing(seconds: float) -> dict:
     v = load_vehicle()
     ecu_port, rt_port = CanPort("virtual", "bench-loop"), CanPort("virtual", "bench-loop")
@@ -111,6 +133,10 @@ def main() -> None:
     print(f"baseline, bare 100 Hz timer with no work for {args.seconds:.0f} s: {base['overruns']} overruns, "
           f"lag p50 {base['lag_ms_p50']:.3f} ms p99 {base['lag_ms_p99']:.3f} ms max {base['lag_ms_max']:.3f} ms, "
           f"jitter p99 {base['jitter_ms_p99']:.3f} ms")
+    spin = spin_gaps(min(args.seconds, 20.0))
+    print(f"baseline, a thread that never sleeps for {min(args.seconds, 20.0):.0f} s: "
+          f"{spin['stalls_over_2ms']} stalls over 2 ms (p99 of stalls over 0.1 ms {spin['stall_ms_p99']:.3f} ms, "
+          f"max {spin['stall_ms_max']:.3f} ms): time the host did not run this process at all")
     s = loop_timing(args.seconds)
     lp = s["loop"]
     print(f"loop at 100 Hz for {args.seconds:.0f} s next to the simulated ECU: {lp['ticks']} ticks, "

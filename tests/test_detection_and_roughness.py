@@ -67,6 +67,56 @@ def test_echo_test_uses_distance_not_time():
     assert [d.label for d in out] == ["large_pothole_left"]
 
 
+def _wheel_hop(t, t0, amp, f=12.0, tau=0.05):
+    """ŵ after a short impact: a decaying wheel-hop oscillation starting at t0."""
+    u = t - t0
+    return amp * np.exp(-u / tau) * np.sin(2 * np.pi * f * u + np.pi / 2) if u >= 0 else 0.0
+
+
+def _drive_hops(det, hops, speed, duration=6.0, T=0.01, noise=0.01):
+    rng = np.random.default_rng(1)
+    out = []
+    for k in range(int(duration / T)):
+        t = k * T
+        w1 = sum(_wheel_hop(t, h[0], h[1], tau=h[3] if len(h) > 3 else 0.05) for h in hops if h[2] == "left")
+        w2 = sum(_wheel_hop(t, h[0], h[1], tau=h[3] if len(h) > 3 else 0.05) for h in hops if h[2] == "right")
+        out += det.step(t, speed * t, speed, w1 + rng.normal(0, noise), w2 + rng.normal(0, noise))
+    return out + det.flush()
+
+
+def test_fast_small_pothole_whose_echo_comes_before_quiet_is_reported():
+    """At 25 m/s the rear axle meets the pothole 0.11 s after the front: the event must close
+    on distance (quiet_m), else front ringing and echo run into one over-long event that is
+    judged as rough road."""
+    speed, wb = 25.0, 2.87
+    cfg = DetectorConfig()
+    a = 1.2 * cfg.th2(speed)       # th1(25 m/s) is only 1.3 th2 there
+    hops = [(2.0, a, "left"), (2.0 + wb / speed, 0.8 * a, "left")]
+    dets = _drive_hops(AnomalyDetector(cfg, wb), hops, speed)
+    assert [d.label for d in dets] == ["small_pothole_left"]
+    assert dets[0].t_onset == pytest.approx(2.0, abs=0.03)
+    # the time-based quiet rule of earlier versions loses it
+    old = AnomalyDetector(DetectorConfig(quiet_s=0.1), wb)
+    assert _drive_hops(old, hops, speed) == []
+
+
+def test_reported_anomaly_does_not_mask_a_small_one_behind_it_but_a_string_of_events_does():
+    """The CFAR context leaves out the windows of reported anomalies (a large pothole 15 m
+    back must not raise the threshold for a small one), but keeps unreported events in."""
+    speed, wb = 10.0, 2.87
+    cfg = DetectorConfig()
+    big, small = 1.5 * cfg.th1(speed), 1.1 * cfg.th2(speed)
+    dets = _drive_hops(AnomalyDetector(cfg, wb), [(1.0, big, "left"), (2.5, small, "right")], speed)
+    assert [d.label for d in dets] == ["large_pothole_left", "small_pothole_right"]
+    # a string of sub-threshold events (a rough stretch) around the same small pothole hides it
+    # (each event goes quiet before the next, so none is forced closed: only the CFAR can drop them)
+    string = [(0.4 + 0.25 * k, 0.99 * cfg.th2(speed), side, 0.08) for k in range(20) for side in ("left", "right")
+              if abs(0.4 + 0.25 * k - 2.6) > 0.15]
+    det = AnomalyDetector(cfg, wb)
+    dets = _drive_hops(det, string + [(2.6, small, "right")], speed)
+    assert dets == [] and det.stats.below_threshold >= 1 and det.stats.rough_dropped == 0
+
+
 def test_rough_road_does_not_storm():
     det = AnomalyDetector(DetectorConfig(), 2.87)
     rng = np.random.default_rng(3)

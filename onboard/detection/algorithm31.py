@@ -27,15 +27,22 @@ Choices where the thesis is loose (errata, chapter 3):
   length)`` after a reported event's onset is the rear axle's echo and is not
   reported.  This is exact under speed changes, and unlike a blanking interval
   of ``L/v`` it does not hide a second anomaly met shortly after the first.
-* Rough road: a candidate is judged against the RMS of ŵ around it —
-  ``roughness_window_m`` behind and ``roughness_ahead_m`` ahead, other
-  candidates excluded (a two-sided CFAR) — with ``th₂ = max(th₂(v̄), k·rms)``:
-  a peak must stand out of the road around it to count at all; once it does,
-  large or small is decided on its magnitude (``th₁ = max(th₁(v̄), th₂)``), so
-  a rough stretch does not raise a storm of reports,
-  not even where it begins.  The decision therefore waits until the car is
-  ``roughness_ahead_m`` past the event.  An event that never goes quiet
-  within ``max_event_m`` is closed there and needs th₁ to count.
+* Rough road: a candidate is judged against the level of |ŵ| around it — the
+  ``roughness_quantile`` (0.9) of |v̂₁|, |v̂₂| over ``roughness_window_m``
+  behind and ``roughness_ahead_m`` ahead, without its own window, its
+  rear-axle echo and the windows of anomalies already reported (a two-sided
+  quantile CFAR) — with ``th₂ = max(th₂(v̄), k·level)``: a peak must stand
+  out of the road around it to count at all; once it does, large or small is
+  decided on its magnitude (``th₁ = max(th₁(v̄), th₂)``).  A quantile rather
+  than the RMS, so one other event in the window does not mask a pothole,
+  while a rough stretch (a string of unreported events) raises the level over
+  itself and does not raise a storm of reports, not even where it begins.
+  The decision therefore waits until the car is ``roughness_ahead_m`` past
+  the event.  An event that never goes quiet (``quiet_m`` below
+  ``release_fraction·th₂``) within ``max_event_m`` is closed there and needs
+  th₁ to count.  Quiet is measured in metres, not seconds: at 25 m/s the rear
+  axle meets a pothole 0.11 s after the front, and a time rule would run the
+  two into one over-long event.
 * The report time is the front axle's arrival at the leading edge: the first
   sample of the event buffer whose magnitude reaches ``onset_fraction`` of the
   peak, less ``onset_delay_s`` (the observer's lag, calibrated in simulation).
@@ -61,19 +68,20 @@ class DetectorConfig:
     """Parameters of Algorithm 3.1 (calibrated defaults; see docs/calibration.md)."""
 
     speeds_mps: tuple[float, ...] = (5.0, 10.0, 15.0, 20.0, 25.0)
-    th1_mps: tuple[float, ...] = (1.225, 1.036, 0.848, 0.66, 0.552)
-    th2_mps: tuple[float, ...] = (0.292, 0.325, 0.358, 0.392, 0.425)
-    th_perc: float = 0.35
+    th1_mps: tuple[float, ...] = (0.805, 0.716, 0.626, 0.536, 0.446)
+    th2_mps: tuple[float, ...] = (0.221, 0.246, 0.271, 0.295, 0.32)
+    th_perc: float = 0.48
     open_fraction: float = 0.9
     release_fraction: float = 0.6
-    quiet_s: float = 0.1
+    quiet_s: float = 0.0
     quiet_m: float = 0.8
     max_event_m: float = 4.0
     merge_m: float = 2.0
     echo_tolerance_m: float = 0.8
     roughness_window_m: float = 40.0
     roughness_ahead_m: float = 10.0
-    roughness_k: float = 5.77
+    roughness_k: float = 3.39
+    roughness_quantile: float = 0.9
     onset_fraction: float = 0.3
     onset_delay_s: float = 0.0
     min_speed_mps: float = 2.0
@@ -94,6 +102,8 @@ class DetectorConfig:
         for name in ("quiet_s", "echo_tolerance_m", "roughness_k", "onset_delay_s", "min_speed_mps", "roughness_ahead_m"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"detector.{name}: must be >= 0, got {getattr(self, name)}")
+        if not 0.5 <= self.roughness_quantile < 1.0:
+            raise ConfigError(f"detector.roughness_quantile: must be in [0.5, 1), got {self.roughness_quantile}")
         if not self.release_fraction <= self.open_fraction:
             raise ConfigError("detector: release_fraction must be <= open_fraction")
 
@@ -200,9 +210,9 @@ class AnomalyDetector:
         """Forget the current event and history (e.g. after a sensor outage)."""
         self._event: _Event | None = None
         self._history: deque = deque()           # (t, s, v, w1, w2) over the last few metres
-        self._rough: deque = deque()              # (s, w1² + w2²) over the roughness window
+        self._rough: deque = deque()              # (s, |w1|, |w2|) over the roughness window
         self._held: list[Candidate] = []
-        self._spans: deque = deque(maxlen=64)     # (s_from, s_to) of recent events, excluded from the RMS
+        self._spans: deque = deque(maxlen=64)     # (s_from, s_to) disturbed by reported anomalies, excluded from the RMS
         self._reported: deque = deque(maxlen=16)  # (s_onset, length_m) of reported events
         self._s = 0.0
 
@@ -217,7 +227,7 @@ class AnomalyDetector:
         self._history.append(sample)
         while len(self._history) > 400 and self._history[0][1] < s - 3.0:
             self._history.popleft()
-        self._rough.append((s, w1 * w1 + w2 * w2))
+        self._rough.append((s, abs(w1), abs(w2)))
         horizon = cfg.roughness_window_m + cfg.roughness_ahead_m + cfg.max_event_m + 10.0
         while self._rough and self._rough[0][0] < s - horizon:
             self._rough.popleft()
@@ -272,23 +282,31 @@ class AnomalyDetector:
         s_on = float(np.interp(t_on, t, s)) if t_on >= t[0] else float(s[i0] - cfg.onset_delay_s * vbar)
         cand = Candidate(t_on, s_on, float(s[strong[-1]]), float(s[-1]), float(t[-1]), float(a1[i0:].max()),
                          float(a2[i0:].max()), float(v[i0:].sum()), len(v) - i0, forced)
-        self._spans.append((float(s[0]), float(s[-1])))
         if self._held and cand.s_onset - self._held[-1].s_onset <= cfg.merge_m:
             self._held[-1].merge(cand)
         else:
             self._held.append(cand)
 
-    def _context_rms(self, c: Candidate) -> float:
+    def _own_spans(self, c: Candidate) -> list[tuple[float, float]]:
+        """The stretch an anomaly disturbs: its own window and the rear axle's echo one wheelbase on."""
+        wb = self.wheelbase_m
+        return [(c.s_onset - 1.0, c.s_close + 0.5), (c.s_onset + wb - 1.0, c.s_close + wb + 1.0)]
+
+    def _context_level(self, c: Candidate) -> float:
+        """Level of |ŵ| around ``c``: the ``roughness_quantile`` of |v̂₁|, |v̂₂| over the context
+        window, without ``c``'s own disturbance and that of reported anomalies.
+
+        A quantile, not the RMS: one other event in the window (the next pothole, a
+        bump) hardly moves it, while a rough stretch covering more than
+        ``1 − roughness_quantile`` of the window raises it to that stretch's level.
+        Events that were not reported stay in.
+        """
         cfg = self.cfg
         lo, hi = c.s_onset - cfg.roughness_window_m, c.s_close + cfg.roughness_ahead_m
-        spans = [sp for sp in self._spans if sp[1] >= lo and sp[0] <= hi]
-        tot, n = 0.0, 0
-        for s, sq in self._rough:
-            if s < lo or s > hi or any(a - 0.5 <= s <= b + 0.5 for a, b in spans):
-                continue
-            tot += sq
-            n += 1
-        return math.sqrt(tot / (2 * n)) if n else 0.0
+        spans = [sp for sp in list(self._spans) + self._own_spans(c) if sp[1] >= lo and sp[0] <= hi]
+        vals = [a for s, a1, a2 in self._rough
+                if lo <= s <= hi and not any(x <= s <= y for x, y in spans) for a in (a1, a2)]
+        return float(np.quantile(vals, cfg.roughness_quantile)) if vals else 0.0
 
     def _decide(self, s_now: float, final: bool) -> list[Detection]:
         out: list[Detection] = []
@@ -308,8 +326,7 @@ class AnomalyDetector:
     def _judge(self, c: Candidate) -> Detection | None:
         cfg = self.cfg
         vbar = c.vbar
-        rms = self._context_rms(c)
-        th2 = max(cfg.th2(vbar), cfg.roughness_k * rms)
+        th2 = max(cfg.th2(vbar), cfg.roughness_k * self._context_level(c))
         th1 = max(cfg.th1(vbar), th2 * 1.05)
         length = c.s_end - c.s_onset
         for s_prev, len_prev in self._reported:
@@ -325,4 +342,5 @@ class AnomalyDetector:
             return None
         self.stats.reported += 1
         self._reported.append((c.s_onset, min(length, 2.0)))
+        self._spans.extend(self._own_spans(c))
         return Detection(label, c.t_onset, c.s_onset, c.t_end, c.v1, c.v2, vbar)
