@@ -18,7 +18,7 @@ import logging
 import math
 from collections import Counter
 from dataclasses import dataclass, field
-from typing import Callable, Iterable, Mapping
+from typing import Callable, Iterable, Mapping, NamedTuple
 
 import cantools
 
@@ -52,8 +52,9 @@ class MessageState:
     stale_since: float | None = None
 
 
-@dataclass(frozen=True)
-class SignalValue:
+class SignalValue(NamedTuple):
+    """One signal in a snapshot (a tuple: built for every signal on every tick)."""
+
     value: float
     age_s: float
     valid: bool
@@ -71,11 +72,11 @@ class Snapshot:
 
     def value(self, name: str, default: float = math.nan) -> float:
         sv = self.values.get(name)
-        return sv.value if sv is not None and sv.valid else default
+        return sv[0] if sv is not None and sv[2] else default
 
     def valid(self, name: str) -> bool:
         sv = self.values.get(name)
-        return bool(sv is not None and sv.valid)
+        return sv is not None and sv[2]
 
 
 @dataclass

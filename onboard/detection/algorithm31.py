@@ -51,6 +51,7 @@ Pure: samples in, :class:`Detection` out; no clock, no I/O.
 """
 from __future__ import annotations
 
+import bisect
 import math
 from collections import deque
 from dataclasses import dataclass, field
@@ -108,10 +109,21 @@ class DetectorConfig:
             raise ConfigError("detector: release_fraction must be <= open_fraction")
 
     def th1(self, v: float) -> float:
-        return float(np.interp(v, self.speeds_mps, self.th1_mps))
+        return _interp(v, self.speeds_mps, self.th1_mps)
 
     def th2(self, v: float) -> float:
-        return float(np.interp(v, self.speeds_mps, self.th2_mps))
+        return _interp(v, self.speeds_mps, self.th2_mps)
+
+
+def _interp(x: float, xs: tuple[float, ...], ys: tuple[float, ...]) -> float:
+    """``np.interp`` for one scalar on a short table (called every tick: no array round trip)."""
+    if x <= xs[0]:
+        return float(ys[0])
+    if x >= xs[-1]:
+        return float(ys[-1])
+    i = bisect.bisect_right(xs, x)
+    x0, x1, y0, y1 = xs[i - 1], xs[i], ys[i - 1], ys[i]
+    return float(y0 + (y1 - y0) * (x - x0) / (x1 - x0))
 
 
 def classify(v1: float, v2: float, th1: float, th2: float, th_perc: float) -> str | None:
