@@ -78,6 +78,7 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=120.0)
     ap.add_argument("--off", type=float, default=0.2, help="plant off the file by about this fraction")
     ap.add_argument("--estimators", default="jdp,kf")
+    ap.add_argument("--plot", help="write recall by kind and speed (JDP, nominal plant) to this PNG")
     ap.add_argument("--defl", default="FL,RL",
                     help="suspension deflection sensors of the car (vehicle file [sensors].susp_defl)")
     args = ap.parse_args()
@@ -107,6 +108,11 @@ def main() -> None:
         print(f"--- plant {'nominal' if not off else f'~{off:.0%} off the vehicle file'}, {args.drives} drives x {args.duration:.0f} s")
         for name, s in {**totals, **dict(sorted(by_class.items()))}.items():
             print(fmt(name, s))
+        if args.plot and not off and "jdp" in totals:
+            from onboard.plotting import plot_recall_by_speed
+            plot_recall_by_speed(args.plot, totals["jdp"]["matched"],
+                                 title=f"JDP + Algorithm 3.1, {args.drives} simulated drives, sensors {args.defl}")
+            log.warning("wrote %s", args.plot)
 
 
 if __name__ == "__main__":

@@ -54,3 +54,33 @@ def plot_traces(path: str | Path, traces: dict[str, np.ndarray], reports: list, 
     fig.savefig(p, dpi=110)
     plt.close(fig)
     return p
+
+
+def plot_recall_by_speed(path: str | Path, matched: list[tuple[str, float, bool]],
+                         edges: tuple[float, ...] = (0.0, 8.0, 12.0, 16.0, 20.0, 30.0), title: str = "") -> None:
+    """Recall of each anomaly kind by speed band, from ``(kind, speed, found)`` triples."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    kinds = sorted({k for k, _, _ in matched})
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    mids = [0.5 * (a + b) for a, b in zip(edges, edges[1:])]
+    for kind in kinds:
+        rec, xs, ns = [], [], []
+        for (a, b), m in zip(zip(edges, edges[1:]), mids):
+            hits = [f for k, v, f in matched if k == kind and a <= v < b]
+            if hits:
+                rec.append(sum(hits) / len(hits)); xs.append(m); ns.append(len(hits))
+        ax.plot(xs, rec, marker="o", label=kind)
+        for x, r, n in zip(xs, rec, ns):
+            ax.annotate(str(n), (x, r), textcoords="offset points", xytext=(0, 4), fontsize=6, ha="center")
+    ax.set_xlabel("speed at the anomaly (m/s)")
+    ax.set_ylabel("recall (labels on points: anomalies in the band)")
+    ax.set_ylim(-0.05, 1.1)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="lower left")
+    ax.set_title(title or "Detection recall by anomaly kind and speed")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

@@ -52,6 +52,17 @@ def test_every_label_detected_and_labelled(vehicle, every_label_drive):
     for r in reps:
         validate_report(r)
     assert len({r["report_id"] for r in reps}) == len(reps)
+    # per-anomaly outcome, as the benchmark's recall-by-speed plot uses it
+    assert len(sc["matched"]) == 6 and sum(found for _, _, found in sc["matched"]) == sc["tp"]
+    assert {k for k, _, _ in sc["matched"]} == {f["kind"] for f in every_label_drive.truth_features if f["anomaly"]}
+
+
+def test_recall_by_speed_plot(tmp_path):
+    from onboard.plotting import plot_recall_by_speed
+    png = tmp_path / "r.png"
+    plot_recall_by_speed(png, [("small_pothole_left", 6.0, True), ("small_pothole_left", 18.0, False),
+                               ("speed_bump", 10.0, True)])
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_cli_replay_writes_contract_reports(tmp_path, vehicle, every_label_drive):

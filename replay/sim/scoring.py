@@ -21,6 +21,7 @@ def score(truth: list[dict], reports: list[dict], match_m: float = 8.0) -> dict:
     used = set()
     tp = 0; correct = 0; errs = []
     per_class = defaultdict(lambda: [0, 0])
+    matched: list[tuple[str, float, bool]] = []      # (kind, speed at the anomaly, found)
     for f in anomalies:
         per_class[f["kind"]][1] += 1
         best, bd = None, match_m
@@ -30,6 +31,7 @@ def score(truth: list[dict], reports: list[dict], match_m: float = 8.0) -> dict:
             d = dist_m(f["lat"], f["lon"], r["lat"], r["lon"])
             if d < bd:
                 best, bd = i, d
+        matched.append((f["kind"], float(f.get("speed_mps", math.nan)), best is not None))
         if best is not None:
             used.add(best)
             tp += 1
@@ -37,13 +39,14 @@ def score(truth: list[dict], reports: list[dict], match_m: float = 8.0) -> dict:
             errs.append(bd)
             correct += reports[best]["label"] == f["kind"]
     fp = len(reports) - len(used)
-    return {"tp": tp, "fp": fp, "n_true": len(anomalies), "correct": correct, "errs": errs, "per_class": per_class}
+    return {"tp": tp, "fp": fp, "n_true": len(anomalies), "correct": correct, "errs": errs, "per_class": per_class,
+            "matched": matched}
 
 
 def merge(a: dict, b: dict) -> dict:
     if not a:
         return b
-    out = {k: a[k] + b[k] for k in ("tp", "fp", "n_true", "correct", "errs")}
+    out = {k: a[k] + b[k] for k in ("tp", "fp", "n_true", "correct", "errs", "matched")}
     pc = defaultdict(lambda: [0, 0])
     for src in (a["per_class"], b["per_class"]):
         for k, (h, n) in src.items():
