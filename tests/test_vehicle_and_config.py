@@ -75,6 +75,8 @@ def test_config_defaults_and_bad_keys(tmp_path):
         parse_config({"detector": {"th1_mps": [0.1, 0.1, 0.1, 0.1, 0.1]}})
     with pytest.raises(ConfigError, match="expected a number"):
         parse_config({"observer": {"gamma": "fast"}})
+    with pytest.raises(ConfigError, match="detector.roughness_quantile"):
+        parse_config({"detector": {"roughness_quantile": 1.0}})
 
 
 def test_shipped_default_config_is_valid():
