@@ -12,6 +12,15 @@ from onboard.vehicle import load_vehicle
 
 REPO = Path(__file__).resolve().parent.parent
 SHARED_DATA = Path(os.environ.get("V2C2V_SHARED_DATA", REPO.parent / "shared" / "data"))
+PG = os.environ.get("V2C2V_TEST_PG", "postgresql://postgres@127.0.0.1:5432/test")
+
+
+def absent(what: str) -> None:
+    """A resource a test needs is missing: skip on a user's clone, fail where V2C2V_CI is set
+    (.ci/run sets it: CI always has PostgreSQL and the outside data, so a skip there hides a fault)."""
+    if os.environ.get("V2C2V_CI"):
+        pytest.fail(f"{what} (V2C2V_CI is set: CI must have it)")
+    pytest.skip(what)
 
 
 @pytest.fixture(scope="session")
@@ -28,9 +37,19 @@ def db():
 def shared_data() -> Path:
     """The outside reference data; tests that need it skip with a clear message where it is absent."""
     if not SHARED_DATA.is_dir():
-        pytest.skip(f"outside reference data not found at {SHARED_DATA} (set V2C2V_SHARED_DATA); "
-                    "CI always has it")
+        absent(f"outside reference data not found at {SHARED_DATA} (set V2C2V_SHARED_DATA)")
     return SHARED_DATA
+
+
+@pytest.fixture(scope="session")
+def postgres() -> str:
+    """The PostgreSQL the tests use (127.0.0.1:5432, or V2C2V_TEST_PG)."""
+    try:
+        import psycopg
+        psycopg.connect(PG, connect_timeout=3).close()
+    except Exception as exc:
+        absent(f"PostgreSQL not reachable at {PG}: {exc}")
+    return PG
 
 
 @pytest.fixture

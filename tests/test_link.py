@@ -12,6 +12,8 @@ import time
 
 import pytest
 
+from tests.waiting import wait_until
+
 from gateway.link import contract
 from gateway.link.ingest import IngestWorker
 from gateway.link.outbox import Outbox, OutboxFull
@@ -42,12 +44,7 @@ def _upload(broker, f, outbox, vehicle="veh-0007", timeout=120):
 
 
 def _wait(pred, timeout=60.0):
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < timeout:
-        if pred():
-            return True
-        time.sleep(0.05)
-    return pred()
+    return wait_until(pred, timeout)
 
 
 def _ingest(broker, store, wid="w1"):
@@ -392,13 +389,8 @@ def test_onboard_runtime_with_cloud_modes_over_the_broker(tmp_path, broker, vehi
     assert max(link.gate.stats.rtt_s) < 1.0
 
 
-def test_two_ingest_workers_into_postgresql_store_each_report_once(tmp_path, broker):
-    from tests.test_store import PG, _drop, _pg_url
-    try:
-        import psycopg
-        psycopg.connect(PG, connect_timeout=3).close()
-    except Exception as exc:
-        pytest.skip(f"PostgreSQL not reachable at {PG}: {exc}")
+def test_two_ingest_workers_into_postgresql_store_each_report_once(tmp_path, broker, postgres):
+    from tests.test_store import _drop, _pg_url
     from gateway.store import open_store
     url = _pg_url()
     try:

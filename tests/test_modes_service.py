@@ -11,6 +11,8 @@ import time
 
 import pytest
 
+from tests.waiting import wait_until
+
 from gateway.link import contract
 from gateway.link.ingest import IngestWorker
 from gateway.link.modes_responder import ModeResponder, PreviewSource
@@ -32,12 +34,7 @@ SPEC = dict(duration_s=40, speed_mps=12.0, road_class="B", seed=11, features=[],
 
 
 def _wait(pred, timeout=30.0):
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < timeout:
-        if pred():
-            return True
-        time.sleep(0.05)
-    return pred()
+    return wait_until(pred, timeout)
 
 
 def test_segments_uploaded_ingested_and_bad_ones_refused(tmp_path, broker, vehicle):

@@ -9,16 +9,11 @@ import pytest
 from gateway.clustering.pgmap import PgClusterMap
 from replay.sim.report_streams import city_stream
 from replay.sim.scoring import dist_m
-from tests.test_store import PG
+from tests.conftest import PG
 
 
 @pytest.fixture
-def schemas():
-    try:
-        import psycopg
-        psycopg.connect(PG, connect_timeout=3).close()
-    except Exception as exc:
-        pytest.skip(f"PostgreSQL not reachable at {PG}: {exc}")
+def schemas(postgres):
     names = [f"v2c2v_m_{uuid.uuid4().hex[:10]}" for _ in range(2)]
     yield names
     import psycopg

@@ -10,6 +10,8 @@ import sys
 import numpy as np
 import pytest
 
+from tests.conftest import absent
+
 from gateway.routing.comfort import (ANOMALY_COST, COMFORT_SIGMOID, RI_ISO, calibrate_sigmoid, edge_anomaly_cost,
                                      intersection_cost)
 from gateway.routing.graph import LEFT, RIGHT, STRAIGHT, UTURN, classify_turn, graph_from_ways
@@ -22,7 +24,7 @@ def monaco(shared_data):
     from gateway.routing.network import RoadNetwork
     p = shared_data / "osm" / "monaco.osm.pbf"
     if not p.is_file():
-        pytest.skip(f"{p} not found")
+        absent(f"{p} not found")
     return RoadNetwork.from_osm(p)
 
 

@@ -11,7 +11,7 @@ import pytest
 
 from gateway.store import open_store
 
-PG = os.environ.get("V2C2V_TEST_PG", "postgresql://postgres@127.0.0.1:5432/test")
+from tests.conftest import PG
 
 
 def _pg_url():
@@ -30,11 +30,7 @@ def store_url(request, tmp_path):
     if request.param == "sqlite":
         yield f"sqlite:///{tmp_path / 'r.db'}"
         return
-    try:
-        import psycopg
-        psycopg.connect(PG, connect_timeout=3).close()
-    except Exception as exc:   # CI has PostgreSQL at 127.0.0.1:5432; a laptop may not
-        pytest.skip(f"PostgreSQL not reachable at {PG}: {exc}")
+    request.getfixturevalue("postgres")
     url = _pg_url()
     yield url
     _drop(url)

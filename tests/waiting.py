@@ -1,0 +1,15 @@
+"""Polling for a condition in tests that talk to a real broker or process (no fixed sleeps)."""
+from __future__ import annotations
+
+import time
+from typing import Callable
+
+
+def wait_until(pred: Callable[[], object], timeout: float = 30.0, poll_s: float = 0.05) -> bool:
+    """Poll ``pred`` until it is true or ``timeout`` seconds pass; return its last value as a bool."""
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        if pred():
+            return True
+        time.sleep(poll_s)
+    return bool(pred())
