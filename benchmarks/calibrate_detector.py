@@ -43,8 +43,25 @@ def training_suite(n: int, duration: float, off: float, v):
                         road_class="ABCAB"[k % 5]), plant
 
 
-def evaluate(cfg: DetectorConfig, drives, wheelbase: float, match_m: float = 6.0) -> tuple[float, float, float]:
+def detector_trace(sim, res, warmup_s: float) -> dict:
+    """What the detector sees per tick of a replay kept with traces (time, odometer from the
+    speed signal, speed, x̂, ŵ), and the true anomalies as (odometer, kind)."""
+    t = res.traces["t"]
+    speed = np.interp(t, sim.t, sim.signals["VehicleSpeed"])
+    s = np.concatenate([[0.0], np.cumsum(0.5 * (speed[1:] + speed[:-1]) * np.diff(t))])
+    truth = [(float(np.interp(f["time"], t, s)), f["kind"]) for f in sim.truth_features
+             if f["anomaly"] and f["time"] is not None]
+    return {"t": t, "s": s, "v": speed, "x": res.traces["x"], "w": res.traces["w"], "truth": truth,
+            "start": int(np.searchsorted(t, t[0] + warmup_s))}
+
+
+def evaluate_detail(cfg: DetectorConfig, drives, wheelbase: float, match_m: float = 6.0) -> dict:
+    """Run the detector alone over cached traces; score by odometer (greedy nearest within match_m).
+
+    Returns tp, fp, n_true, correct and per_class {kind: [found, total]}.
+    """
     tp = fp = n_true = correct = 0
+    per_class: dict[str, list[int]] = {}
     for d in drives:
         det = AnomalyDetector(cfg, wheelbase)
         t, s, v, w = d["t"], d["s"], d["v"], d["w"]
@@ -52,10 +69,11 @@ def evaluate(cfg: DetectorConfig, drives, wheelbase: float, match_m: float = 6.0
         for k in range(d["start"], len(t)):
             dets += det.step(t[k], s[k], v[k], w[k, 0], w[k, 1])
         dets += det.flush()
-        truth = d["truth"]
-        n_true += len(truth)
+        n_true += len(d["truth"])
         used = set()
-        for x_true, kind in truth:
+        for x_true, kind in d["truth"]:
+            pc = per_class.setdefault(kind, [0, 0])
+            pc[1] += 1
             best, bd = None, match_m
             for i, dd in enumerate(dets):
                 if i not in used and abs(dd.s_onset - x_true) < bd:
@@ -63,9 +81,29 @@ def evaluate(cfg: DetectorConfig, drives, wheelbase: float, match_m: float = 6.0
             if best is not None:
                 used.add(best)
                 tp += 1
+                pc[0] += 1
                 correct += dets[best].label == kind
         fp += len(dets) - len(used)
-    return tp / max(n_true, 1), tp / max(tp + fp, 1), correct / max(tp, 1)
+    return {"tp": tp, "fp": fp, "n_true": n_true, "correct": correct, "per_class": per_class}
+
+
+def evaluate(cfg: DetectorConfig, drives, wheelbase: float, match_m: float = 6.0) -> tuple[float, float, float]:
+    """(recall, precision, label accuracy) of :func:`evaluate_detail`."""
+    r = evaluate_detail(cfg, drives, wheelbase, match_m)
+    return r["tp"] / max(r["n_true"], 1), r["tp"] / max(r["tp"] + r["fp"], 1), r["correct"] / max(r["tp"], 1)
+
+
+def sample_config(base: DetectorConfig, rng: np.random.Generator, scale: float = 1.0) -> DetectorConfig | None:
+    """One random parameter set of the search (speed tables linear in speed; None if invalid)."""
+    th2_lo, th2_hi = rng.uniform(0.04, 0.22) * scale, rng.uniform(0.06, 0.3) * scale
+    th1_lo, th1_hi = rng.uniform(0.3, 0.8) * scale, rng.uniform(0.2, 0.6) * scale
+    th2 = tuple(float(np.interp(x, (5, 25), (th2_lo, th2_hi))) for x in SPEEDS)
+    th1 = tuple(max(float(np.interp(x, (5, 25), (th1_lo, th1_hi))), b * 1.3) for x, b in zip(SPEEDS, th2))
+    try:
+        return dataclasses.replace(base, th1_mps=th1, th2_mps=th2, th_perc=float(rng.uniform(0.15, 0.6)),
+                                   roughness_k=float(rng.uniform(2.0, 5.0)))
+    except Exception:
+        return None
 
 
 def main() -> None:
@@ -85,15 +123,8 @@ def main() -> None:
     for spec, plant in training_suite(args.drives, args.duration, args.off, v):
         sim = simulate_drive(spec, plant, v)
         res = replay_frames(drive_frames(sim), v, base, make_tracker(v, base), keep_traces=True)
-        t = res.traces["t"]
-        speed = np.interp(t, sim.t, sim.signals["VehicleSpeed"])
-        s = np.concatenate([[0.0], np.cumsum(0.5 * (speed[1:] + speed[:-1]) * np.diff(t))])
-        truth = []
-        for f in sim.truth_features:
-            if f["anomaly"] and f["time"] is not None:
-                truth.append((float(np.interp(f["time"], t, s)), f["kind"]))
-        caches.append({"t": t, "s": s, "v": speed, "x": res.traces["x"], "truth": truth,
-                       "start": int(np.searchsorted(t, t[0] + base.runtime.warmup_s))})
+        caches.append(detector_trace(sim, res, base.runtime.warmup_s))
+        truth = caches[-1]["truth"]
         log.info("cached drive %d (%s, %d anomalies)", spec.seed, spec.road_class, len(truth))
     rng = np.random.default_rng(7)
     results = []
@@ -107,15 +138,8 @@ def main() -> None:
             d["w"] = w
         scale = gamma / (gamma + 60.0) * 2.0     # peaks grow with the observer bandwidth
         for _ in range(args.samples):
-            th2_lo, th2_hi = rng.uniform(0.04, 0.22) * scale, rng.uniform(0.06, 0.3) * scale
-            th1_lo, th1_hi = rng.uniform(0.3, 0.8) * scale, rng.uniform(0.2, 0.6) * scale
-            th2 = tuple(float(np.interp(x, (5, 25), (th2_lo, th2_hi))) for x in SPEEDS)
-            th1 = tuple(max(float(np.interp(x, (5, 25), (th1_lo, th1_hi))), b * 1.3) for x, b in zip(SPEEDS, th2))
-            try:
-                cfg = dataclasses.replace(base.detector, th1_mps=th1, th2_mps=th2,
-                                          th_perc=float(rng.uniform(0.15, 0.6)),
-                                          roughness_k=float(rng.uniform(2.0, 5.0)))
-            except Exception:
+            cfg = sample_config(base.detector, rng, scale)
+            if cfg is None:
                 continue
             rec, prec, lab = evaluate(cfg, caches, v.wheelbase_m)
             obj = rec * lab if prec >= args.min_precision else rec * lab - 5 * (args.min_precision - prec)

@@ -10,14 +10,23 @@ accuracy, median localisation error, per-class recall, for JDP and KF, at
 nominal plant parameters and with the plant off the vehicle file; and, as a
 baseline measured in the same run, a plain threshold on the deflection rate.
 
-Run: python benchmarks/detection_accuracy.py [--drives 8] [--off 0.2]
+With ``--ceiling N`` (default 40) it also bounds what a better estimator
+could add: Algorithm 3.1 alone is run over the nominal drives' ŵ traces and
+over the simulator's true front wheel (hub) velocities — the quantity ŵ
+estimates (3.1), i.e. a perfect estimator — with thresholds tuned in
+hindsight on the suite itself by an N-sample random search for the highest
+recall at precision ≥ 0.95, and scored by odometer (the same for both).
+
+Run: python benchmarks/detection_accuracy.py [--drives 8] [--off 0.2] [--ceiling 40]
 """
 from __future__ import annotations
 
 import argparse
 import dataclasses
 import logging
+import sys
 from collections import Counter, defaultdict
+from pathlib import Path
 
 import numpy as np
 
@@ -27,6 +36,9 @@ from onboard.vehicle import load_vehicle
 from replay.logs import drive_frames
 from replay.sim.drive import DriveSpec, simulate_drive
 from replay.sim.scoring import fmt, merge, score
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from calibrate_detector import detector_trace, evaluate_detail, sample_config  # noqa: E402
 
 log = logging.getLogger("bench.detection")
 
@@ -72,6 +84,47 @@ def best_baseline(scores: dict[float, dict]) -> tuple[float, dict]:
     return th, scores[th]
 
 
+def hindsight_best(drives: list[dict], base, wheelbase: float, samples: int, seed: int = 11,
+                   min_precision: float = 0.95) -> tuple[dict, object]:
+    """The random-search detector parameters with the highest recall at precision ≥ ``min_precision``
+    on ``drives`` themselves (tuned in hindsight: an upper bound for this detector on these drives)."""
+    rng = np.random.default_rng(seed)
+    best, best_cfg = evaluate_detail(base, drives, wheelbase), base
+    if best["tp"] / max(best["tp"] + best["fp"], 1) < min_precision:
+        best = {"tp": 0, "fp": 0, "n_true": best["n_true"], "correct": 0, "per_class": {}}
+    for _ in range(samples):
+        cfg = sample_config(base, rng, scale=float(rng.uniform(1.0, 3.0)))
+        if cfg is None:
+            continue
+        r = evaluate_detail(cfg, drives, wheelbase)
+        if r["tp"] / max(r["tp"] + r["fp"], 1) >= min_precision and r["tp"] > best["tp"]:
+            best, best_cfg = r, cfg
+    return best, best_cfg
+
+
+def fmt_offline(name: str, r: dict) -> str:
+    rec, prec = r["tp"] / max(r["n_true"], 1), r["tp"] / max(r["tp"] + r["fp"], 1)
+    pcs = " ".join(f"{k.replace('_pothole', '').replace('large', 'L').replace('small', 'S')}={h / max(n, 1):.2f}"
+                   for k, (h, n) in sorted(r["per_class"].items()))
+    return (f"{name:46s} recall {rec:.3f}  precision {prec:.3f}  label acc {r['correct'] / max(r['tp'], 1):.3f}"
+            f"  (tp {r['tp']}, fp {r['fp']}, true {r['n_true']})\n{'':46s} per class: {pcs}")
+
+
+def print_ceiling(traces: list[dict], v, samples: int) -> None:
+    """Algorithm 3.1 offline on the JDP's ŵ and on the true wheel velocities, tuned in hindsight."""
+    det = PipelineConfig().detector
+    oracle = [dict(d, w=d["w_true"]) for d in traces]
+    print(f"--- ceiling: Algorithm 3.1 alone on the nominal drives, scored by odometer; "
+          f"'tuned' = best of {samples} random parameter sets at precision >= 0.95 on these drives")
+    print(fmt_offline("JDP w-hat, shipped thresholds", evaluate_detail(det, traces, v.wheelbase_m)))
+    r, cfg = hindsight_best(traces, det, v.wheelbase_m, samples)
+    print(fmt_offline("JDP w-hat, tuned", r))
+    r, cfg = hindsight_best(oracle, det, v.wheelbase_m, samples)
+    print(fmt_offline("true wheel velocities (perfect estimator), tuned", r))
+    log.info("perfect-estimator parameters: th1 %s th2 %s th_perc %.2f roughness_k %.2f",
+             [round(x, 3) for x in cfg.th1_mps], [round(x, 3) for x in cfg.th2_mps], cfg.th_perc, cfg.roughness_k)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--drives", type=int, default=8)
@@ -81,6 +134,8 @@ def main() -> None:
     ap.add_argument("--plot", help="write recall by kind and speed (JDP, nominal plant) to this PNG")
     ap.add_argument("--defl", default="FL,RL",
                     help="suspension deflection sensors of the car (vehicle file [sensors].susp_defl)")
+    ap.add_argument("--ceiling", type=int, default=40, metavar="N",
+                    help="random-search samples for the ceiling rows (0: skip them)")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     v = load_vehicle()
@@ -89,13 +144,21 @@ def main() -> None:
         totals: dict[str, dict] = {}
         by_class: dict[str, dict] = {}
         base: dict[float, dict] = {}
+        traces: list[dict] = []
         for spec in suite(args.drives, args.duration):
             plant = plant_for(v, off, spec.seed)
             r = simulate_drive(spec, plant, v)
             frames = drive_frames(r)
             for kind in args.estimators.split(","):
                 cfg = PipelineConfig().with_estimator(kind)
-                res = replay_frames(frames, v, cfg, make_tracker(v, cfg))
+                keep = kind == "jdp" and not off and args.ceiling > 0
+                res = replay_frames(frames, v, cfg, make_tracker(v, cfg), keep_traces=keep)
+                if keep:
+                    d = detector_trace(r, res, cfg.runtime.warmup_s)
+                    tt = r.truth_traces
+                    d["w_true"] = np.column_stack([np.interp(d["t"], tt["t"], tt["v1"]),
+                                                   np.interp(d["t"], tt["t"], tt["v2"])])
+                    traces.append(d)
                 sc = score(r.truth_features, [x.to_dict() for x in res.reports])
                 totals[kind] = merge(totals.get(kind, {}), sc)
                 if kind == "jdp":
@@ -113,6 +176,8 @@ def main() -> None:
             plot_recall_by_speed(args.plot, totals["jdp"]["matched"],
                                  title=f"JDP + Algorithm 3.1, {args.drives} simulated drives, sensors {args.defl}")
             log.warning("wrote %s", args.plot)
+        if traces:
+            print_ceiling(traces, v, args.ceiling)
 
 
 if __name__ == "__main__":
