@@ -33,6 +33,26 @@ def _feed(det, events, speed=10.0, T=0.01, duration=12.0, rng=None):
     return out + det.flush()
 
 
+@pytest.mark.parametrize("v1,v2,label", [
+    (1.0, 0.95, "large_pothole_left"), (0.9, 1.0, "large_pothole_right"),   # alike, but the wheel dropped first
+    (1.0, 0.2, "large_pothole_left"), (0.3, 0.28, "road_joint"),            # one-sided, small: as before
+])
+def test_a_large_event_that_leads_down_is_a_pothole_not_a_bump(v1, v2, label):
+    assert classify(v1, v2, th1=0.5, th2=0.15, th_perc=0.3, leads_down=True) == label
+
+
+def test_bump_and_pothole_told_apart_by_the_wheels_first_move():
+    """With one front deflection sensor a large right pothole shows on v̂₁ almost as much as on
+    v̂₂ (alike, so the thesis's test alone says bump); the wheel dropping first says pothole."""
+    cfg = DetectorConfig()
+    L = 1.5 * cfg.th1(10.0)
+    dets = _feed(AnomalyDetector(cfg, 2.87), [
+        (2.0, -0.5 * L, -0.6 * L, 0.02), (2.07, 0.85 * L, L, 0.02),   # pothole: drop, then the far edge's impact
+        (8.0, 0.6 * L, 0.55 * L, 0.02), (8.07, -L, -0.9 * L, 0.02),  # bump: rise, then the fall off its crest
+    ])
+    assert [d.label for d in dets] == ["large_pothole_right", "speed_bump"]
+
+
 def test_rear_axle_echo_is_suppressed_but_a_second_anomaly_is_not():
     cfg = DetectorConfig()
     wb = 2.87

@@ -43,6 +43,14 @@ Choices where the thesis is loose (errata, chapter 3):
   th₁ to count.  Quiet is measured in metres, not seconds: at 25 m/s the rear
   axle meets a pothole 0.11 s after the front, and a time rule would run the
   two into one over-long event.
+* Bump or pothole: the thesis tells them apart by the two-sides-alike test
+  alone.  With one front deflection sensor the right wheel is seen through
+  the body, and a large right pothole often looks alike on both sides.  The
+  direction of the wheel's first strong move settles it: ŵ (on the larger
+  side) at the event's first sample reaching ``onset_fraction`` of the peak
+  is positive for a speed bump (the wheel rises first) and negative for a
+  pothole (it drops first), so a large event that leads down is labelled a
+  pothole, by its larger side.
 * The report time is the front axle's arrival at the leading edge: the first
   sample of the event buffer whose magnitude reaches ``onset_fraction`` of the
   peak, less ``onset_delay_s`` (the observer's lag, calibrated in simulation).
@@ -126,11 +134,18 @@ def _interp(x: float, xs: tuple[float, ...], ys: tuple[float, ...]) -> float:
     return float(y0 + (y1 - y0) * (x - x0) / (x1 - x0))
 
 
-def classify(v1: float, v2: float, th1: float, th2: float, th_perc: float) -> str | None:
-    """Algorithm 3.1 lines 4–19 for window maxima ``v1``, ``v2`` ≥ 0; ``None`` = no anomaly."""
+def classify(v1: float, v2: float, th1: float, th2: float, th_perc: float, leads_down: bool = False) -> str | None:
+    """Algorithm 3.1 lines 4–19 for window maxima ``v1``, ``v2`` ≥ 0; ``None`` = no anomaly.
+
+    ``leads_down``: the wheel's first strong move in the event was downward.  A
+    speed bump lifts the wheel first, a pothole drops it, so a large event that
+    leads down is a pothole even when both sides look alike (the far wheel's ŵ
+    picks up the near one's through the body, more so with the plant off the
+    vehicle file).
+    """
     alike = abs(v1 - v2) < th_perc * min(v1, v2)
     if v1 > th1 or v2 > th1:
-        if alike:
+        if alike and not leads_down:
             return "speed_bump"
         return "large_pothole_left" if v1 > v2 else "large_pothole_right"
     if v1 > th2 or v2 > th2:
@@ -183,6 +198,7 @@ class Candidate:
     speed_sum: float
     n: int
     forced: bool
+    leads_down: bool = False   # the larger side's ŵ at the first strong sample is negative (the wheel drops first)
 
     @property
     def peak(self) -> float:
@@ -292,8 +308,10 @@ class AnomalyDetector:
         vbar = float(v[i0:].mean())
         t_on = float(t[i0] - cfg.onset_delay_s)
         s_on = float(np.interp(t_on, t, s)) if t_on >= t[0] else float(s[i0] - cfg.onset_delay_s * vbar)
+        j = int(strong[0])                       # the first strong sample: the wheel's first strong move
+        lead = w1[j] if a1[j] >= a2[j] else w2[j]
         cand = Candidate(t_on, s_on, float(s[strong[-1]]), float(s[-1]), float(t[-1]), float(a1[i0:].max()),
-                         float(a2[i0:].max()), float(v[i0:].sum()), len(v) - i0, forced)
+                         float(a2[i0:].max()), float(v[i0:].sum()), len(v) - i0, forced, bool(lead < 0.0))
         if self._held and cand.s_onset - self._held[-1].s_onset <= cfg.merge_m:
             self._held[-1].merge(cand)
         else:
@@ -348,7 +366,7 @@ class AnomalyDetector:
         if c.forced and c.peak < th1:
             self.stats.rough_dropped += 1
             return None
-        label = classify(c.v1, c.v2, th1, th2, cfg.th_perc)
+        label = classify(c.v1, c.v2, th1, th2, cfg.th_perc, c.leads_down)
         if label is None:
             self.stats.below_threshold += 1
             return None
