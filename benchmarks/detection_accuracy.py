@@ -13,9 +13,11 @@ baseline measured in the same run, a plain threshold on the deflection rate.
 With ``--ceiling N`` (default 40) it also bounds what a better estimator
 could add: Algorithm 3.1 alone is run over the nominal drives' ŵ traces and
 over the simulator's true front wheel (hub) velocities — the quantity ŵ
-estimates (3.1), i.e. a perfect estimator — with thresholds tuned in
+estimates (3.1), i.e. a perfect estimator — and over the true velocity of
+the (tyre-enveloped) road under the front wheels, what the road itself
+holds; each with thresholds tuned in
 hindsight on the suite itself by an N-sample random search for the highest
-recall at precision ≥ 0.95, and scored by odometer (the same for both).
+recall at precision ≥ 0.95, and scored by odometer (the same for all).
 
 Run: python benchmarks/detection_accuracy.py [--drives 8] [--off 0.2] [--ceiling 40]
 """
@@ -85,7 +87,7 @@ def best_baseline(scores: dict[float, dict]) -> tuple[float, dict]:
 
 
 def hindsight_best(drives: list[dict], base, wheelbase: float, samples: int, seed: int = 11,
-                   min_precision: float = 0.95) -> tuple[dict, object]:
+                   min_precision: float = 0.95, scale: tuple[float, float] = (1.0, 3.0)) -> tuple[dict, object]:
     """The random-search detector parameters with the highest recall at precision ≥ ``min_precision``
     on ``drives`` themselves (tuned in hindsight: an upper bound for this detector on these drives)."""
     rng = np.random.default_rng(seed)
@@ -93,7 +95,7 @@ def hindsight_best(drives: list[dict], base, wheelbase: float, samples: int, see
     if best["tp"] / max(best["tp"] + best["fp"], 1) < min_precision:
         best = {"tp": 0, "fp": 0, "n_true": best["n_true"], "correct": 0, "per_class": {}}
     for _ in range(samples):
-        cfg = sample_config(base, rng, scale=float(rng.uniform(1.0, 3.0)))
+        cfg = sample_config(base, rng, scale=float(rng.uniform(*scale)))
         if cfg is None:
             continue
         r = evaluate_detail(cfg, drives, wheelbase)
@@ -111,18 +113,20 @@ def fmt_offline(name: str, r: dict) -> str:
 
 
 def print_ceiling(traces: list[dict], v, samples: int) -> None:
-    """Algorithm 3.1 offline on the JDP's ŵ and on the true wheel velocities, tuned in hindsight."""
+    """Algorithm 3.1 offline on the JDP's ŵ, on the true wheel velocities and on the true road
+    velocities under the wheels, tuned in hindsight."""
     det = PipelineConfig().detector
-    oracle = [dict(d, w=d["w_true"]) for d in traces]
     print(f"--- ceiling: Algorithm 3.1 alone on the nominal drives, scored by odometer; "
           f"'tuned' = best of {samples} random parameter sets at precision >= 0.95 on these drives")
     print(fmt_offline("JDP w-hat, shipped thresholds", evaluate_detail(det, traces, v.wheelbase_m)))
     r, cfg = hindsight_best(traces, det, v.wheelbase_m, samples)
     print(fmt_offline("JDP w-hat, tuned", r))
-    r, cfg = hindsight_best(oracle, det, v.wheelbase_m, samples)
-    print(fmt_offline("true wheel velocities (perfect estimator), tuned", r))
-    log.info("perfect-estimator parameters: th1 %s th2 %s th_perc %.2f roughness_k %.2f",
-             [round(x, 3) for x in cfg.th1_mps], [round(x, 3) for x in cfg.th2_mps], cfg.th_perc, cfg.roughness_k)
+    for name, key, scale in (("true wheel velocities (perfect estimator), tuned", "w_true", (1.0, 3.0)),
+                             ("true road velocities under the wheels, tuned", "w_road", (1.0, 8.0))):
+        r, cfg = hindsight_best([dict(d, w=d[key]) for d in traces], det, v.wheelbase_m, samples, scale=scale)
+        print(fmt_offline(name, r))
+        log.info("%s: th1 %s th2 %s th_perc %.2f roughness_k %.2f", key, [round(x, 3) for x in cfg.th1_mps],
+                 [round(x, 3) for x in cfg.th2_mps], cfg.th_perc, cfg.roughness_k)
 
 
 def main() -> None:
@@ -158,6 +162,8 @@ def main() -> None:
                     tt = r.truth_traces
                     d["w_true"] = np.column_stack([np.interp(d["t"], tt["t"], tt["v1"]),
                                                    np.interp(d["t"], tt["t"], tt["v2"])])
+                    d["w_road"] = np.column_stack([np.interp(d["t"], tt["t"], tt["r1dot"]),
+                                                   np.interp(d["t"], tt["t"], tt["r2dot"])])
                     traces.append(d)
                 sc = score(r.truth_features, [x.to_dict() for x in res.reports])
                 totals[kind] = merge(totals.get(kind, {}), sc)

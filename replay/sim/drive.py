@@ -320,6 +320,7 @@ def simulate_drive(spec: DriveSpec, plant_vehicle: Vehicle, sensors_vehicle: Veh
         "t": t, "q1": out.defl[idx, 0], "q2": out.defl[idx, 1],
         "zdot_front": _front_heave_velocity(out, plant_vehicle, dt)[idx], "thetadot": out.roll_rate[idx],
         "v1": out.hub_vel[idx, 0], "v2": out.hub_vel[idx, 1], "speed": speed,
+        "r1dot": rdot[idx, 0], "r2dot": rdot[idx, 1],     # the (enveloped) road's velocity under FL, FR
         "accel_bias": np.full(K, accel_bias), "roll_bias": np.full(K, roll_bias),
     }
     return DriveResult(t=t, signals=sig, gps_t=gps_t, gps=gps, truth_features=truth, truth_traces=traces,
