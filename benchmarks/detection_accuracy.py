@@ -31,6 +31,7 @@ from collections import Counter, defaultdict
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 from onboard.config import PipelineConfig
 from onboard.replay_run import make_tracker, replay_frames
@@ -149,7 +150,8 @@ def main() -> None:
         by_class: dict[str, dict] = {}
         base: dict[float, dict] = {}
         traces: list[dict] = []
-        for spec in suite(args.drives, args.duration):
+        label = "nominal plant" if not off else f"plant ~{off:.0%} off"
+        for spec in tqdm(list(suite(args.drives, args.duration)), desc=f"drives, {label}", file=sys.stderr):
             plant = plant_for(v, off, spec.seed)
             r = simulate_drive(spec, plant, v)
             frames = drive_frames(r)
