@@ -61,7 +61,7 @@ def plant_for(v, off: float, seed: int):
                     roll_inertia_kgm2=f(), tire_stiffness_n_per_m=f(), unsprung_mass_kg=f())
 
 
-BASELINE_THRESHOLDS = (0.2, 0.25, 0.3, 0.4, 0.5, 0.6, 0.8, 1.0)
+BASELINE_THRESHOLDS = (0.2, 0.25, 0.3, 0.4, 0.5, 0.6, 0.8, 1.0, 1.2, 1.5, 2.0)
 
 
 def deflection_rate_baseline(r, th: float) -> list[dict]:
@@ -77,6 +77,15 @@ def deflection_rate_baseline(r, th: float) -> list[dict]:
             out.append({"lat": lat[k], "lon": lon[k], "label": "small_pothole_left"})
             last = r.t[k]
     return out
+
+
+def precise_baseline(scores: dict[float, dict], min_precision: float = 0.95) -> tuple[float, dict]:
+    """The baseline's threshold with the highest recall at precision ≥ ``min_precision`` (the
+    issue's bar; in hindsight), or its most precise one if none gets there."""
+    prec = lambda sc: sc["tp"] / max(sc["tp"] + sc["fp"], 1)
+    ok = [k for k in scores if prec(scores[k]) >= min_precision]
+    th = max(ok, key=lambda k: scores[k]["tp"]) if ok else max(scores, key=lambda k: prec(scores[k]))
+    return th, scores[th]
 
 
 def best_baseline(scores: dict[float, dict]) -> tuple[float, dict]:
@@ -176,6 +185,8 @@ def main() -> None:
                 base[th] = merge(base.get(th, {}), score(r.truth_features, deflection_rate_baseline(r, th)))
         th, sc = best_baseline(base)
         totals[f"baseline |dq/dt| > {th:g} m/s"] = sc
+        th, sc = precise_baseline(base)
+        totals[f"baseline |dq/dt| > {th:g}, prec>=0.95"] = sc
         print(f"--- plant {'nominal' if not off else f'~{off:.0%} off the vehicle file'}, {args.drives} drives x {args.duration:.0f} s")
         for name, s in {**totals, **dict(sorted(by_class.items()))}.items():
             print(fmt(name, s))
