@@ -6,9 +6,11 @@ sunk manhole covers and rough patches; sensor bias and noise, GPS error and
 outages) the log goes through the DBC and the full replay pipeline.  A report
 matches a true anomaly when it lies within ``--match-m`` of it (by true
 front-axle time, converted to distance).  Prints recall, precision, label
-accuracy, median localisation error, per-class recall, for JDP and KF, at
-nominal plant parameters and with the plant off the vehicle file; and, as a
-baseline measured in the same run, a plain threshold on the deflection rate.
+accuracy, median localisation error, per-class recall (found/total), for JDP
+and KF, at nominal plant parameters and with the plant off the vehicle file;
+and, as a baseline measured in the same run, a plain threshold on the
+deflection rate.  Recall and precision carry their 95 % Wilson intervals: the
+suite's ~190 anomalies measure recall to about ±0.07, a class to about ±0.17.
 
 With ``--ceiling N`` (default 40) it also bounds what a better estimator
 could add: Algorithm 3.1 alone is run over the nominal drives' ŵ traces and
@@ -114,27 +116,19 @@ def hindsight_best(drives: list[dict], base, wheelbase: float, samples: int, see
     return best, best_cfg
 
 
-def fmt_offline(name: str, r: dict) -> str:
-    rec, prec = r["tp"] / max(r["n_true"], 1), r["tp"] / max(r["tp"] + r["fp"], 1)
-    pcs = " ".join(f"{k.replace('_pothole', '').replace('large', 'L').replace('small', 'S')}={h / max(n, 1):.2f}"
-                   for k, (h, n) in sorted(r["per_class"].items()))
-    return (f"{name:46s} recall {rec:.3f}  precision {prec:.3f}  label acc {r['correct'] / max(r['tp'], 1):.3f}"
-            f"  (tp {r['tp']}, fp {r['fp']}, true {r['n_true']})\n{'':46s} per class: {pcs}")
-
-
 def print_ceiling(traces: list[dict], v, samples: int) -> None:
     """Algorithm 3.1 offline on the JDP's ŵ, on the true wheel velocities and on the true road
     velocities under the wheels, tuned in hindsight."""
     det = PipelineConfig().detector
     print(f"--- ceiling: Algorithm 3.1 alone on the nominal drives, scored by odometer; "
           f"'tuned' = best of {samples} random parameter sets at precision >= 0.95 on these drives")
-    print(fmt_offline("JDP w-hat, shipped thresholds", evaluate_detail(det, traces, v.wheelbase_m)))
+    print(fmt("JDP w-hat, shipped thresholds", evaluate_detail(det, traces, v.wheelbase_m), 46))
     r, cfg = hindsight_best(traces, det, v.wheelbase_m, samples)
-    print(fmt_offline("JDP w-hat, tuned", r))
+    print(fmt("JDP w-hat, tuned", r, 46))
     for name, key, scale in (("true wheel velocities (perfect estimator), tuned", "w_true", (1.0, 3.0)),
                              ("true road velocities under the wheels, tuned", "w_road", (1.0, 8.0))):
         r, cfg = hindsight_best([dict(d, w=d[key]) for d in traces], det, v.wheelbase_m, samples, scale=scale)
-        print(fmt_offline(name, r))
+        print(fmt(name, r, 46))
         log.info("%s: th1 %s th2 %s th_perc %.2f roughness_k %.2f", key, [round(x, 3) for x in cfg.th1_mps],
                  [round(x, 3) for x in cfg.th2_mps], cfg.th_perc, cfg.roughness_k)
 

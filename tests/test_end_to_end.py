@@ -17,7 +17,7 @@ from onboard.vehicle import load_vehicle
 from replay.logs import drive_frames
 from replay.sim.drive import DriveSpec, simulate_drive
 from replay.sim.road import Feature
-from replay.sim.scoring import score
+from replay.sim.scoring import fmt, interval, score
 
 
 def _features():
@@ -55,6 +55,23 @@ def test_every_label_detected_and_labelled(vehicle, every_label_drive):
     # per-anomaly outcome, as the benchmark's recall-by-speed plot uses it
     assert len(sc["matched"]) == 6 and sum(found for _, _, found in sc["matched"]) == sc["tp"]
     assert {k for k, _, _ in sc["matched"]} == {f["kind"] for f in every_label_drive.truth_features if f["anomaly"]}
+
+
+def test_benchmark_rows_carry_the_suite_size_uncertainty(vehicle, every_label_drive):
+    # 126 of 190: the interval holds the estimate, is about ±0.07 wide and leaves 0.85 out
+    lo, hi = interval(126, 190)
+    assert lo < 126 / 190 < hi and 0.12 < hi - lo < 0.15 and hi < 0.85
+    lo4, hi4 = interval(4 * 126, 4 * 190)          # four times the suite: half as wide
+    assert abs((hi4 - lo4) - (hi - lo) / 2) < 0.01
+    assert interval(0, 0) == (0.0, 1.0) and interval(0, 5)[0] == 0.0 and interval(5, 5)[1] == 1.0
+    cfg = PipelineConfig()
+    res = replay_frames(drive_frames(every_label_drive), vehicle, cfg, make_tracker(vehicle, cfg))
+    sc = score(every_label_drive.truth_features, [r.to_dict() for r in res.reports])
+    row = fmt("jdp", sc)
+    rl, rh = interval(sc["tp"], sc["n_true"])
+    assert f"recall {sc['tp'] / 6:.3f} [{rl:.2f}, {rh:.2f}]" in row and "median loc err" in row
+    assert "speed_bump=" in row and f"({sc['per_class']['speed_bump'][0]}/1)" in row
+    assert "median loc err" not in fmt("offline", {k: sc[k] for k in ("tp", "fp", "n_true", "correct", "per_class")})
 
 
 def test_recall_by_speed_plot(tmp_path):

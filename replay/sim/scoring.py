@@ -5,6 +5,7 @@ import math
 from collections import defaultdict
 
 import numpy as np
+from scipy.stats import binomtest
 
 EARTH_R = 6_378_137.0
 
@@ -55,14 +56,34 @@ def merge(a: dict, b: dict) -> dict:
     return out
 
 
-def fmt(name: str, s: dict) -> str:
+def interval(k: int, n: int, level: float = 0.95) -> tuple[float, float]:
+    """Wilson score interval of a proportion k/n (scipy); (0, 1) when n is 0.
+
+    A suite of ~200 anomalies measures recall to about ±0.07, a class of ~30 to
+    about ±0.17: the benchmark prints the interval so that differences smaller
+    than that are not read as progress.
+    """
+    if n <= 0:
+        return 0.0, 1.0
+    ci = binomtest(int(k), int(n)).proportion_ci(confidence_level=level, method="wilson")
+    return float(ci.low), float(ci.high)
+
+
+def fmt(name: str, s: dict, width: int = 28) -> str:
+    """One benchmark row: recall and precision with their 95 % Wilson intervals, labels, localisation
+    (where ``s`` has the errors), and recall per class (found/total)."""
+    n_rep = s["tp"] + s["fp"]
     rec = s["tp"] / max(s["n_true"], 1)
-    prec = s["tp"] / max(s["tp"] + s["fp"], 1)
+    prec = s["tp"] / max(n_rep, 1)
     lab = s["correct"] / max(s["tp"], 1)
-    med = float(np.median(s["errs"])) if s["errs"] else float("nan")
+    rl, rh = interval(s["tp"], s["n_true"])
+    pl, ph = interval(s["tp"], n_rep)
+    errs = s.get("errs")
+    loc = f"  median loc err {float(np.median(errs)):.2f} m" if errs else ""
     pcs = " ".join(f"{k.replace('_pothole', '').replace('large', 'L').replace('small', 'S')}={h / max(n, 1):.2f}"
-                   for k, (h, n) in sorted(s["per_class"].items()))
-    return (f"{name:28s} recall {rec:.3f}  precision {prec:.3f}  label acc {lab:.3f}  "
-            f"median loc err {med:.2f} m  (tp {s['tp']}, fp {s['fp']}, true {s['n_true']})\n{'':28s} per class: {pcs}")
+                   f" ({h}/{n})" for k, (h, n) in sorted(s["per_class"].items()))
+    return (f"{name:{width}s} recall {rec:.3f} [{rl:.2f}, {rh:.2f}]  precision {prec:.3f} [{pl:.2f}, {ph:.2f}]  "
+            f"label acc {lab:.3f}{loc}  (tp {s['tp']}, fp {s['fp']}, true {s['n_true']})"
+            f"\n{'':{width}s} per class: {pcs}")
 
 
