@@ -3,7 +3,12 @@
 Part 1: the onboard runtime at 100 Hz for --seconds (60) with the simulated
 ECU on the same virtual bus (same process, separate threads: the python-can
 virtual interface is in-process; on SocketCAN they would be two processes).
-Prints tick compute time p50/p99, loop lag and jitter p50/p99/max, overruns.
+Prints tick compute time p50/p99/max, loop lag and jitter p50/p99/max, and
+overruns, split out: a *late wake-up* is an overrun where the loop had finished
+its work in time and gone to sleep, and the OS woke it more than a period
+after the deadline.  The bare 100 Hz timer (no work at all) run first measures
+how often this machine does that; on a VM whose idle vCPU the host deschedules
+it does so now and then whatever the loop's code.
 
 Part 2: a sender thread floods the bus at increasing frame rates (known and
 unknown IDs) for --load-seconds each while the runtime runs; a rate counts as
@@ -50,11 +55,18 @@ def bare_timer(seconds: float) -> dict:
 def spin_gaps(seconds: float) -> dict:
     """Second baseline: a thread that never sleeps, reading the clock in a tight loop.
 
-    Every gap between two consecutive reads is time the process was not running.
-    On a machine that schedules us promptly the largest gap is well under a
-    millisecond; gaps of tens of ms mean the host (hypervisor, sandbox) takes
-    the CPU away, and no loop design can then keep a 2 ms lag bound.
+    Every gap between two consecutive reads is time the process was not running
+    although it wanted to: the host (hypervisor, sandbox) or the kernel took a
+    *running* CPU away.  It runs at normal priority — a SCHED_FIFO thread that
+    never sleeps is throttled by the kernel for 50 ms of every second, which an
+    earlier version of this benchmark measured by mistake (the bare timer left
+    the thread at SCHED_FIFO; :func:`onboard.runtime.realtime.realtime_loop`
+    now restores the policy).  It does not see the wake-up latency of an idle
+    CPU; the bare timer does.
     """
+    import os
+    if hasattr(os, "sched_getscheduler") and os.sched_getscheduler(0) != os.SCHED_OTHER:
+        raise RuntimeError("spin_gaps must run at normal priority (SCHED_FIFO would be throttled)")
     import numpy as np
     gaps = []
     t0 = last = time.monotonic()
@@ -130,18 +142,20 @@ def main() -> None:
     args = ap.parse_args()
     logging.basicConfig(level=logging.ERROR)
     base = bare_timer(args.seconds)
-    print(f"baseline, bare 100 Hz timer with no work for {args.seconds:.0f} s: {base['overruns']} overruns, "
+    print(f"baseline, bare 100 Hz timer with no work for {args.seconds:.0f} s: {base['overruns']} overruns "
+          f"({base['late_wakeups']} late wake-ups), "
           f"lag p50 {base['lag_ms_p50']:.3f} ms p99 {base['lag_ms_p99']:.3f} ms max {base['lag_ms_max']:.3f} ms, "
           f"jitter p99 {base['jitter_ms_p99']:.3f} ms")
     spin = spin_gaps(min(args.seconds, 20.0))
     print(f"baseline, a thread that never sleeps for {min(args.seconds, 20.0):.0f} s: "
           f"{spin['stalls_over_2ms']} stalls over 2 ms (p99 of stalls over 0.1 ms {spin['stall_ms_p99']:.3f} ms, "
-          f"max {spin['stall_ms_max']:.3f} ms): time the host did not run this process at all")
+          f"max {spin['stall_ms_max']:.3f} ms): time a running process was not run")
     s = loop_timing(args.seconds)
     lp = s["loop"]
     print(f"loop at 100 Hz for {args.seconds:.0f} s next to the simulated ECU: {lp['ticks']} ticks, "
-          f"{lp['overruns']} overruns, {lp['skipped_ticks']} skipped")
-    print(f"  tick compute  p50 {lp['compute_ms_p50']:.3f} ms  p99 {lp['compute_ms_p99']:.3f} ms")
+          f"{lp['overruns']} overruns ({lp['late_wakeups']} late wake-ups), {lp['skipped_ticks']} skipped")
+    print(f"  tick compute  p50 {lp['compute_ms_p50']:.3f} ms  p99 {lp['compute_ms_p99']:.3f} ms  "
+          f"max {lp['compute_ms_max']:.3f} ms")
     print(f"  lag           p50 {lp['lag_ms_p50']:.3f} ms  p99 {lp['lag_ms_p99']:.3f} ms  max {lp['lag_ms_max']:.3f} ms")
     print(f"  jitter        p50 {lp['jitter_ms_p50']:.3f} ms  p99 {lp['jitter_ms_p99']:.3f} ms  max {lp['jitter_ms_max']:.3f} ms")
     print(f"  lag p99 ratio to the bare timer: {lp['lag_ms_p99'] / max(base['lag_ms_p99'], 1e-9):.2f}")

@@ -46,11 +46,37 @@ def test_ratekeeper_is_drift_free_and_counts_overruns():
         rk.wait()
     # the grid is unchanged by the late tick: deadline k = first + k·T
     assert rk.deadline() == pytest.approx(first + 50 * 0.01)
-    assert rk.stats.overruns == 1
+    assert rk.stats.overruns == 1 and rk.stats.late_wakeups == 0     # the work was late, not the OS
+    assert rk.stats.summary()["compute_ms_max"] == pytest.approx(25.0)
+    rk.sleep = lambda d: setattr(c, "t", c.t + d + 0.015)              # one sleep overshoots by 1.5 periods
+    c.t += 0.002
+    rk.wait()
+    rk.sleep = c.sleep
+    assert rk.stats.overruns == 2 and rk.stats.late_wakeups == 1
     c.t += 0.2              # 20 periods behind: the missed ticks are skipped, the phase kept
     d = rk.wait()
     assert rk.stats.skipped >= 14
     assert (d - first) / 0.01 == pytest.approx(round((d - first) / 0.01), abs=1e-6)
+
+
+def test_realtime_loop_undoes_its_scheduling_policy_so_later_threads_do_not_inherit_it():
+    import os
+    from onboard.runtime.realtime import realtime_loop
+    before = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
+    seen = {}
+    with realtime_loop(priority=10):
+        seen["inside"] = os.sched_getscheduler(0)
+    after = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
+    assert after == before
+    th = threading.Thread(target=lambda: seen.setdefault("child", os.sched_getscheduler(0)))
+    th.start(); th.join()
+    assert seen["child"] == before[0]          # a thread started after the loop is not SCHED_FIFO
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
+        os.sched_setscheduler(0, *before[:1], os.sched_param(before[1]))
+    except PermissionError:
+        return                                  # no CAP_SYS_NICE here: the loop ran at normal priority
+    assert seen["inside"] == os.SCHED_FIFO
 
 
 def test_damping_arbiter_sends_at_10hz_and_on_change_and_falls_back():

@@ -27,6 +27,7 @@ class RateStats:
     keep: int = 100_000
     ticks: int = 0
     overruns: int = 0
+    late_wakeups: int = 0     # overruns that began asleep and on time: the OS woke the loop > 1 period late
     skipped: int = 0
     lag: list[float] = field(default_factory=list)
     jitter: list[float] = field(default_factory=list)
@@ -40,13 +41,15 @@ class RateStats:
     def summary(self) -> dict[str, float]:
         def pct(a: list[float], q: float) -> float:
             return float(np.percentile(a, q) * 1000) if a else float("nan")
-        return {"ticks": self.ticks, "overruns": self.overruns, "skipped_ticks": self.skipped,
+        return {"ticks": self.ticks, "overruns": self.overruns, "late_wakeups": self.late_wakeups,
+                "skipped_ticks": self.skipped,
                 "lag_ms_p50": pct(self.lag, 50), "lag_ms_p99": pct(self.lag, 99),
                 "lag_ms_max": float(max(self.lag) * 1000) if self.lag else float("nan"),
                 "jitter_ms_p50": pct([abs(j) for j in self.jitter], 50),
                 "jitter_ms_p99": pct([abs(j) for j in self.jitter], 99),
                 "jitter_ms_max": float(max(abs(j) for j in self.jitter) * 1000) if self.jitter else float("nan"),
-                "compute_ms_p50": pct(self.compute, 50), "compute_ms_p99": pct(self.compute, 99)}
+                "compute_ms_p50": pct(self.compute, 50), "compute_ms_p99": pct(self.compute, 99),
+                "compute_ms_max": float(max(self.compute) * 1000) if self.compute else float("nan")}
 
 
 class Ratekeeper:
@@ -104,6 +107,8 @@ class Ratekeeper:
         st.ticks += 1
         if lag > self.interval:   # started after the next tick was already due: an overrun
             st.overruns += 1
+            if remaining > 0:     # the work was done in time; the sleep overshot (scheduler, host)
+                st.late_wakeups += 1
         st._add(st.lag, max(lag, 0.0))
         if self._last_start is not None:
             st._add(st.jitter, (start - self._last_start) - self.interval)

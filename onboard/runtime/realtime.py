@@ -6,6 +6,13 @@
   loop thread waking at its deadline gets the GIL promptly;
 * SCHED_FIFO at ``priority`` where the OS allows it (root, or CAP_SYS_NICE);
   otherwise it runs at normal priority and says so.
+
+Everything is undone when the loop ends, the scheduling policy included: a
+thread left at SCHED_FIFO would hand the policy to every thread it starts
+later (Linux threads inherit it), and a SCHED_FIFO thread that then computes
+without sleeping is throttled by the kernel for 50 ms of every second
+(``sched_rt_runtime_us`` = 950000 of ``sched_rt_period_us`` = 1000000) —
+stalls that look like the host's but are the program's own.
 """
 from __future__ import annotations
 
@@ -40,11 +47,19 @@ def realtime_loop(switch_interval_s: float = 0.0005, priority: int | None = 50) 
     gc.freeze()
     gc.disable()
     sys.setswitchinterval(switch_interval_s)
-    if priority is not None:
-        set_thread_realtime(priority)
+    previous = None
+    if priority is not None and hasattr(os, "sched_getscheduler"):
+        previous = (os.sched_getscheduler(0), os.sched_getparam(0))
+        if not set_thread_realtime(priority):
+            previous = None
     try:
         yield
     finally:
+        if previous is not None:
+            try:
+                os.sched_setscheduler(0, *previous)
+            except OSError as exc:
+                log.warning("could not restore the thread's scheduling policy: %s", exc)
         sys.setswitchinterval(old_switch)
         gc.unfreeze()
         if was_enabled:
