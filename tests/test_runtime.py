@@ -48,11 +48,14 @@ def test_ratekeeper_is_drift_free_and_counts_overruns():
     assert rk.deadline() == pytest.approx(first + 50 * 0.01)
     assert rk.stats.overruns == 1 and rk.stats.late_wakeups == 0     # the work was late, not the OS
     assert rk.stats.summary()["compute_ms_max"] == pytest.approx(25.0)
-    rk.sleep = lambda d: setattr(c, "t", c.t + d + 0.015)              # one sleep overshoots by 1.5 periods
+    rk.sleep = lambda d: setattr(c, "t", c.t + d + 0.025)              # one sleep overshoots by 2.5 periods
     c.t += 0.002
     rk.wait()
     rk.sleep = c.sleep
-    assert rk.stats.overruns == 2 and rk.stats.late_wakeups == 1
+    for _ in range(3):                                                 # two catch-up ticks, still late
+        c.t += 0.002
+        rk.wait()
+    assert rk.stats.overruns == 3 and rk.stats.late_wakeups == 2
     c.t += 0.2              # 20 periods behind: the missed ticks are skipped, the phase kept
     d = rk.wait()
     assert rk.stats.skipped >= 14

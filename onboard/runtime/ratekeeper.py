@@ -27,7 +27,7 @@ class RateStats:
     keep: int = 100_000
     ticks: int = 0
     overruns: int = 0
-    late_wakeups: int = 0     # overruns that began asleep and on time: the OS woke the loop > 1 period late
+    late_wakeups: int = 0     # overruns from a sleep the OS ended > 1 period late (Ratekeeper.wait)
     skipped: int = 0
     lag: list[float] = field(default_factory=list)
     jitter: list[float] = field(default_factory=list)
@@ -68,6 +68,7 @@ class Ratekeeper:
         self._k = 0
         self._last_start: float | None = None
         self._work_start: float | None = None
+        self._woke_late = False
 
     @property
     def frame(self) -> int:
@@ -85,12 +86,21 @@ class Ratekeeper:
         return self._t0
 
     def wait(self) -> float:
-        """Record the finished tick's compute time, sleep to the next deadline; return it."""
+        """Record the finished tick's compute time, sleep to the next deadline; return it.
+
+        An overrun is a tick that starts more than a period after its deadline.  It
+        counts as a *late wake-up* when it goes back to a sleep the OS ended more
+        than a period late, with every tick since then computing in under a period
+        (the catch-up ticks after one long stall count too); otherwise the work was
+        too slow.
+        """
+        compute = None
         if self._t0 is None:
             self.start()
         else:
             if self._work_start is not None:
-                self.stats._add(self.stats.compute, self.clock() - self._work_start)
+                compute = self.clock() - self._work_start
+                self.stats._add(self.stats.compute, compute)
             self._k += 1
         now = self.clock()
         behind = now - self.deadline()
@@ -105,10 +115,16 @@ class Ratekeeper:
         lag = start - self.deadline()
         st = self.stats
         st.ticks += 1
+        if remaining > 0:
+            self._woke_late = lag > self.interval
+        elif compute is not None and compute > self.interval:
+            self._woke_late = False          # behind because of the work
         if lag > self.interval:   # started after the next tick was already due: an overrun
             st.overruns += 1
-            if remaining > 0:     # the work was done in time; the sleep overshot (scheduler, host)
+            if self._woke_late:
                 st.late_wakeups += 1
+        else:
+            self._woke_late = False
         st._add(st.lag, max(lag, 0.0))
         if self._last_start is not None:
             st._add(st.jitter, (start - self._last_start) - self.interval)
