@@ -14,6 +14,7 @@ from onboard.runtime.bus import BusUnavailable, CanPort
 from onboard.runtime.damping import DampingArbiter, FixedModeSource, ModeRequest
 from onboard.runtime.live import OnboardRuntime
 from onboard.runtime.ratekeeper import Ratekeeper
+from onboard.vehicle import load_vehicle
 from replay.sim.drive import DriveSpec
 from replay.sim.ecu import SimEcu
 
@@ -74,6 +75,12 @@ def test_realtime_loop_undoes_its_scheduling_policy_so_later_threads_do_not_inhe
     th = threading.Thread(target=lambda: seen.setdefault("child", os.sched_getscheduler(0)))
     th.start(); th.join()
     assert seen["child"] == before[0]          # a thread started after the loop is not SCHED_FIFO
+    port = CanPort("virtual", channel())
+    try:                                        # the simulated ECU run on the calling thread gives it back too
+        SimEcu(load_vehicle(), port, DriveSpec(duration_s=2.0, speed_mps=10.0, seed=1)).run(0.05)
+    finally:
+        port.close()
+    assert (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority) == before
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
         os.sched_setscheduler(0, *before[:1], os.sched_param(before[1]))

@@ -39,6 +39,25 @@ def set_thread_realtime(priority: int = 50) -> bool:
 
 
 @contextmanager
+def thread_priority(priority: int | None) -> Iterator[bool]:
+    """SCHED_FIFO at ``priority`` for the calling thread while inside (None: unchanged); the
+    previous policy is restored on exit.  Yields whether real-time priority took effect."""
+    previous = None
+    if priority is not None and hasattr(os, "sched_getscheduler"):
+        previous = (os.sched_getscheduler(0), os.sched_getparam(0))
+        if not set_thread_realtime(priority):
+            previous = None
+    try:
+        yield previous is not None
+    finally:
+        if previous is not None:
+            try:
+                os.sched_setscheduler(0, *previous)
+            except OSError as exc:
+                log.warning("could not restore the thread's scheduling policy: %s", exc)
+
+
+@contextmanager
 def realtime_loop(switch_interval_s: float = 0.0005, priority: int | None = 50) -> Iterator[None]:
     """Freeze and disable the GC and shorten the switch interval for the duration of a loop."""
     old_switch = sys.getswitchinterval()
@@ -47,19 +66,10 @@ def realtime_loop(switch_interval_s: float = 0.0005, priority: int | None = 50) 
     gc.freeze()
     gc.disable()
     sys.setswitchinterval(switch_interval_s)
-    previous = None
-    if priority is not None and hasattr(os, "sched_getscheduler"):
-        previous = (os.sched_getscheduler(0), os.sched_getparam(0))
-        if not set_thread_realtime(priority):
-            previous = None
     try:
-        yield
+        with thread_priority(priority):
+            yield
     finally:
-        if previous is not None:
-            try:
-                os.sched_setscheduler(0, *previous)
-            except OSError as exc:
-                log.warning("could not restore the thread's scheduling policy: %s", exc)
         sys.setswitchinterval(old_switch)
         gc.unfreeze()
         if was_enabled:

@@ -94,8 +94,11 @@ class SimEcu:
                 log.info("sim ECU: damping now mode %d", mode)
 
     def run(self, duration_s: float | None = None) -> EcuStats:
-        from onboard.runtime.realtime import set_thread_realtime
-        set_thread_realtime(40)
+        from onboard.runtime.realtime import thread_priority
+        with thread_priority(40):          # below the runtime's loop (50); restored on return
+            return self._run(duration_s)
+
+    def _run(self, duration_s: float | None) -> EcuStats:
         rk = Ratekeeper(1.0 / self.period)
         sub = int(round(self.period / self.spec.sim_dt))
         n_ticks = len(self.inputs.v) // sub
