@@ -34,6 +34,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.signal import lfilter, ss2tf
 
 from onboard.estimation.discretize import foh
 
@@ -69,15 +70,23 @@ def iri(elevation_m: np.ndarray, dx_m: float, smooth_m: float = 0.25) -> float:
     Phi, G0, G1 = foh(A, B, dt)
     n11 = min(int(round(11.0 / dx_m)), len(y) - 1)
     slope = (y[n11] - y[0]) / (n11 * dx_m)
-    x = np.array([y[0], slope * IRI_SPEED, y[0], slope * IRI_SPEED])
-    total = 0.0
-    # accumulate |ż_s − ż_u| with the trapezoid rule over each step
-    rs_prev = abs(x[1] - x[3])
-    for i in range(len(y) - 1):
-        x = Phi @ x + G0[:, 0] * y[i] + G1[:, 0] * (y[i + 1] - y[i])
-        rs = abs(x[1] - x[3])
-        total += 0.5 * (rs_prev + rs) * dt
-        rs_prev = rs
+    x0 = np.array([y[0], slope * IRI_SPEED, y[0], slope * IRI_SPEED])
+    # x[k+1] = Φ x[k] + (G0 − G1) y[k] + G1 y[k+1], x[0] = x0; output ż_s − ż_u = C x[k].
+    # Run as a zero-state system one sample ahead (its state at m+1 is x[m]; x0 enters as a unit
+    # pulse on a third input), each input through its transfer function with lfilter (C loop).
+    n = len(y)
+    C = np.array([[0.0, 1.0, 0.0, -1.0]])
+    Bx = np.column_stack([G0[:, 0] - G1[:, 0], G1[:, 0], x0])
+    u = np.zeros((n + 1, 3))
+    u[1:n, 0] = y[:-1]
+    u[1:n, 1] = y[1:]
+    u[0, 2] = 1.0
+    out = np.zeros(n + 1)
+    for i in range(3):
+        num, den = ss2tf(Phi, Bx[:, i:i + 1], C, np.zeros((1, 1)))
+        out += lfilter(num[0], den, u[:, i])
+    rs = np.abs(out[1:])
+    total = float(np.sum(0.5 * (rs[:-1] + rs[1:])) * dt)      # trapezoid rule over each step
     length = (len(y) - 1) * dx_m
     return 1000.0 * total / length
 
