@@ -6,7 +6,8 @@ virtual interface is in-process; on SocketCAN they would be two processes).
 Prints tick compute time p50/p99/max, loop lag and jitter p50/p99/max, and
 overruns, split out: a *late wake-up* is an overrun where the loop had finished
 its work in time and gone to sleep, and the OS woke it more than a period
-after the deadline.  The bare 100 Hz timer (no work at all) run first measures
+after the deadline.  The bare 100 Hz timer (no work at all), run first alone
+and then next to the simulated ECU (``--no-ecu-baseline`` skips that), measures
 how often this machine does that; on a VM whose idle vCPU the host deschedules
 it does so now and then whatever the loop's code.
 
@@ -40,15 +41,29 @@ from replay.sim.ecu import SimEcu
 SATURATED_500K = 4000.0
 
 
-def bare_timer(seconds: float) -> dict:
-    """Baseline: the rate keeper with no work at all — what this machine's sleep/wake-up costs."""
+def bare_timer(seconds: float, next_to_ecu: bool = False) -> dict:
+    """Baseline: the rate keeper with no work at all — what this machine's sleep/wake-up costs.
+
+    With ``next_to_ecu`` the simulated ECU runs on a virtual bus beside it and the timer only
+    drains its receive queue: the runtime's surroundings without the runtime's work.
+    """
     from onboard.runtime.ratekeeper import Ratekeeper
     from onboard.runtime.realtime import realtime_loop
+    ecu = port = ecu_port = None
+    if next_to_ecu:
+        ecu_port, port = CanPort("virtual", "bench-bare"), CanPort("virtual", "bench-bare")
+        ecu = SimEcu(load_vehicle(), ecu_port, DriveSpec(duration_s=seconds + 10, speed_mps=12.0, road_class="B",
+                                                         seed=2)).start()
     rk = Ratekeeper(100.0)
     t0 = time.monotonic()
     with realtime_loop():
         while time.monotonic() - t0 < seconds:
             rk.wait()
+            if port is not None:
+                port.drain()
+    if ecu is not None:
+        ecu.stop()
+        ecu_port.close(); port.close()
     return rk.stats.summary()
 
 
@@ -139,6 +154,8 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--load-seconds", type=float, default=10.0)
     ap.add_argument("--rates", default="2000,4000,8000,12000")
+    ap.add_argument("--ecu-baseline", action=argparse.BooleanOptionalAction, default=True,
+                    help="also time the bare timer next to the simulated ECU (its surroundings without its work)")
     args = ap.parse_args()
     logging.basicConfig(level=logging.ERROR)
     base = bare_timer(args.seconds)
@@ -146,6 +163,11 @@ def main() -> None:
           f"({base['late_wakeups']} late wake-ups), "
           f"lag p50 {base['lag_ms_p50']:.3f} ms p99 {base['lag_ms_p99']:.3f} ms max {base['lag_ms_max']:.3f} ms, "
           f"jitter p99 {base['jitter_ms_p99']:.3f} ms")
+    if args.ecu_baseline:
+        be = bare_timer(args.seconds, next_to_ecu=True)
+        print(f"baseline, bare 100 Hz timer next to the simulated ECU for {args.seconds:.0f} s: {be['overruns']} "
+              f"overruns ({be['late_wakeups']} late wake-ups), lag p50 {be['lag_ms_p50']:.3f} ms "
+              f"p99 {be['lag_ms_p99']:.3f} ms max {be['lag_ms_max']:.3f} ms")
     spin = spin_gaps(min(args.seconds, 20.0))
     print(f"baseline, a thread that never sleeps for {min(args.seconds, 20.0):.0f} s: "
           f"{spin['stalls_over_2ms']} stalls over 2 ms (p99 of stalls over 0.1 ms {spin['stall_ms_p99']:.3f} ms, "
