@@ -1,0 +1,188 @@
+"""Boosted tree ensembles as plain arrays: load, save, evaluate (pure numerics).
+
+The learned decision (:mod:`onboard.detection.window`) is trained with
+scikit-learn's ``HistGradientBoostingClassifier`` but not run with it: a
+single-row ``predict_proba`` costs 5–25 ms there (thread-pool start-up per
+call), more than the loop's 10 ms tick, and a pickled estimator is bound to
+the scikit-learn version that wrote it.  The trees are exported once to flat
+arrays (an ``.npz`` file, no pickle) and evaluated here for all trees at once,
+one tree level per numpy step: about 0.1 ms per candidate.
+
+Semantics are those of scikit-learn's ``TreePredictor`` for numerical
+features: go left when ``x[feature] <= threshold``, a NaN goes the way
+``missing_left`` says; a class's raw score is its baseline plus the values of
+the leaves its trees reach (the learning rate is already in them); the
+probability is the logistic of the one score (binary) or the softmax of the
+class scores (multi-class).  One file may hold several named ensembles
+(:func:`save_models`, :func:`load_models`).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from onboard.errors import ConfigError
+
+
+_ARRAYS = ("feature", "threshold", "left", "right", "missing_left", "is_leaf", "value")
+
+
+@dataclass(frozen=True)
+class TreeEnsemble:
+    """Classification trees, ``T`` trees padded to ``N`` nodes each; tree ``i`` adds to the
+    score of class ``tree_class[i]``; ``baseline`` has one entry per score (1: binary).
+
+    ``meta`` carries what the trainer recorded (feature layout, channels,
+    decision threshold, class names, training figures); it is stored as string pairs.
+    """
+
+    feature: np.ndarray        # (T, N) int32
+    threshold: np.ndarray      # (T, N) float64
+    left: np.ndarray           # (T, N) int32
+    right: np.ndarray          # (T, N) int32
+    missing_left: np.ndarray   # (T, N) bool
+    is_leaf: np.ndarray        # (T, N) bool
+    value: np.ndarray          # (T, N) float64
+    baseline: np.ndarray       # (K,) float64
+    tree_class: np.ndarray     # (T,) int32, in [0, K)
+    depth: int
+    meta: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def n_features(self) -> int:
+        return int(self.meta.get("n_features", int(self.feature.max()) + 1))
+
+    @property
+    def classes(self) -> list[str]:
+        """Class names (multi-class), in score order."""
+        return self.meta["classes"].split(",") if "classes" in self.meta else []
+
+    def __post_init__(self) -> None:
+        # flat form for evaluation: node k of tree i is i·N + k; a leaf points to itself both ways
+        T, N = self.feature.shape
+        base = (np.arange(T) * N)[:, None]
+        own = base + np.arange(N)[None, :]
+        left = np.where(self.is_leaf, own, base + self.left).ravel()
+        right = np.where(self.is_leaf, own, base + self.right).ravel()
+        object.__setattr__(self, "_flat", (self.feature.ravel(), self.threshold.ravel(), left, right,
+                                           self.missing_left.ravel(), self.value.ravel(), base.ravel()))
+
+    def scores(self, x: np.ndarray) -> np.ndarray:
+        """Raw scores (K,) of one feature vector ``x``."""
+        x = np.asarray(x, float)
+        if x.ndim != 1 or len(x) != self.n_features:
+            raise ValueError(f"expected {self.n_features} features, got shape {x.shape}")
+        feat, thr, left, right, miss, value, node = self._flat
+        nan = bool(np.isnan(x).any())
+        for level in range(self.depth):
+            xv = x[feat[node]]
+            go_left = xv <= thr[node]
+            if nan:
+                go_left = np.where(np.isnan(xv), miss[node], go_left)
+            nxt = np.where(go_left, left[node], right[node])
+            if level % 4 == 3 and np.array_equal(nxt, node):
+                break
+            node = nxt
+        return self.baseline + np.bincount(self.tree_class, weights=value[node], minlength=len(self.baseline))
+
+    def probability(self, x: np.ndarray) -> float:
+        """P(class 1 | x) of a binary ensemble."""
+        if len(self.baseline) != 1:
+            raise ValueError("probability() is for binary ensembles; use probabilities()")
+        return float(1.0 / (1.0 + np.exp(-self.scores(x)[0])))
+
+    def probabilities(self, x: np.ndarray) -> np.ndarray:
+        """Class probabilities (K,) of a multi-class ensemble (softmax of the scores)."""
+        z = self.scores(x)
+        e = np.exp(z - z.max())
+        return e / e.sum()
+
+    # ------------------------------------------------------------------
+    def to_arrays(self, prefix: str = "") -> dict[str, np.ndarray]:
+        out = {prefix + k: getattr(self, k) for k in _ARRAYS}
+        out[prefix + "baseline"] = np.asarray(self.baseline, float)
+        out[prefix + "tree_class"] = self.tree_class
+        out[prefix + "depth"] = np.array(self.depth)
+        out[prefix + "meta_keys"] = np.array(list(self.meta.keys()), dtype=str)
+        out[prefix + "meta_values"] = np.array(list(self.meta.values()), dtype=str)
+        return out
+
+    @classmethod
+    def from_arrays(cls, arrs: dict[str, np.ndarray], prefix: str = "", where: str = "model") -> "TreeEnsemble":
+        need = _ARRAYS + ("baseline", "tree_class", "depth")
+        missing = [k for k in need if prefix + k not in arrs]
+        if missing:
+            raise ConfigError(f"{where}: lacks {', '.join(prefix + k for k in missing)}")
+        a = {k: arrs[prefix + k] for k in need}
+        shapes = {a[k].shape for k in _ARRAYS}
+        if len(shapes) != 1 or len(next(iter(shapes))) != 2:
+            raise ConfigError(f"{where}: tree arrays differ in shape")
+        T = a["feature"].shape[0]
+        K = a["baseline"].size
+        if a["tree_class"].shape != (T,) or K < 1 or (T and not 0 <= a["tree_class"].min() <= a["tree_class"].max() < K):
+            raise ConfigError(f"{where}: tree classes do not fit the baseline")
+        keys, vals = arrs.get(prefix + "meta_keys", np.array([])), arrs.get(prefix + "meta_values", np.array([]))
+        meta = dict(zip(keys.tolist(), vals.tolist()))
+        return cls(a["feature"].astype(np.int32), a["threshold"].astype(float), a["left"].astype(np.int32),
+                   a["right"].astype(np.int32), a["missing_left"].astype(bool), a["is_leaf"].astype(bool),
+                   a["value"].astype(float), a["baseline"].astype(float).ravel(), a["tree_class"].astype(np.int32),
+                   int(a["depth"]), meta)
+
+    def save(self, path: str | Path) -> None:
+        save_models(path, {"": self})
+
+    @classmethod
+    def load(cls, path: str | Path) -> "TreeEnsemble":
+        """Read a single model written by :meth:`save`; a missing or broken file is a :class:`ConfigError`."""
+        return load_models(path)[""]
+
+    @classmethod
+    def from_sklearn(cls, clf, meta: dict[str, str] | None = None) -> "TreeEnsemble":
+        """Export a fitted ``HistGradientBoostingClassifier`` (numerical features only)."""
+        K = int(getattr(clf, "n_trees_per_iteration_", 1))
+        trees = [(p[k].nodes, k) for p in clf._predictors for k in range(K)]
+        if any(t["is_categorical"].any() for t, _ in trees):
+            raise ValueError("categorical splits are not supported")
+        T, N = len(trees), max(len(t) for t, _ in trees)
+        out = {k: np.zeros((T, N), dt) for k, dt in (("feature", np.int32), ("threshold", float), ("left", np.int32),
+                                                    ("right", np.int32), ("missing_left", bool), ("value", float))}
+        out["is_leaf"] = np.ones((T, N), bool)
+        for i, (t, _) in enumerate(trees):
+            n = len(t)
+            out["feature"][i, :n] = t["feature_idx"]
+            out["threshold"][i, :n] = t["num_threshold"]
+            out["left"][i, :n] = t["left"]
+            out["right"][i, :n] = t["right"]
+            out["missing_left"][i, :n] = t["missing_go_to_left"]
+            out["is_leaf"][i, :n] = t["is_leaf"]
+            out["value"][i, :n] = t["value"]
+        depth = int(max(t["depth"].max() for t, _ in trees)) + 1
+        m = {"n_features": str(int(clf.n_features_in_))}
+        if K > 1:
+            m["classes"] = ",".join(str(c) for c in clf.classes_)
+        m |= dict(meta or {})
+        return cls(baseline=np.ravel(clf._baseline_prediction).astype(float),
+                   tree_class=np.array([k for _, k in trees], np.int32), depth=depth, meta=m, **out)
+
+
+def save_models(path: str | Path, models: dict[str, "TreeEnsemble"]) -> None:
+    """Write named ensembles to one ``.npz`` (the name "" for a single one)."""
+    arrs: dict[str, np.ndarray] = {"names": np.array(list(models), dtype=str)}
+    for name, m in models.items():
+        arrs |= m.to_arrays(f"{name}." if name else "")
+    np.savez_compressed(path, **arrs)
+
+
+def load_models(path: str | Path) -> dict[str, TreeEnsemble]:
+    """Read what :func:`save_models` wrote; a missing or broken file is a :class:`ConfigError`."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            arrs = {k: z[k] for k in z.files}
+    except FileNotFoundError:
+        raise ConfigError(f"detector model {path}: no such file") from None
+    except Exception as e:        # zip / format errors of a damaged file
+        raise ConfigError(f"detector model {path}: unreadable ({e})") from None
+    names = arrs["names"].tolist() if "names" in arrs else [""]
+    return {n: TreeEnsemble.from_arrays(arrs, f"{n}." if n else "", f"detector model {path}") for n in names}
