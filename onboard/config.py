@@ -118,7 +118,8 @@ def load_config(path: str | Path | None) -> PipelineConfig:
 _NOTES = {"runtime": "loop and bookkeeping",
           "estimator": "JDP estimator (3.8), Theorem 3.1; Table 3.1 defaults with errata; KF baseline W, V of §3.3.2",
           "observer": "input observer (3.5), corrected", "detector":
-          "Algorithm 3.1; thresholds in m/s of estimated road velocity, by speed (calibrated, docs/estimation.md)",
+          "Algorithm 3.1; thresholds in m/s of estimated road velocity, by speed (calibrated, docs/estimation.md); "
+          "decision: auto | thresholds | learned (a tree model on a window of the signals, thesis §8.3)",
           "roughness": "RI (7.1) and IRI per segment"}
 
 

@@ -28,8 +28,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from onboard.config import PipelineConfig
-from onboard.detection.algorithm31 import AnomalyDetector, Detection
+from onboard.detection.algorithm31 import Detection
 from onboard.detection.roughness import RoughnessAccumulator, RoughnessSegment
+from onboard.detection.select import make_detector
 from onboard.estimation import InputObserver, make_estimator
 from onboard.positioning import GpsTrack, Odometer
 from onboard.reports import Report, make_report_id
@@ -69,18 +70,22 @@ class PipelineStats:
 class OnboardPipeline:
     """Estimation and detection for one vehicle at a fixed tick period."""
 
-    def __init__(self, vehicle: Vehicle, cfg: PipelineConfig) -> None:
+    def __init__(self, vehicle: Vehicle, cfg: PipelineConfig, detector=None) -> None:
+        """``detector`` replaces the one ``cfg.detector.decision`` selects (the detector trainer
+        passes a :class:`~onboard.detection.window.WindowDetector` that collects candidates)."""
         self.vehicle = vehicle
         self.cfg = cfg
         T = cfg.runtime.period_s
         self.estimator = make_estimator(vehicle, cfg.estimator, T)
         self.observer = InputObserver(vehicle, cfg.observer.gamma, T)
-        self.detector = AnomalyDetector(cfg.detector, vehicle.wheelbase_m)
+        self.detector = detector or make_detector(cfg.detector, vehicle, cfg.estimator.kind)
+        self.channels: tuple[str, ...] = getattr(self.detector, "channels", ())   # the learned decision's
         self.roughness = RoughnessAccumulator(cfg.roughness.segment_m)
         self.odometer = Odometer()
         self.gps = GpsTrack()
         self.outputs = self.estimator.outputs
-        self.required = tuple(self.outputs) + ("VehicleSpeed",)
+        self.required = tuple(self.outputs) + ("VehicleSpeed",) + tuple(
+            c for c in self.channels if c not in self.outputs)
         self.stats = PipelineStats()
         self._active = False
         self._warm_until = -math.inf
@@ -91,10 +96,12 @@ class OnboardPipeline:
 
     @staticmethod
     def wanted_signals(vehicle: Vehicle) -> list[str]:
-        """Contract signals the pipeline reads for ``vehicle``."""
+        """Contract signals the pipeline reads for ``vehicle``: the half-car's outputs, the speed, then
+        the car's other deflections (the learned decision's window), GPS and the damping mode."""
         from onboard.halfcar import build_halfcar
         outs = list(build_halfcar(vehicle).outputs)
-        return outs + ["VehicleSpeed", "GpsLatitude", "GpsLongitude", "GpsFixValid", "DampingModeActual"]
+        more = [f"SuspDefl{c}" for c in vehicle.sensors.susp_defl if f"SuspDefl{c}" not in outs]
+        return outs + ["VehicleSpeed"] + more + ["GpsLatitude", "GpsLongitude", "GpsFixValid", "DampingModeActual"]
 
     # ------------------------------------------------------------------
     def step(self, snap: Snapshot) -> TickOutput:
@@ -140,7 +147,10 @@ class OnboardPipeline:
             s = self.odometer.now
             v = snap.value("VehicleSpeed")
             w1, w2 = float(w_hat[0]), float(w_hat[1])
-            dets = self.detector.step(t, s, v, w1, w2)
+            if self.channels:
+                dets = self.detector.step(t, s, v, w1, w2, [snap.value(c) for c in self.channels])
+            else:
+                dets = self.detector.step(t, s, v, w1, w2)
             if dets:
                 st.detections += len(dets)
                 self._pending.extend(dets)

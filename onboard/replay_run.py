@@ -64,7 +64,8 @@ def make_tracker(vehicle: Vehicle, cfg: PipelineConfig, db: cantools.database.Da
             db.get_message_by_name(m_name).cycle_time = int(cyc)
         except KeyError:
             raise ValueError(f"signal map: message {m_name!r} not in the DBC") from None
-    missing = [s for s in OnboardPipeline.wanted_signals(vehicle)[:-4] if s not in conv]
+    from onboard.halfcar import build_halfcar
+    missing = [s for s in list(build_halfcar(vehicle).outputs) + ["VehicleSpeed"] if s not in conv]
     if missing:
         raise ValueError(f"signal map {signal_map.name!r} lacks {', '.join(missing)}, which vehicle "
                          f"{vehicle.name!r} needs")
@@ -74,17 +75,19 @@ def make_tracker(vehicle: Vehicle, cfg: PipelineConfig, db: cantools.database.Da
 def replay_frames(frames: Iterable[can.Message], vehicle: Vehicle, cfg: PipelineConfig,
                   tracker: SignalTracker, keep_traces: bool = False,
                   progress: Callable[[float], None] | None = None, recorder=None,
-                  schedule: tuple[list[float], list[list[can.Message]]] | None = None) -> ReplayResult:
+                  schedule: tuple[list[float], list[list[can.Message]]] | None = None,
+                  pipeline: OnboardPipeline | None = None) -> ReplayResult:
     """Run the pipeline over ``frames`` (time order); return reports, segments and counts.
 
     With ``schedule`` (tick times and the frames applied before each, as an
     MCAP recording of a live run holds them) the recorded ticks are replayed
     exactly instead of the grid.  ``recorder`` (an MCAP recorder) receives
-    every frame and tick.
+    every frame and tick.  ``pipeline`` runs instead of a new one (the detector trainer
+    passes one whose detector collects its candidates).
     """
     if schedule is not None:
         return _replay_schedule(schedule, vehicle, cfg, tracker, keep_traces, recorder)
-    pipe = OnboardPipeline(vehicle, cfg)
+    pipe = pipeline or OnboardPipeline(vehicle, cfg)
     T = cfg.runtime.period_s
     reports: list[Report] = []
     segments: list[RoughnessSegment] = []

@@ -94,8 +94,18 @@ class DetectorConfig:
     onset_fraction: float = 0.3
     onset_delay_s: float = 0.0
     min_speed_mps: float = 2.0
+    # the decision: "thresholds" (Algorithm 3.1's th1/th2 tables), "learned" (a tree ensemble on a window of
+    # the signals, onboard/detection/window.py; §8.3), or "auto" (learned where the model applies to the car
+    # and the estimator, else thresholds)
+    decision: str = "auto"
+    model: str = ""                  # model file for the learned decision; "" = the shipped one
+    model_threshold: float = 0.0     # its probability threshold; 0 = the one the model was calibrated with
 
     def __post_init__(self) -> None:
+        if self.decision not in ("auto", "thresholds", "learned"):
+            raise ConfigError(f"detector.decision: must be 'auto', 'thresholds' or 'learned', got {self.decision!r}")
+        if not 0.0 <= self.model_threshold < 1.0:
+            raise ConfigError(f"detector.model_threshold: must be in [0, 1), got {self.model_threshold}")
         n = len(self.speeds_mps)
         if n == 0 or len(self.th1_mps) != n or len(self.th2_mps) != n:
             raise ConfigError("detector: speeds_mps, th1_mps and th2_mps must be non-empty and of equal length")

@@ -1,0 +1,368 @@
+"""Algorithm 3.1 with a learned decision (the thesis's future work, §8.3).
+
+Algorithm 3.1 decides on two numbers per event, the peaks of |v̂₁| and |v̂₂|,
+against th₁(v̄), th₂(v̄).  On the simulated suite that leaves most small
+potholes and road joints unfound at precision 0.95, although the signals
+around them still tell them from the rough road and sunk manholes: the rear
+wheel meets the same spot one wheelbase later (``SuspDeflRL``), and the shape
+of the deflection, heave and roll traces over a few metres differs.  The
+thesis proposes "machine learning techniques to determine optimal thresholds"
+(§8.3); this module is that, kept inside Algorithm 3.1's frame:
+
+1. **candidates** come from ŵ as in Algorithm 3.1, at a lower threshold: a
+   sample whose ``max(|v̂₁|, |v̂₂|) / th₂(v)`` exceeds ``c0`` and is the largest
+   within ±``peak_m``;
+2. **the decision** is a boosted tree ensemble (:mod:`onboard.detection.trees`)
+   on a window of the signals around the candidate, on the odometer: v̂₁, v̂₂,
+   the rate of each suspension deflection, the body acceleration and roll rate
+   (less their window mean, so a sensor bias is not a feature), plus the speed
+   and the level of ŵ around (the quantile context of
+   :class:`~onboard.detection.algorithm31.AnomalyDetector`); the model's
+   probability against its threshold;
+3. accepted candidates closer than ``nms_m`` (a pothole and its rear-axle
+   echo, 2.87 m on) keep the most probable one;
+4. **the label** comes from a second, multi-class ensemble on the same window
+   where the model file has one (trained on the true kinds of the positive
+   candidates); else it is Algorithm 3.1's rule
+   (:func:`~onboard.detection.algorithm31.classify`, lines 4–19, with th₂
+   lowered to the candidate's peak when the model found an anomaly below it).
+   On weak candidates the rule's two-sides test calls many one-sided small
+   potholes road joints: with one front deflection sensor the far wheel's v̂
+   carries the near one's through the body.
+
+Pure: arrays in, :class:`~onboard.detection.algorithm31.Detection` out, time
+and odometer given by the caller.  The layout of the feature window is stored
+in the model file (:meth:`WindowLayout.to_meta`), so a model is only ever run on
+the features it was trained on; ``replay/sim/train_detector.py`` trains one.
+"""
+from __future__ import annotations
+
+import ast
+import bisect
+import math
+from collections import deque
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from onboard.detection.algorithm31 import Detection, DetectorConfig, _interp, classify
+from onboard.detection.trees import TreeEnsemble
+from onboard.errors import ConfigError
+
+DEFAULT_CHANNELS = ("SuspDeflFL", "SuspDeflRL", "BodyAccelZ", "RollRate")
+LABELS = {"large_pothole_left", "large_pothole_right", "small_pothole_left", "small_pothole_right",
+          "speed_bump", "road_joint"}
+CONTEXT_FEATURES = 7
+
+
+@dataclass(frozen=True)
+class WindowLayout:
+    """Where candidates come from and what window of signals the model sees (metres of odometer)."""
+
+    channels: tuple[str, ...] = DEFAULT_CHANNELS
+    c0: float = 0.45                  # candidate: max(|v̂₁|, |v̂₂|) ≥ c0 · th₂(v)
+    peak_m: float = 1.5               # ... and the largest within ± peak_m
+    grid_from_m: float = -3.6         # the window, relative to the candidate
+    grid_to_m: float = 4.0            # (reaches the rear axle's echo, one wheelbase on)
+    grid_step_m: float = 0.15
+    context_behind_m: float = 30.0    # the ŵ level around: this far behind ...
+    context_ahead_m: float = 5.0      # ... and this far past the window's end
+    exclude_from_m: float = -4.0      # the candidate's own stretch, left out of the level
+    exclude_to_m: float = 5.0
+    nms_m: float = 3.5                # accepted candidates this close: keep the most probable
+    onset_fraction: float = 0.3       # onset: walk back from the peak while |ŵ| ≥ this × peak
+    positive_from_m: float = -2.5     # training: a true anomaly at s_c + [from, to] makes it positive
+    positive_to_m: float = 1.0
+    # the th₂(v) table that normalises |ŵ| (Algorithm 3.1's calibrated one when trained): part of the
+    # features, so it belongs to the model, not to the detector config a user may change
+    norm_speeds_mps: tuple[float, ...] = DetectorConfig().speeds_mps
+    norm_th2_mps: tuple[float, ...] = DetectorConfig().th2_mps
+
+    def __post_init__(self) -> None:
+        if not self.channels:
+            raise ConfigError("detector window: no channels")
+        if len(self.norm_speeds_mps) != len(self.norm_th2_mps) or not all(x > 0 for x in self.norm_th2_mps):
+            raise ConfigError("detector window: norm_speeds_mps and norm_th2_mps must pair up, th2 > 0")
+        if not (self.grid_step_m > 0 and self.grid_to_m > self.grid_from_m and self.peak_m > 0 and self.c0 > 0):
+            raise ConfigError("detector window: need grid_step_m > 0, grid_to_m > grid_from_m, peak_m > 0, c0 > 0")
+
+    def th2(self, v: float) -> float:
+        return _interp(v, self.norm_speeds_mps, self.norm_th2_mps)
+
+    @property
+    def grid(self) -> np.ndarray:
+        n = int(round((self.grid_to_m - self.grid_from_m) / self.grid_step_m)) + 1
+        return self.grid_from_m + self.grid_step_m * np.arange(n)
+
+    @property
+    def n_features(self) -> int:
+        return (2 + len(self.channels)) * len(self.grid) + CONTEXT_FEATURES
+
+    @property
+    def lag_m(self) -> float:
+        """How far past a candidate the car must be before it is judged."""
+        return max(self.grid_to_m, self.exclude_to_m) + self.context_ahead_m
+
+    def to_meta(self) -> dict[str, str]:
+        d = asdict(self)
+        return {f"layout.{k}": (",".join(v) if k == "channels" else repr(v)) for k, v in d.items()}
+
+    @classmethod
+    def from_meta(cls, meta: dict[str, str]) -> "WindowLayout":
+        kw = {}
+        for k, v in meta.items():
+            if not k.startswith("layout."):
+                continue
+            name = k[len("layout."):]
+            if name not in cls.__dataclass_fields__:
+                raise ConfigError(f"detector model: unknown layout key {name!r}")
+            try:
+                kw[name] = tuple(v.split(",")) if name == "channels" else ast.literal_eval(v)
+            except (ValueError, SyntaxError):
+                raise ConfigError(f"detector model: layout key {name!r} has a bad value {v!r}") from None
+        return cls(**kw)
+
+
+def window_features(layout: WindowLayout, i: int, t: np.ndarray, s: np.ndarray, v: np.ndarray, w: np.ndarray,
+                    ch: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """The model's input for the candidate at sample ``i`` of the buffered arrays.
+
+    ``w`` (K, 2) is ŵ, ``ch`` (K, C) the raw channels of ``layout.channels``, ``a`` the
+    normalised ŵ magnitude max(|v̂₁|, |v̂₂|)/th₂(v).  Deflections enter as rates
+    (m/s), the other channels less their mean over the window.
+    """
+    sc = s[i]
+    xs = sc + layout.grid
+    # the window's own stretch (1 m of margin keeps the rates' one-sided ends out of the interpolation)
+    g0 = max(bisect.bisect_left(s, xs[0] - 1.0) - 1, 0)
+    g1 = min(bisect.bisect_right(s, xs[-1] + 1.0) + 1, len(s))
+    sg, tg = s[g0:g1], t[g0:g1]
+    parts = [np.interp(xs, sg, w[g0:g1, 0]), np.interp(xs, sg, w[g0:g1, 1])]
+    dt = np.gradient(tg) if len(tg) > 1 else np.ones(1)
+    dt = np.where(dt > 0, dt, np.nan)
+    for c, name in enumerate(layout.channels):
+        if name.startswith("SuspDefl"):
+            rate = np.gradient(ch[g0:g1, c]) / dt if len(tg) > 1 else np.zeros(1)
+            parts.append(np.interp(xs, sg, np.nan_to_num(rate)))
+        else:
+            g = np.interp(xs, sg, ch[g0:g1, c])
+            parts.append(g - g.mean())
+    lo = bisect.bisect_left(s, sc - layout.context_behind_m)
+    hi = bisect.bisect_right(s, sc + layout.lag_m)
+    ss, aa = s[lo:hi], a[lo:hi]
+    keep = (ss < sc + layout.exclude_from_m) | (ss > sc + layout.exclude_to_m)
+    q = np.quantile(aa[keep], (0.5, 0.9, 0.98)) if keep.any() else np.zeros(3)
+    ctx = [v[i], a[i], q[0], q[1], q[2], a[i] / (q[1] + 1e-3), float(keep.sum()) / max(len(keep), 1)]
+    return np.concatenate(parts + [np.asarray(ctx, float)])
+
+
+def chain_best(s: np.ndarray, p: np.ndarray, threshold: float, nms_m: float) -> list[int]:
+    """Batch form of the streaming suppression: of the candidates (in odometer order) with
+    ``p ≥ threshold``, chains whose neighbours lie within ``nms_m`` keep their most probable one."""
+    out: list[int] = []
+    best, last = None, -math.inf
+    for k in np.nonzero(np.asarray(p) >= threshold)[0]:
+        if best is not None and s[k] - last > nms_m:
+            out.append(best)
+            best = None
+        if best is None or p[k] > p[best]:
+            best = int(k)
+        last = s[k]
+    if best is not None:
+        out.append(best)
+    return out
+
+
+@dataclass
+class WindowStats:
+    candidates: int = 0
+    accepted: int = 0
+    suppressed: int = 0
+    reported: int = 0
+
+
+@dataclass
+class CollectedCandidate:
+    """A candidate as the trainer sees it (collect mode: no model)."""
+
+    t: float
+    s: float
+    features: np.ndarray
+
+
+@dataclass
+class _Pending:
+    idx: int            # absolute sample index
+    s: float
+
+
+class WindowDetector:
+    """Streaming Algorithm 3.1 with the learned decision; the interface of
+    :class:`~onboard.detection.algorithm31.AnomalyDetector` plus the raw channels.
+
+    ``model=None`` is collect mode (for training): every candidate's features are
+    kept in :attr:`collected` and nothing is reported.
+    """
+
+    def __init__(self, cfg: DetectorConfig, model: TreeEnsemble | None, layout: WindowLayout | None = None,
+                 threshold: float | None = None, label_model: TreeEnsemble | None = None) -> None:
+        if model is not None:
+            layout = layout or WindowLayout.from_meta(model.meta)
+            if model.n_features != layout.n_features:
+                raise ConfigError(f"detector model has {model.n_features} features, its layout {layout.n_features}")
+            if threshold is None:
+                if "threshold" not in model.meta:
+                    raise ConfigError("detector model: no decision threshold recorded; give one")
+                threshold = float(model.meta["threshold"])
+        if label_model is not None:
+            if label_model.n_features != (layout or WindowLayout()).n_features or len(label_model.classes) < 2:
+                raise ConfigError("detector label model: its features or classes do not fit the layout")
+            unknown = set(label_model.classes) - LABELS
+            if unknown:
+                raise ConfigError(f"detector label model: unknown labels {sorted(unknown)}")
+        self.cfg = cfg
+        self.model = model
+        self.label_model = label_model
+        self.layout = layout or WindowLayout()
+        self.threshold = threshold
+        self.stats = WindowStats()
+        self.collected: list[CollectedCandidate] = []
+        self.reset()
+
+    @property
+    def channels(self) -> tuple[str, ...]:
+        return self.layout.channels
+
+    def reset(self) -> None:
+        """Forget the buffer and everything undecided (after a sensor outage)."""
+        self._t: list[float] = []
+        self._s: list[float] = []
+        self._v: list[float] = []
+        self._w: list[tuple[float, float]] = []
+        self._ch: list[tuple[float, ...]] = []
+        self._a: list[float] = []
+        self._base = 0                 # absolute index of the buffer's first sample
+        self._next = 0                 # absolute index of the next sample to test for a peak
+        self._pending: deque[_Pending] = deque()
+        self._group: list[tuple[float, Detection]] = []
+        self._group_last_s = -math.inf
+        self._s_now = 0.0
+
+    # ------------------------------------------------------------------
+    def step(self, t: float, s: float, v: float, w1: float, w2: float, channels) -> list[Detection]:
+        """Feed one tick (time, odometer, speed, v̂₁, v̂₂, raw channel values); return what is decided."""
+        cfg, lay = self.cfg, self.layout
+        self._s_now = s
+        self._t.append(t)
+        self._s.append(s)
+        self._v.append(v)
+        self._w.append((w1, w2))
+        self._ch.append(tuple(float(x) for x in channels))
+        ok = v >= cfg.min_speed_mps and math.isfinite(w1) and math.isfinite(w2)
+        self._a.append(max(abs(w1), abs(w2)) / lay.th2(v) if ok else 0.0)
+        while self._next - self._base < len(self._s) and self._s[self._next - self._base] <= s - lay.peak_m:
+            self._test_peak(self._next)
+            self._next += 1
+        out: list[Detection] = []
+        while self._pending and s >= self._pending[0].s + lay.lag_m:
+            out += self._judge(self._pending.popleft())
+        if self._group and s > self._group_last_s + lay.nms_m + lay.lag_m + lay.peak_m:
+            out += self._emit_group()
+        self._trim(s)
+        return out
+
+    def flush(self) -> list[Detection]:
+        """End of data: judge what waits, on the window there is."""
+        out: list[Detection] = []
+        while self._next - self._base < len(self._s):
+            self._test_peak(self._next)
+            self._next += 1
+        while self._pending:
+            out += self._judge(self._pending.popleft())
+        out += self._emit_group()
+        return out
+
+    # ------------------------------------------------------------------
+    def _test_peak(self, j: int) -> None:
+        k = j - self._base
+        a = self._a[k]
+        if a <= self.layout.c0:
+            return
+        s = self._s
+        lo = bisect.bisect_left(s, s[k] - self.layout.peak_m)
+        hi = bisect.bisect_right(s, s[k] + self.layout.peak_m)
+        win = self._a[lo:hi]
+        if a < max(win) or win.index(a) + lo != k:     # not the (first) largest within ± peak_m
+            return
+        self.stats.candidates += 1
+        self._pending.append(_Pending(j, s[k]))
+
+    def _arrays(self, lo: int):
+        n = len(self._t) - lo
+        return (np.asarray(self._t[lo:]), np.asarray(self._s[lo:]), np.asarray(self._v[lo:]),
+                np.asarray(self._w[lo:]).reshape(n, 2), np.asarray(self._ch[lo:]).reshape(n, -1),
+                np.asarray(self._a[lo:]))
+
+    def _judge(self, c: _Pending) -> list[Detection]:
+        lo = bisect.bisect_left(self._s, c.s - self.layout.context_behind_m - 1.0)
+        lo = min(lo, c.idx - self._base)
+        t, s, v, w, ch, a = self._arrays(lo)
+        i = c.idx - self._base - lo
+        x = window_features(self.layout, i, t, s, v, w, ch, a)
+        if self.model is None:
+            self.collected.append(CollectedCandidate(float(t[i]), float(s[i]), x))
+            return []
+        p = self.model.probability(x)
+        if p < self.threshold:
+            return []
+        self.stats.accepted += 1
+        det = self._detection(i, t, s, v, w, x)
+        out: list[Detection] = []
+        if self._group and c.s - self._group_last_s > self.layout.nms_m:
+            out = self._emit_group()
+        self._group.append((p, det))
+        self._group_last_s = c.s
+        return out
+
+    def _emit_group(self) -> list[Detection]:
+        if not self._group:
+            return []
+        p, det = max(self._group, key=lambda g: g[0])
+        self.stats.suppressed += len(self._group) - 1
+        self.stats.reported += 1
+        self._group = []
+        return [det]
+
+    def _detection(self, i: int, t, s, v, w, x: np.ndarray) -> Detection:
+        """Label and onset of an accepted candidate (features ``x``)."""
+        cfg, lay = self.cfg, self.layout
+        lo = bisect.bisect_left(s, s[i] - lay.peak_m)
+        hi = bisect.bisect_right(s, s[i] + lay.peak_m)
+        a1, a2 = np.abs(w[lo:hi, 0]), np.abs(w[lo:hi, 1])
+        v1, v2 = float(a1.max()), float(a2.max())
+        mag = np.maximum(np.abs(w[:, 0]), np.abs(w[:, 1]))
+        peak = mag[i]
+        i0 = i
+        while i0 > lo and mag[i0 - 1] >= lay.onset_fraction * peak:
+            i0 -= 1
+        lead = w[i0, 0] if abs(w[i0, 0]) >= abs(w[i0, 1]) else w[i0, 1]
+        vbar = float(v[i0:hi].mean())
+        th2 = min(cfg.th2(vbar), 0.999 * max(v1, v2))
+        th1 = max(cfg.th1(vbar), th2 * 1.05)
+        if self.label_model is not None:
+            label = self.label_model.classes[int(np.argmax(self.label_model.probabilities(x)))]
+        else:
+            label = classify(v1, v2, th1, th2, cfg.th_perc, bool(lead < 0.0)) or "small_pothole_left"
+        return Detection(label, float(t[i0]), float(s[i0]), float(t[hi - 1]), v1, v2, vbar)
+
+    def _trim(self, s_now: float) -> None:
+        keep_from = s_now - (self.layout.context_behind_m + self.layout.lag_m + 2 * self.layout.peak_m + 5.0)
+        if len(self._s) < 2048 or self._s[0] >= keep_from:
+            return
+        n = bisect.bisect_left(self._s, keep_from)
+        n = min(n, self._next - self._base, len(self._s) - 1)
+        if n <= 0:
+            return
+        for buf in (self._t, self._s, self._v, self._w, self._ch, self._a):
+            del buf[:n]
+        self._base += n
