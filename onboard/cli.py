@@ -371,6 +371,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--pothole-model", choices=("envelope", "multiphase"), default="envelope",
                    help="how pothole crossings are rendered: tyre enveloping, or the chapter 2 multi-phase model")
     s.set_defaults(func=cmd_sim_drive)
+    from replay.sim.train_detector import add_parser as _train_parser
+    _train_parser(sm)
     return ap
 
 

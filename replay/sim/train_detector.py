@@ -1,0 +1,254 @@
+"""Train the learned decision of Algorithm 3.1 (``onboard/detection/window.py``) on simulated drives.
+
+Each training drive (ISO 8608 classes A, B, C in turn, 5–25 m/s, every second
+one with the plant about 20 % off the vehicle file, seeds from ``seed0`` —
+disjoint from the benchmark suite's 100–123 and the threshold calibration's
+500–) is written through the DBC and replayed by the full pipeline, whose
+detector collects every candidate's feature window instead of deciding
+(:class:`~onboard.detection.window.WindowDetector` without a model): the
+features are those the runtime computes, by the same code.  A candidate is
+positive when a true anomaly's front-axle odometer lies in
+``[s_c + positive_from_m, s_c + positive_to_m]``.
+
+A ``HistGradientBoostingClassifier`` (scikit-learn) is fitted to decide; its threshold
+is the lowest whose out-of-fold probabilities (5 folds grouped by drive) give
+precision ≥ ``target_precision`` after the streaming suppression
+(:func:`~onboard.detection.window.chain_best`).  A second, multi-class one
+learns the label from the positive candidates' true kinds.  The trees are exported to an
+``.npz`` (:func:`~onboard.detection.trees.save_models`: ``decide`` and ``label``) with the layout, the
+threshold and the out-of-fold figures in its metadata, among them the curve
+``threshold:recall:precision`` from 0.30 to 0.95 (``detector.model_threshold``
+picks another point of it).
+
+Run: ``v2c2v sim train-detector --drives 200 --out onboard/detection/models/window_jdp.npz``
+"""
+from __future__ import annotations
+
+import argparse
+import logging
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from onboard.config import PipelineConfig
+from onboard.detection.trees import TreeEnsemble, save_models
+from onboard.detection.window import WindowDetector, WindowLayout, chain_best
+from onboard.pipeline import OnboardPipeline
+from onboard.replay_run import make_tracker, replay_frames
+from onboard.vehicle import Vehicle, load_vehicle
+from replay.logs import drive_frames
+from replay.sim.drive import DriveSpec, simulate_drive
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class DriveCandidates:
+    """One drive's candidates (odometer order) and its true anomalies (front-axle odometer)."""
+
+    seed: int
+    s: np.ndarray          # (n,)
+    X: np.ndarray          # (n, F)
+    truth_s: np.ndarray    # (m,)
+    truth_kind: list[str]
+
+
+def plant_off(v: Vehicle, off: float, rng: np.random.Generator) -> Vehicle:
+    """The plant about ``off`` away from the file, parameter by parameter (as the benchmark's)."""
+    f = lambda: 1 + off * rng.choice([-1.0, 1.0]) * rng.uniform(0.75, 1.25)
+    return v.scaled(sprung_mass_kg=f(), spring_rate_n_per_m=f(), damping_modes_ns_per_m=f(),
+                    roll_inertia_kgm2=f(), tire_stiffness_n_per_m=f(), unsprung_mass_kg=f())
+
+
+def training_spec(k: int, seed0: int, duration_s: float) -> DriveSpec:
+    return DriveSpec(duration_s=duration_s, seed=seed0 + k, speed_range_mps=(5, 25), road_class="ABC"[k % 3])
+
+
+def collect_drive(spec: DriveSpec, plant: Vehicle, vehicle: Vehicle, cfg: PipelineConfig,
+                  layout: WindowLayout) -> DriveCandidates:
+    """Simulate, replay through the pipeline with a collecting detector, label nothing yet."""
+    sim = simulate_drive(spec, plant, vehicle)
+    pipe = OnboardPipeline(vehicle, cfg, detector=WindowDetector(cfg.detector, None, layout))
+    replay_frames(drive_frames(sim), vehicle, cfg, make_tracker(vehicle, cfg), pipeline=pipe)
+    cands = pipe.detector.collected
+    truth = [(pipe.odometer.at(f["time"]), f["kind"]) for f in sim.truth_features
+             if f["anomaly"] and f["time"] is not None]
+    X = np.array([c.features for c in cands]).reshape(len(cands), layout.n_features)
+    return DriveCandidates(spec.seed, np.array([c.s for c in cands]), X,
+                           np.array([s for s, _ in truth]), [k for _, k in truth])
+
+
+def _collect_job(args) -> DriveCandidates:
+    k, seed0, duration, off, vehicle_path, layout = args
+    logging.getLogger("onboard").setLevel(logging.ERROR)
+    vehicle = load_vehicle(vehicle_path)
+    plant = plant_off(vehicle, off, np.random.default_rng(seed0 + k + 7777)) if (off and k % 2) else vehicle
+    return collect_drive(training_spec(k, seed0, duration), plant, vehicle, PipelineConfig(), layout)
+
+
+def true_kinds(d: DriveCandidates, layout: WindowLayout) -> tuple[np.ndarray, list[str]]:
+    """Indices of the positive candidates and the kind of the nearest true anomaly in each one's span."""
+    if not len(d.truth_s):
+        return np.zeros(0, int), []
+    rel = d.truth_s[None, :] - d.s[:, None]
+    span = (rel >= layout.positive_from_m) & (rel <= layout.positive_to_m)
+    idx = np.nonzero(span.any(axis=1))[0]
+    kinds = []
+    for k in idx:
+        j = np.nonzero(span[k])[0]
+        kinds.append(d.truth_kind[int(j[np.argmin(np.abs(rel[k, j]))])])
+    return idx, kinds
+
+
+def labels(d: DriveCandidates, layout: WindowLayout) -> np.ndarray:
+    """1 where a true anomaly lies in the candidate's positive span."""
+    if not len(d.truth_s):
+        return np.zeros(len(d.s), bool)
+    rel = d.truth_s[None, :] - d.s[:, None]
+    return np.any((rel >= layout.positive_from_m) & (rel <= layout.positive_to_m), axis=1)
+
+
+def score(drives: list[DriveCandidates], probs: list[np.ndarray], threshold: float,
+          layout: WindowLayout) -> tuple[int, int, int]:
+    """(true positives, false positives, anomalies) of the streaming decision at ``threshold``."""
+    tp = fp = n = 0
+    for d, p in zip(drives, probs):
+        kept = chain_best(d.s, p, threshold, layout.nms_m)
+        n += len(d.truth_s)
+        free = np.ones(len(d.truth_s), bool)
+        for k in kept:
+            rel = d.truth_s - d.s[k]
+            hit = np.nonzero(free & (rel >= layout.positive_from_m) & (rel <= layout.positive_to_m))[0]
+            if len(hit):
+                free[hit[np.argmin(np.abs(rel[hit]))]] = False
+                tp += 1
+            else:
+                fp += 1
+    return tp, fp, n
+
+
+def choose_threshold(drives: list[DriveCandidates], probs: list[np.ndarray], layout: WindowLayout,
+                     target_precision: float) -> tuple[float, float, float]:
+    """The lowest threshold whose precision reaches the target: (threshold, recall, precision)."""
+    for thr in np.round(np.arange(0.05, 0.995, 0.01), 2):
+        tp, fp, n = score(drives, probs, float(thr), layout)
+        if tp and tp / (tp + fp) >= target_precision:
+            return float(thr), tp / max(n, 1), tp / (tp + fp)
+    raise RuntimeError(f"no threshold reaches precision {target_precision} on the training drives")
+
+
+def make_classifier(seed: int = 0):
+    from sklearn.ensemble import HistGradientBoostingClassifier
+    return HistGradientBoostingClassifier(max_iter=400, learning_rate=0.05, max_leaf_nodes=31,
+                                          l2_regularization=1.0, early_stopping=False, random_state=seed)
+
+
+def make_label_classifier(seed: int = 0):
+    from sklearn.ensemble import HistGradientBoostingClassifier
+    return HistGradientBoostingClassifier(max_iter=100, learning_rate=0.1, max_leaf_nodes=15,
+                                          early_stopping=False, random_state=seed)
+
+
+def train_labels(drives: list[DriveCandidates], layout: WindowLayout, folds: int = 5) -> tuple[TreeEnsemble, float]:
+    """The label ensemble on the positive candidates, and its out-of-fold accuracy."""
+    X, y, g = [], [], []
+    for i, d in enumerate(drives):
+        idx, kinds = true_kinds(d, layout)
+        X.append(d.X[idx])
+        y += kinds
+        g.append(np.full(len(idx), i))
+    X, y, g = np.concatenate(X), np.array(y), np.concatenate(g)
+    pred = np.empty(len(y), dtype=object)
+    for f in range(folds):
+        test = g % folds == f
+        pred[test] = make_label_classifier(f).fit(X[~test], y[~test]).predict(X[test])
+    acc = float(np.mean(pred == y))
+    return TreeEnsemble.from_sklearn(make_label_classifier().fit(X, y), {"oof_label_accuracy": f"{acc:.4f}"}), acc
+
+
+def train(drives: list[DriveCandidates], layout: WindowLayout, target_precision: float = 0.97,
+          folds: int = 5) -> tuple[dict[str, TreeEnsemble], dict]:
+    """Fit on all drives; the threshold from out-of-fold probabilities grouped by drive.  Returns the
+    ensembles ``decide`` and ``label`` (for :func:`~onboard.detection.trees.save_models`) and the figures."""
+    X = np.concatenate([d.X for d in drives])
+    y = np.concatenate([labels(d, layout) for d in drives])
+    g = np.concatenate([np.full(len(d.s), i) for i, d in enumerate(drives)])
+    oof = np.zeros(len(y))
+    for f in range(folds):
+        test = g % folds == f
+        oof[test] = make_classifier(f).fit(X[~test], y[~test]).predict_proba(X[test])[:, 1]
+        log.info("fold %d/%d fitted", f + 1, folds)
+    probs, k = [], 0
+    for d in drives:
+        probs.append(oof[k:k + len(d.s)])
+        k += len(d.s)
+    thr, rec, prec = choose_threshold(drives, probs, layout, target_precision)
+    clf = make_classifier().fit(X, y)
+    curve = []
+    for t in np.round(np.arange(0.3, 0.96, 0.05), 2):
+        tp, fp, n = score(drives, probs, float(t), layout)
+        curve.append(f"{t:.2f}:{tp / max(n, 1):.3f}:{tp / max(tp + fp, 1):.3f}")
+    figures = {"threshold": thr, "target_precision": target_precision,
+               "oof_recall": round(rec, 4), "oof_precision": round(prec, 4),
+               "oof_curve": " ".join(curve),
+               "drives": len(drives), "candidates": int(len(y)), "positives": int(y.sum()),
+               "anomalies": int(sum(len(d.truth_s) for d in drives))}
+    label_model, label_acc = train_labels(drives, layout, folds)
+    figures["oof_label_accuracy"] = round(label_acc, 4)
+    meta = layout.to_meta() | {k: str(v) for k, v in figures.items()} | {"estimator": "jdp"}
+    return {"decide": TreeEnsemble.from_sklearn(clf, meta), "label": label_model}, figures
+
+
+def collect(n: int, seed0: int, duration: float, off: float, vehicle_path: str | None, layout: WindowLayout,
+            jobs: int = 1, progress: bool = True) -> list[DriveCandidates]:
+    args = [(k, seed0, duration, off, vehicle_path, layout) for k in range(n)]
+    from tqdm import tqdm
+    with ProcessPoolExecutor(max_workers=jobs) as ex:
+        return list(tqdm(ex.map(_collect_job, args), total=n, desc="training drives", disable=not progress))
+
+
+def add_parser(sub) -> None:
+    t = sub.add_parser("train-detector", help="train the learned decision of Algorithm 3.1 on simulated drives")
+    t.add_argument("--drives", type=int, default=200)
+    t.add_argument("--duration", type=float, default=120.0)
+    t.add_argument("--seed0", type=int, default=1000)
+    t.add_argument("--off", type=float, default=0.2, help="every second drive's plant this far off the file")
+    t.add_argument("--vehicle", help="vehicle file (default: the shipped one)")
+    t.add_argument("--precision", type=float, default=0.97,
+                   help="target precision of the threshold on the training drives (out of fold); above the "
+                        "0.95 wanted on the road, since a suite of ~200 anomalies measures precision to ±0.03")
+    t.add_argument("--jobs", type=int, default=2)
+    t.add_argument("--out", required=True, help="model file (.npz)")
+    t.add_argument("--cache", help="keep the collected candidates in this file and reuse them when it exists "
+                                   "(same drives and layout: refit without re-simulating)")
+    t.set_defaults(func=cmd_train_detector)
+
+
+def cmd_train_detector(args: argparse.Namespace) -> int:
+    layout = WindowLayout()
+    key = (args.drives, args.seed0, args.duration, args.off, args.vehicle, layout)
+    drives = None
+    if args.cache and Path(args.cache).exists():
+        import pickle
+        with open(args.cache, "rb") as f:
+            cached_key, cached = pickle.load(f)
+        if cached_key == key:
+            drives = cached
+            log.info("candidates of %d drives from %s", len(drives), args.cache)
+        else:
+            log.warning("%s holds other drives or another layout; collecting afresh", args.cache)
+    if drives is None:
+        drives = collect(args.drives, args.seed0, args.duration, args.off, args.vehicle, layout, args.jobs)
+        if args.cache:
+            import pickle
+            with open(args.cache, "wb") as f:
+                pickle.dump((key, drives), f)
+    models, figures = train(drives, layout, args.precision)
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    save_models(args.out, models)
+    log.info("wrote %s: %s", args.out, figures)
+    import json
+    print(json.dumps({"model": str(args.out), **figures}))
+    return 0

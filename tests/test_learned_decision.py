@@ -1,0 +1,213 @@
+"""The learned decision of Algorithm 3.1 (thesis §8.3): tree export, window detector, selection."""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from onboard.config import PipelineConfig
+from onboard.detection.algorithm31 import AnomalyDetector, DetectorConfig
+from onboard.detection.select import SHIPPED_MODEL, make_detector
+from onboard.detection.trees import TreeEnsemble, load_models, save_models
+from onboard.detection.window import WindowDetector, WindowLayout, chain_best
+from onboard.errors import ConfigError
+from onboard.pipeline import OnboardPipeline
+from onboard.replay_run import make_tracker, replay_frames
+from replay.logs import drive_frames
+from replay.sim.drive import DriveSpec, simulate_drive
+from replay.sim.scoring import score
+
+
+def _fitted(n=3000, f=12, seed=0, nan=False, classes=2):
+    from sklearn.ensemble import HistGradientBoostingClassifier
+    rng = np.random.default_rng(seed)
+    X = rng.normal(size=(n, f))
+    z = X[:, 0] + X[:, 3] * X[:, 5] - 0.5 * X[:, 7]
+    y = z > 0.3 if classes == 2 else np.array(["a", "b", "c"])[np.digitize(z, [-0.5, 0.7])]
+    if nan:
+        X[rng.random(X.shape) < 0.05] = np.nan
+    return HistGradientBoostingClassifier(max_iter=60, max_leaf_nodes=15, random_state=0).fit(X, y), X
+
+
+@pytest.mark.parametrize("nan", [False, True])
+def test_exported_trees_give_scikit_learns_probabilities(tmp_path, nan):
+    clf, X = _fitted(nan=nan)
+    ens = TreeEnsemble.from_sklearn(clf, {"note": "test"})
+    ens.save(tmp_path / "m.npz")
+    back = TreeEnsemble.load(tmp_path / "m.npz")
+    want = clf.predict_proba(X[:300])[:, 1]
+    got = np.array([back.probability(x) for x in X[:300]])
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+    assert back.meta["note"] == "test" and back.n_features == X.shape[1]
+    with pytest.raises(ValueError, match="expected 12 features"):
+        back.probability(X[0, :5])
+
+
+def test_exported_multiclass_trees_give_scikit_learns_probabilities(tmp_path):
+    clf, X = _fitted(classes=3)
+    bin_clf, _ = _fitted()
+    save_models(tmp_path / "m.npz", {"decide": TreeEnsemble.from_sklearn(bin_clf),
+                                     "label": TreeEnsemble.from_sklearn(clf)})
+    models = load_models(tmp_path / "m.npz")
+    lab = models["label"]
+    assert lab.classes == ["a", "b", "c"] and set(models) == {"decide", "label"}
+    np.testing.assert_allclose([lab.probabilities(x) for x in X[:200]], clf.predict_proba(X[:200]), atol=1e-12)
+    with pytest.raises(ValueError, match="binary"):
+        lab.probability(X[0])
+
+
+def test_broken_or_missing_model_file_is_a_clear_error(tmp_path):
+    with pytest.raises(ConfigError, match="no such file"):
+        TreeEnsemble.load(tmp_path / "none.npz")
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(b"PK\x03\x04 not a zip at all")
+    with pytest.raises(ConfigError, match="unreadable"):
+        TreeEnsemble.load(bad)
+    np.savez(tmp_path / "part.npz", feature=np.zeros((2, 3)))
+    with pytest.raises(ConfigError, match="lacks"):
+        TreeEnsemble.load(tmp_path / "part.npz")
+
+
+def test_chain_best_keeps_the_most_probable_of_each_close_chain():
+    s = np.array([0.0, 1.0, 2.9, 10.0, 20.0, 22.0])
+    p = np.array([0.9, 0.2, 0.95, 0.7, 0.6, 0.99])
+    # 0.2 at 1.0 is below the threshold: the chain 0.0 → 2.9 is still one (gap 2.9 ≤ 3.5)
+    assert chain_best(s, p, 0.5, 3.5) == [2, 3, 5]
+    assert chain_best(s, p, 0.5, 1.0) == [0, 2, 3, 4, 5]
+    assert chain_best(s, p, 0.999, 3.5) == []
+
+
+def test_layout_round_trips_through_model_metadata_and_refuses_unknown_keys():
+    lay = WindowLayout(c0=0.4, grid_step_m=0.2)
+    assert WindowLayout.from_meta(lay.to_meta()) == lay
+    with pytest.raises(ConfigError, match="unknown layout key"):
+        WindowLayout.from_meta({"layout.colour": "'red'"})
+    with pytest.raises(ConfigError, match="bad value"):
+        WindowLayout.from_meta({"layout.c0": "zero point four"})
+
+
+def test_bad_decision_keys_are_refused():
+    with pytest.raises(ConfigError, match="detector.decision"):
+        DetectorConfig(decision="neural")
+    with pytest.raises(ConfigError, match="model_threshold"):
+        DetectorConfig(model_threshold=1.5)
+
+
+needs_model = pytest.mark.skipif(not SHIPPED_MODEL.exists(), reason="no shipped detector model")
+
+
+@needs_model
+def test_auto_picks_the_learned_decision_where_it_applies_and_thresholds_elsewhere(vehicle, tmp_path):
+    cfg = DetectorConfig()
+    assert isinstance(make_detector(cfg, vehicle, "jdp"), WindowDetector)
+    assert isinstance(make_detector(cfg, vehicle, "kf"), AnomalyDetector)          # trained on the JDP's ŵ
+    front_only = dataclasses.replace(vehicle, sensors=dataclasses.replace(vehicle.sensors, susp_defl=("FL",)))
+    assert isinstance(make_detector(cfg, front_only, "jdp"), AnomalyDetector)       # no SuspDeflRL
+    with pytest.raises(ConfigError, match="SuspDeflRL"):
+        make_detector(dataclasses.replace(cfg, decision="learned"), front_only, "jdp")
+    with pytest.raises(ConfigError, match="kf"):
+        make_detector(dataclasses.replace(cfg, decision="learned"), vehicle, "kf")
+    assert isinstance(make_detector(dataclasses.replace(cfg, decision="thresholds"), vehicle, "jdp"), AnomalyDetector)
+    with pytest.raises(ConfigError, match="no such file"):       # a model named explicitly must load
+        make_detector(dataclasses.replace(cfg, model=str(tmp_path / "x.npz")), vehicle, "jdp")
+
+
+@pytest.fixture(scope="module")
+def held_out_drive(vehicle):
+    """A class-B drive with every kind of anomaly and the confounders, from a seed no training used."""
+    return simulate_drive(DriveSpec(duration_s=90.0, seed=4242, speed_range_mps=(6, 22), road_class="B"), vehicle,
+                          vehicle)
+
+
+@needs_model
+def test_streaming_decision_equals_the_batch_rule_the_threshold_was_chosen_with(vehicle, held_out_drive):
+    """The trainer picks the threshold with chain_best on collected features; the runtime must decide
+    exactly that: same candidates, same features, same survivors."""
+    model = load_models(SHIPPED_MODEL)["decide"]
+    cfg = PipelineConfig()
+    frames = list(drive_frames(held_out_drive))
+    collector = WindowDetector(cfg.detector, None, WindowLayout.from_meta(model.meta))
+    replay_frames(frames, vehicle, cfg, make_tracker(vehicle, cfg),
+                  pipeline=OnboardPipeline(vehicle, cfg, detector=collector))
+    s = np.array([c.s for c in collector.collected])
+    p = np.array([model.probability(c.features) for c in collector.collected])
+    thr = float(model.meta["threshold"])
+    kept = chain_best(s, p, thr, collector.layout.nms_m)
+    pipe = OnboardPipeline(vehicle, cfg)
+    assert isinstance(pipe.detector, WindowDetector)
+    res = replay_frames(frames, vehicle, cfg, make_tracker(vehicle, cfg), pipeline=pipe)
+    assert pipe.detector.stats.candidates == len(s) > 20
+    assert pipe.detector.stats.reported == len(kept) == res.pipeline.detections > 5
+    # each reported onset lies just before the candidate it came from
+    ts = sorted(r.time for r in res.reports)
+    tk = sorted(collector.collected[k].t for k in kept)
+    assert len(ts) == len(tk) and all(0.0 <= b - a < 0.5 for a, b in zip(ts, tk))
+
+
+@needs_model
+def test_learned_decision_finds_more_than_the_thresholds_at_the_same_precision(vehicle):
+    """On held-out drives (seeds no calibration or training used) the learned decision finds more
+    anomalies than Algorithm 3.1's thresholds and does not report more false ones per anomaly found."""
+    totals = {}
+    for decision in ("thresholds", "learned"):
+        cfg = dataclasses.replace(PipelineConfig(), detector=dataclasses.replace(DetectorConfig(), decision=decision))
+        tp = fp = n = 0
+        for seed, cls in ((4300, "A"), (4301, "B"), (4302, "C")):
+            r = simulate_drive(DriveSpec(duration_s=100.0, seed=seed, speed_range_mps=(5, 25), road_class=cls),
+                               vehicle, vehicle)
+            res = replay_frames(drive_frames(r), vehicle, cfg, make_tracker(vehicle, cfg))
+            sc = score(r.truth_features, [x.to_dict() for x in res.reports])
+            tp, fp, n = tp + sc["tp"], fp + sc["fp"], n + sc["n_true"]
+        totals[decision] = (tp, fp, n)
+    (tp0, fp0, n), (tp1, fp1, _) = totals["thresholds"], totals["learned"]
+    assert n > 40
+    assert tp1 > tp0, totals
+    assert tp1 / (tp1 + fp1) >= 0.9, totals
+
+
+@needs_model
+def test_learned_decision_needs_its_channels_fresh(vehicle):
+    """Detection pauses while any signal the decision reads is stale, the rear deflection included
+    (on a foreign DBC it may travel in its own frame)."""
+    pipe = OnboardPipeline(vehicle, PipelineConfig())
+    assert "SuspDeflRL" in pipe.required and "SuspDeflRL" in OnboardPipeline.wanted_signals(vehicle)
+    thr = OnboardPipeline(vehicle, dataclasses.replace(PipelineConfig(), detector=DetectorConfig(decision="thresholds")))
+    assert "SuspDeflRL" not in thr.required
+
+
+def test_trainer_labels_and_scores_by_the_positive_span():
+    from replay.sim.train_detector import DriveCandidates, choose_threshold, labels, score
+    lay = WindowLayout()
+    d = DriveCandidates(0, s=np.array([10.0, 12.9, 50.0, 80.0]), X=np.zeros((4, lay.n_features)),
+                        truth_s=np.array([9.0, 79.5, 120.0]), truth_kind=["a", "b", "c"])
+    # 10.0 covers 9.0 (−1.0 in [−2.5, 1.0]); 12.9 is the rear-axle echo (−3.9): negative; 80.0 covers 79.5
+    assert labels(d, lay).tolist() == [True, False, False, True]
+    p = np.array([0.9, 0.8, 0.7, 0.6])
+    # at 0.65: 10.0 and 12.9 chain (2.9 m): 0.9 kept, hit; 50.0 kept, false; 80.0 below
+    assert score([d], [p], 0.65, lay) == (1, 1, 3)
+    assert score([d], [p], 0.5, lay) == (2, 1, 3)
+    thr, rec, prec = choose_threshold([d], [np.array([0.9, 0.8, 0.3, 0.6])], lay, 0.99)
+    assert (thr, round(rec, 3), prec) == (0.31, 0.667, 1.0)
+
+
+def test_a_model_trained_by_the_trainer_runs_in_the_pipeline(tmp_path, vehicle):
+    """Collect → fit → export → load → decide: the whole path on two short drives."""
+    from replay.sim.train_detector import collect_drive, train, training_spec
+    lay = WindowLayout()
+    cfg = PipelineConfig()
+    drives = [collect_drive(training_spec(k, 7000, 60.0), vehicle, vehicle, cfg, lay) for k in range(2)]
+    assert all(len(d.s) > 10 and len(d.truth_s) > 5 for d in drives)
+    models, figures = train(drives, lay, target_precision=0.8, folds=2)
+    save_models(tmp_path / "m.npz", models)
+    assert figures["drives"] == 2 and 0.3 <= figures["threshold"] < 1.0 and "oof_curve" in figures
+    assert set(models["label"].classes) <= {"large_pothole_left", "large_pothole_right", "small_pothole_left",
+                                           "small_pothole_right", "speed_bump", "road_joint"}
+    run = dataclasses.replace(cfg, detector=dataclasses.replace(cfg.detector, decision="learned",
+                                                                model=str(tmp_path / "m.npz")))
+    r = simulate_drive(training_spec(5, 7000, 60.0), vehicle, vehicle)
+    pipe = OnboardPipeline(vehicle, run)
+    assert isinstance(pipe.detector, WindowDetector) and pipe.detector.threshold == figures["threshold"]
+    assert pipe.detector.label_model is not None
+    res = replay_frames(drive_frames(r), vehicle, run, make_tracker(vehicle, run), pipeline=pipe)
+    assert pipe.detector.stats.candidates > 10 and res.reports
