@@ -2,10 +2,11 @@
 
 Measures, in the same run: reading + decoding the candump log alone (the
 baseline: python-can + cantools, no estimation), and the full replay with the
-JDP estimator and with the Kalman filter.  Run: python benchmarks/replay_speed.py
+JDP estimator (default decision: learned), the JDP with Algorithm 3.1's thresholds, and the Kalman filter.  Run: python benchmarks/replay_speed.py
 """
 from __future__ import annotations
 
+import dataclasses
 import logging
 import tempfile
 import time
@@ -35,13 +36,14 @@ def main() -> None:
         base = time.perf_counter() - t
         print(f"drive: 120 s, {n} frames")
         print(f"read + decode only (baseline): {base:.3f} s  {n / base:,.0f} frames/s  {120 / base:.0f}x real time")
-        for kind in ("jdp", "kf"):
+        thresholds = dataclasses.replace(cfg, detector=dataclasses.replace(cfg.detector, decision="thresholds"))
+        for name, c in (("JDP", cfg), ("JDP, thresholds", thresholds), ("KF", cfg.with_estimator("kf"))):
             best = float("inf")
             for _ in range(3):
                 t = time.perf_counter()
-                res = replay_file(log, v, cfg.with_estimator(kind))
+                res = replay_file(log, v, c)
                 best = min(best, time.perf_counter() - t)
-            print(f"full replay, {kind.upper():3s}: {best:.3f} s  {res.frames / best:,.0f} frames/s  "
+            print(f"full replay, {name:15s}: {best:.3f} s  {res.frames / best:,.0f} frames/s  "
                   f"{res.duration_s / best:.0f}x real time  (ratio to baseline {best / base:.2f})")
 
 

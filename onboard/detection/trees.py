@@ -66,23 +66,24 @@ class TreeEnsemble:
         own = base + np.arange(N)[None, :]
         left = np.where(self.is_leaf, own, base + self.left).ravel()
         right = np.where(self.is_leaf, own, base + self.right).ravel()
-        object.__setattr__(self, "_flat", (self.feature.ravel(), self.threshold.ravel(), left, right,
-                                           self.missing_left.ravel(), self.value.ravel(), base.ravel()))
+        child = np.stack([left, right], axis=1).ravel()          # child[2k + go_right]
+        object.__setattr__(self, "_flat", (self.feature.ravel(), self.threshold.ravel(), child,
+                                           self.missing_left.ravel(), self.value.ravel(), base.ravel(), None))
 
     def scores(self, x: np.ndarray) -> np.ndarray:
-        """Raw scores (K,) of one feature vector ``x``."""
+        """Raw scores (K,) of one feature vector ``x``: all trees walked together, a level per step."""
         x = np.asarray(x, float)
         if x.ndim != 1 or len(x) != self.n_features:
             raise ValueError(f"expected {self.n_features} features, got shape {x.shape}")
-        feat, thr, left, right, miss, value, node = self._flat
+        feat, thr, child, miss, value, node, _ = self._flat
         nan = bool(np.isnan(x).any())
         for level in range(self.depth):
             xv = x[feat[node]]
-            go_left = xv <= thr[node]
+            go_right = xv > thr[node]
             if nan:
-                go_left = np.where(np.isnan(xv), miss[node], go_left)
-            nxt = np.where(go_left, left[node], right[node])
-            if level % 4 == 3 and np.array_equal(nxt, node):
+                go_right = np.where(np.isnan(xv), ~miss[node], go_right)
+            nxt = child[2 * node + go_right]
+            if level >= 8 and np.array_equal(nxt, node):
                 break
             node = nxt
         return self.baseline + np.bincount(self.tree_class, weights=value[node], minlength=len(self.baseline))

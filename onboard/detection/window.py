@@ -38,7 +38,6 @@ the features it was trained on; ``replay/sim/train_detector.py`` trains one.
 from __future__ import annotations
 
 import ast
-import bisect
 import math
 from collections import deque
 from dataclasses import asdict, dataclass, field
@@ -134,8 +133,8 @@ def window_features(layout: WindowLayout, i: int, t: np.ndarray, s: np.ndarray, 
     sc = s[i]
     xs = sc + layout.grid
     # the window's own stretch (1 m of margin keeps the rates' one-sided ends out of the interpolation)
-    g0 = max(bisect.bisect_left(s, xs[0] - 1.0) - 1, 0)
-    g1 = min(bisect.bisect_right(s, xs[-1] + 1.0) + 1, len(s))
+    g0 = max(int(np.searchsorted(s, xs[0] - 1.0, 'left')) - 1, 0)
+    g1 = min(int(np.searchsorted(s, xs[-1] + 1.0, 'right')) + 1, len(s))
     sg, tg = s[g0:g1], t[g0:g1]
     parts = [np.interp(xs, sg, w[g0:g1, 0]), np.interp(xs, sg, w[g0:g1, 1])]
     dt = np.gradient(tg) if len(tg) > 1 else np.ones(1)
@@ -147,8 +146,8 @@ def window_features(layout: WindowLayout, i: int, t: np.ndarray, s: np.ndarray, 
         else:
             g = np.interp(xs, sg, ch[g0:g1, c])
             parts.append(g - g.mean())
-    lo = bisect.bisect_left(s, sc - layout.context_behind_m)
-    hi = bisect.bisect_right(s, sc + layout.lag_m)
+    lo = int(np.searchsorted(s, sc - layout.context_behind_m, 'left'))
+    hi = int(np.searchsorted(s, sc + layout.lag_m, 'right'))
     ss, aa = s[lo:hi], a[lo:hi]
     keep = (ss < sc + layout.exclude_from_m) | (ss > sc + layout.exclude_to_m)
     q = np.quantile(aa[keep], (0.5, 0.9, 0.98)) if keep.any() else np.zeros(3)
@@ -235,13 +234,11 @@ class WindowDetector:
 
     def reset(self) -> None:
         """Forget the buffer and everything undecided (after a sensor outage)."""
-        self._t: list[float] = []
-        self._s: list[float] = []
-        self._v: list[float] = []
-        self._w: list[tuple[float, float]] = []
-        self._ch: list[tuple[float, ...]] = []
-        self._a: list[float] = []
-        self._base = 0                 # absolute index of the buffer's first sample
+        # one row per tick: t, s, v, v̂₁, v̂₂, a, then the channels; rows [0, _n) hold samples
+        # _base, _base+1, …; old rows are shifted out in blocks (_trim), so a window is a view
+        self._buf = np.empty((4096, 6 + len(self.layout.channels)))
+        self._n = 0
+        self._base = 0                 # absolute index of the buffer's first row
         self._next = 0                 # absolute index of the next sample to test for a peak
         self._pending: deque[_Pending] = deque()
         self._group: list[tuple[float, Detection]] = []
@@ -253,14 +250,16 @@ class WindowDetector:
         """Feed one tick (time, odometer, speed, v̂₁, v̂₂, raw channel values); return what is decided."""
         cfg, lay = self.cfg, self.layout
         self._s_now = s
-        self._t.append(t)
-        self._s.append(s)
-        self._v.append(v)
-        self._w.append((w1, w2))
-        self._ch.append(tuple(float(x) for x in channels))
+        if self._n == len(self._buf):
+            self._trim(s, force=True)
         ok = v >= cfg.min_speed_mps and math.isfinite(w1) and math.isfinite(w2)
-        self._a.append(max(abs(w1), abs(w2)) / lay.th2(v) if ok else 0.0)
-        while self._next - self._base < len(self._s) and self._s[self._next - self._base] <= s - lay.peak_m:
+        a = max(abs(w1), abs(w2)) / lay.th2(v) if ok else 0.0
+        row = self._buf[self._n]
+        row[:6] = (t, s, v, w1, w2, a)
+        row[6:] = channels
+        self._n += 1
+        sv = self._buf[:self._n, 1]
+        while self._next - self._base < self._n and sv[self._next - self._base] <= s - lay.peak_m:
             self._test_peak(self._next)
             self._next += 1
         out: list[Detection] = []
@@ -268,13 +267,14 @@ class WindowDetector:
             out += self._judge(self._pending.popleft())
         if self._group and s > self._group_last_s + lay.nms_m + lay.lag_m + lay.peak_m:
             out += self._emit_group()
-        self._trim(s)
+        if self._n > 3072:
+            self._trim(s)
         return out
 
     def flush(self) -> list[Detection]:
         """End of data: judge what waits, on the window there is."""
         out: list[Detection] = []
-        while self._next - self._base < len(self._s):
+        while self._next - self._base < self._n:
             self._test_peak(self._next)
             self._next += 1
         while self._pending:
@@ -285,29 +285,25 @@ class WindowDetector:
     # ------------------------------------------------------------------
     def _test_peak(self, j: int) -> None:
         k = j - self._base
-        a = self._a[k]
+        buf = self._buf
+        a = buf[k, 5]
         if a <= self.layout.c0:
             return
-        s = self._s
-        lo = bisect.bisect_left(s, s[k] - self.layout.peak_m)
-        hi = bisect.bisect_right(s, s[k] + self.layout.peak_m)
-        win = self._a[lo:hi]
-        if a < max(win) or win.index(a) + lo != k:     # not the (first) largest within ± peak_m
+        s = buf[:self._n, 1]
+        lo = int(np.searchsorted(s, s[k] - self.layout.peak_m, "left"))
+        hi = int(np.searchsorted(s, s[k] + self.layout.peak_m, "right"))
+        if lo + int(np.argmax(buf[lo:hi, 5])) != k:      # not the (first) largest within ± peak_m
             return
         self.stats.candidates += 1
-        self._pending.append(_Pending(j, s[k]))
-
-    def _arrays(self, lo: int):
-        n = len(self._t) - lo
-        return (np.asarray(self._t[lo:]), np.asarray(self._s[lo:]), np.asarray(self._v[lo:]),
-                np.asarray(self._w[lo:]).reshape(n, 2), np.asarray(self._ch[lo:]).reshape(n, -1),
-                np.asarray(self._a[lo:]))
+        self._pending.append(_Pending(j, float(s[k])))
 
     def _judge(self, c: _Pending) -> list[Detection]:
-        lo = bisect.bisect_left(self._s, c.s - self.layout.context_behind_m - 1.0)
-        lo = min(lo, c.idx - self._base)
-        t, s, v, w, ch, a = self._arrays(lo)
-        i = c.idx - self._base - lo
+        buf = self._buf[:self._n]
+        i = c.idx - self._base
+        lo = min(int(np.searchsorted(buf[:, 1], c.s - self.layout.context_behind_m - 1.0, "left")), i)
+        b = buf[lo:]
+        t, s, v, w, ch, a = b[:, 0], b[:, 1], b[:, 2], b[:, 3:5], b[:, 6:], b[:, 5]
+        i -= lo
         x = window_features(self.layout, i, t, s, v, w, ch, a)
         if self.model is None:
             self.collected.append(CollectedCandidate(float(t[i]), float(s[i]), x))
@@ -336,8 +332,8 @@ class WindowDetector:
     def _detection(self, i: int, t, s, v, w, x: np.ndarray) -> Detection:
         """Label and onset of an accepted candidate (features ``x``)."""
         cfg, lay = self.cfg, self.layout
-        lo = bisect.bisect_left(s, s[i] - lay.peak_m)
-        hi = bisect.bisect_right(s, s[i] + lay.peak_m)
+        lo = int(np.searchsorted(s, s[i] - lay.peak_m, 'left'))
+        hi = int(np.searchsorted(s, s[i] + lay.peak_m, 'right'))
         a1, a2 = np.abs(w[lo:hi, 0]), np.abs(w[lo:hi, 1])
         v1, v2 = float(a1.max()), float(a2.max())
         mag = np.maximum(np.abs(w[:, 0]), np.abs(w[:, 1]))
@@ -355,14 +351,14 @@ class WindowDetector:
             label = classify(v1, v2, th1, th2, cfg.th_perc, bool(lead < 0.0)) or "small_pothole_left"
         return Detection(label, float(t[i0]), float(s[i0]), float(t[hi - 1]), v1, v2, vbar)
 
-    def _trim(self, s_now: float) -> None:
+    def _trim(self, s_now: float, force: bool = False) -> None:
+        """Shift out the rows no window will need again; grow the buffer if none can go."""
         keep_from = s_now - (self.layout.context_behind_m + self.layout.lag_m + 2 * self.layout.peak_m + 5.0)
-        if len(self._s) < 2048 or self._s[0] >= keep_from:
-            return
-        n = bisect.bisect_left(self._s, keep_from)
-        n = min(n, self._next - self._base, len(self._s) - 1)
-        if n <= 0:
-            return
-        for buf in (self._t, self._s, self._v, self._w, self._ch, self._a):
-            del buf[:n]
-        self._base += n
+        n = int(np.searchsorted(self._buf[:self._n, 1], keep_from, "left"))
+        n = min(n, self._next - self._base, self._n - 1)
+        if n > 0:
+            self._buf[:self._n - n] = self._buf[n:self._n]
+            self._n -= n
+            self._base += n
+        if force and self._n == len(self._buf):
+            self._buf = np.concatenate([self._buf, np.empty_like(self._buf)])
