@@ -48,10 +48,15 @@ from calibrate_detector import detector_trace, evaluate_detail, sample_config  #
 log = logging.getLogger("bench.detection")
 
 
-def suite(n: int, duration: float):
+def suite(n: int, duration: float, pothole_model: str = "envelope", noise: float = 1.0):
+    """The fixed suite (seeds 100…); ``pothole_model`` and ``noise`` (× the sensor noise) vary it away
+    from what the detector was calibrated and trained on, to see how each decision holds up."""
+    base = DriveSpec()
     for seed in range(n):
         yield DriveSpec(duration_s=duration, seed=100 + seed, speed_range_mps=(5, 25),
-                        road_class=["A", "B", "C"][seed % 3])
+                        road_class=["A", "B", "C"][seed % 3], pothole_model=pothole_model,
+                        accel_noise=base.accel_noise * noise, roll_noise=base.roll_noise * noise,
+                        defl_noise=base.defl_noise * noise)
 
 
 def plant_for(v, off: float, seed: int):
@@ -61,6 +66,15 @@ def plant_for(v, off: float, seed: int):
     f = lambda: 1 + off * rng.choice([-1.0, 1.0]) * rng.uniform(0.75, 1.25)
     return v.scaled(sprung_mass_kg=f(), spring_rate_n_per_m=f(), damping_modes_ns_per_m=f(),
                     roll_inertia_kgm2=f(), tire_stiffness_n_per_m=f(), unsprung_mass_kg=f())
+
+
+def pipeline_config(name: str) -> PipelineConfig:
+    """``kf``, ``jdp`` (default decision), ``jdp-thresholds`` or ``jdp-learned``."""
+    est, _, decision = name.partition("-")
+    cfg = PipelineConfig().with_estimator(est)
+    if decision:
+        cfg = dataclasses.replace(cfg, detector=dataclasses.replace(cfg.detector, decision=decision))
+    return cfg
 
 
 BASELINE_THRESHOLDS = (0.2, 0.25, 0.3, 0.4, 0.5, 0.6, 0.8, 1.0, 1.2, 1.5, 2.0)
@@ -138,7 +152,12 @@ def main() -> None:
     ap.add_argument("--drives", type=int, default=8)
     ap.add_argument("--duration", type=float, default=120.0)
     ap.add_argument("--off", type=float, default=0.2, help="plant off the file by about this fraction")
-    ap.add_argument("--estimators", default="jdp,kf")
+    ap.add_argument("--estimators", default="jdp,jdp-thresholds,kf",
+                    help="pipelines to score: jdp (default decision: learned where it applies), "
+                         "jdp-thresholds (Algorithm 3.1's th1/th2 tables), jdp-learned, kf")
+    ap.add_argument("--pothole-model", choices=("envelope", "multiphase"), default="envelope",
+                    help="how the simulator renders pothole crossings (training and calibration used envelope)")
+    ap.add_argument("--noise", type=float, default=1.0, help="sensor noise, times the simulator's default")
     ap.add_argument("--plot", help="write recall by kind and speed (JDP, nominal plant) to this PNG")
     ap.add_argument("--defl", default="FL,RL",
                     help="suspension deflection sensors of the car (vehicle file [sensors].susp_defl)")
@@ -154,12 +173,12 @@ def main() -> None:
         base: dict[float, dict] = {}
         traces: list[dict] = []
         label = "nominal plant" if not off else f"plant ~{off:.0%} off"
-        for spec in tqdm(list(suite(args.drives, args.duration)), desc=f"drives, {label}", file=sys.stderr):
+        for spec in tqdm(list(suite(args.drives, args.duration, args.pothole_model, args.noise)), desc=f"drives, {label}", file=sys.stderr):
             plant = plant_for(v, off, spec.seed)
             r = simulate_drive(spec, plant, v)
             frames = drive_frames(r)
             for kind in args.estimators.split(","):
-                cfg = PipelineConfig().with_estimator(kind)
+                cfg = pipeline_config(kind)
                 keep = kind == "jdp" and not off and args.ceiling > 0
                 res = replay_frames(frames, v, cfg, make_tracker(v, cfg), keep_traces=keep)
                 if keep:
