@@ -94,10 +94,13 @@ def test_bad_decision_keys_are_refused():
         DetectorConfig(model_threshold=1.5)
 
 
-needs_model = pytest.mark.skipif(not SHIPPED_MODEL.exists(), reason="no shipped detector model")
+def test_the_model_ships_and_loads():
+    """The shipped model is part of the package (pyproject package-data): its absence is a fault."""
+    assert SHIPPED_MODEL.exists()
+    assert isinstance(make_detector(DetectorConfig(), __import__("onboard.vehicle").vehicle.load_vehicle(), "jdp"),
+                      WindowDetector)
 
 
-@needs_model
 def test_auto_picks_the_learned_decision_where_it_applies_and_thresholds_elsewhere(vehicle, tmp_path):
     cfg = DetectorConfig()
     assert isinstance(make_detector(cfg, vehicle, "jdp"), WindowDetector)
@@ -120,7 +123,6 @@ def held_out_drive(vehicle):
                           vehicle)
 
 
-@needs_model
 def test_streaming_decision_equals_the_batch_rule_the_threshold_was_chosen_with(vehicle, held_out_drive):
     """The trainer picks the threshold with chain_best on collected features; the runtime must decide
     exactly that: same candidates, same features, same survivors."""
@@ -145,7 +147,6 @@ def test_streaming_decision_equals_the_batch_rule_the_threshold_was_chosen_with(
     assert len(ts) == len(tk) and all(0.0 <= b - a < 0.5 for a, b in zip(ts, tk))
 
 
-@needs_model
 def test_learned_decision_finds_more_than_the_thresholds_at_the_same_precision(vehicle):
     """On held-out drives (seeds no calibration or training used) the learned decision finds more
     anomalies than Algorithm 3.1's thresholds and does not report more false ones per anomaly found."""
@@ -166,7 +167,6 @@ def test_learned_decision_finds_more_than_the_thresholds_at_the_same_precision(v
     assert tp1 / (tp1 + fp1) >= 0.9, totals
 
 
-@needs_model
 def test_learned_decision_needs_its_channels_fresh(vehicle):
     """Detection pauses while any signal the decision reads is stale, the rear deflection included
     (on a foreign DBC it may travel in its own frame)."""
@@ -211,3 +211,16 @@ def test_a_model_trained_by_the_trainer_runs_in_the_pipeline(tmp_path, vehicle):
     assert pipe.detector.label_model is not None
     res = replay_frames(drive_frames(r), vehicle, run, make_tracker(vehicle, run), pipeline=pipe)
     assert pipe.detector.stats.candidates > 10 and res.reports
+
+
+def test_trainer_refuses_bad_arguments_and_a_broken_cache(tmp_path):
+    from onboard.cli import main
+    assert main(["sim", "train-detector", "--drives", "3", "--out", str(tmp_path / "m.npz")]) == 2
+    assert main(["sim", "train-detector", "--precision", "1.2", "--out", str(tmp_path / "m.npz")]) == 2
+    (tmp_path / "car.toml").write_text("name = 'x'\n")
+    assert main(["sim", "train-detector", "--vehicle", str(tmp_path / "car.toml"), "--out", str(tmp_path / "m.npz")]) == 2
+    assert not (tmp_path / "m.npz").exists()
+    bad = tmp_path / "c.pkl"
+    bad.write_bytes(b"not a pickle")
+    from replay.sim.train_detector import read_cache
+    assert read_cache(bad, ("key",)) is None and bad.exists()

@@ -226,19 +226,36 @@ def add_parser(sub) -> None:
     t.set_defaults(func=cmd_train_detector)
 
 
+def read_cache(path: str | Path, key: tuple) -> list[DriveCandidates] | None:
+    """The cached candidates if ``path`` holds those of ``key``; None (and a warning) otherwise.
+    The file is the trainer's own (``--cache``), read with pickle: do not point it at others' files."""
+    import pickle
+    try:
+        with open(path, "rb") as f:
+            cached_key, cached = pickle.load(f)
+    except FileNotFoundError:
+        return None
+    except Exception as e:
+        log.warning("%s is not a candidate cache (%s); collecting afresh", path, e)
+        return None
+    if cached_key != key:
+        log.warning("%s holds other drives or another layout; collecting afresh", path)
+        return None
+    log.info("candidates of %d drives from %s", len(cached), path)
+    return cached
+
+
 def cmd_train_detector(args: argparse.Namespace) -> int:
+    if args.drives < 10:
+        raise ValueError(f"--drives: need at least 10 (5 folds of 2), got {args.drives}")
+    if not 0.5 <= args.precision < 1.0:
+        raise ValueError(f"--precision: must be in [0.5, 1), got {args.precision}")
+    if not (args.duration >= 30.0 and 0.0 <= args.off < 1.0 and args.jobs >= 1):
+        raise ValueError("--duration must be >= 30 s, --off in [0, 1), --jobs >= 1")
+    load_vehicle(args.vehicle)            # a bad vehicle file is refused here, not in every worker
     layout = WindowLayout()
     key = (args.drives, args.seed0, args.duration, args.off, args.vehicle, layout)
-    drives = None
-    if args.cache and Path(args.cache).exists():
-        import pickle
-        with open(args.cache, "rb") as f:
-            cached_key, cached = pickle.load(f)
-        if cached_key == key:
-            drives = cached
-            log.info("candidates of %d drives from %s", len(drives), args.cache)
-        else:
-            log.warning("%s holds other drives or another layout; collecting afresh", args.cache)
+    drives = read_cache(args.cache, key) if args.cache else None
     if drives is None:
         drives = collect(args.drives, args.seed0, args.duration, args.off, args.vehicle, layout, args.jobs)
         if args.cache:
