@@ -67,6 +67,16 @@ def test_broken_or_missing_model_file_is_a_clear_error(tmp_path):
     np.savez(tmp_path / "part.npz", feature=np.zeros((2, 3)))
     with pytest.raises(ConfigError, match="lacks"):
         TreeEnsemble.load(tmp_path / "part.npz")
+    clf, _ = _fitted()
+    arrs = TreeEnsemble.from_sklearn(clf).to_arrays()
+    bad_left = dict(arrs, left=np.where(arrs["is_leaf"], arrs["left"], 10_000))
+    np.savez(tmp_path / "ptr.npz", **bad_left)
+    with pytest.raises(ConfigError, match="points outside its tree"):
+        TreeEnsemble.load(tmp_path / "ptr.npz")
+    bad_feat = dict(arrs, feature=np.where(arrs["is_leaf"], 0, 99))
+    np.savez(tmp_path / "feat.npz", **bad_feat)
+    with pytest.raises(ConfigError, match="reads feature 99 of 12"):
+        TreeEnsemble.load(tmp_path / "feat.npz")
 
 
 def test_chain_best_keeps_the_most_probable_of_each_close_chain():
@@ -85,6 +95,8 @@ def test_layout_round_trips_through_model_metadata_and_refuses_unknown_keys():
         WindowLayout.from_meta({"layout.colour": "'red'"})
     with pytest.raises(ConfigError, match="bad value"):
         WindowLayout.from_meta({"layout.c0": "zero point four"})
+    with pytest.raises(ConfigError, match="bad layout"):
+        WindowLayout.from_meta({"layout.c0": "'a string'"})
 
 
 def test_bad_decision_keys_are_refused():
@@ -224,3 +236,20 @@ def test_trainer_refuses_bad_arguments_and_a_broken_cache(tmp_path):
     bad.write_bytes(b"not a pickle")
     from replay.sim.train_detector import read_cache
     assert read_cache(bad, ("key",)) is None and bad.exists()
+
+
+def test_a_model_with_a_bad_threshold_or_foreign_labels_is_refused():
+    lay = WindowLayout()
+    rng = np.random.default_rng(1)
+    from sklearn.ensemble import HistGradientBoostingClassifier
+    X = rng.normal(size=(400, lay.n_features))
+    clf = HistGradientBoostingClassifier(max_iter=5).fit(X, X[:, 0] > 0)
+    for thr, msg in (("x", "bad threshold"), ("1.5", "in \\(0, 1\\)")):
+        m = TreeEnsemble.from_sklearn(clf, lay.to_meta() | {"threshold": thr})
+        with pytest.raises(ConfigError, match=msg):
+            WindowDetector(DetectorConfig(), m)
+    lab = TreeEnsemble.from_sklearn(HistGradientBoostingClassifier(max_iter=5).fit(
+        X, np.array(["pothole", "road_joint", "speed_bump"])[np.digitize(X[:, 1], [-0.5, 0.5])]))
+    with pytest.raises(ConfigError, match="unknown labels"):
+        WindowDetector(DetectorConfig(), TreeEnsemble.from_sklearn(clf, lay.to_meta() | {"threshold": "0.5"}),
+                       label_model=lab)

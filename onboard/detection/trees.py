@@ -124,8 +124,21 @@ class TreeEnsemble:
         K = a["baseline"].size
         if a["tree_class"].shape != (T,) or K < 1 or (T and not 0 <= a["tree_class"].min() <= a["tree_class"].max() < K):
             raise ConfigError(f"{where}: tree classes do not fit the baseline")
+        N = a["feature"].shape[1]
+        inner = ~a["is_leaf"].astype(bool)
+        for k in ("left", "right"):
+            if inner.any() and not (0 <= a[k][inner].min() and a[k][inner].max() < N):
+                raise ConfigError(f"{where}: {prefix + k} points outside its tree")
+        if inner.any() and a["feature"][inner].min() < 0:
+            raise ConfigError(f"{where}: negative feature index")
         keys, vals = arrs.get(prefix + "meta_keys", np.array([])), arrs.get(prefix + "meta_values", np.array([]))
         meta = dict(zip(keys.tolist(), vals.tolist()))
+        try:
+            nf = int(meta.get("n_features", int(a["feature"].max()) + 1 if T else 0))
+        except ValueError:
+            raise ConfigError(f"{where}: bad n_features {meta['n_features']!r}") from None
+        if inner.any() and a["feature"][inner].max() >= nf:
+            raise ConfigError(f"{where}: a split reads feature {int(a['feature'][inner].max())} of {nf}")
         return cls(a["feature"].astype(np.int32), a["threshold"].astype(float), a["left"].astype(np.int32),
                    a["right"].astype(np.int32), a["missing_left"].astype(bool), a["is_leaf"].astype(bool),
                    a["value"].astype(float), a["baseline"].astype(float).ravel(), a["tree_class"].astype(np.int32),

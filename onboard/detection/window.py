@@ -119,7 +119,10 @@ class WindowLayout:
                 kw[name] = tuple(v.split(",")) if name == "channels" else ast.literal_eval(v)
             except (ValueError, SyntaxError):
                 raise ConfigError(f"detector model: layout key {name!r} has a bad value {v!r}") from None
-        return cls(**kw)
+        try:
+            return cls(**kw)
+        except (TypeError, ValueError) as e:     # a value of the wrong kind (a string for a number, …)
+            raise ConfigError(f"detector model: bad layout ({e})") from None
 
 
 def window_features(layout: WindowLayout, i: int, t: np.ndarray, s: np.ndarray, v: np.ndarray, w: np.ndarray,
@@ -212,7 +215,12 @@ class WindowDetector:
             if threshold is None:
                 if "threshold" not in model.meta:
                     raise ConfigError("detector model: no decision threshold recorded; give one")
-                threshold = float(model.meta["threshold"])
+                try:
+                    threshold = float(model.meta["threshold"])
+                except ValueError:
+                    raise ConfigError(f"detector model: bad threshold {model.meta['threshold']!r}") from None
+            if not 0.0 < threshold < 1.0:
+                raise ConfigError(f"detector model: threshold must be in (0, 1), got {threshold}")
         if label_model is not None:
             if label_model.n_features != (layout or WindowLayout()).n_features or len(label_model.classes) < 2:
                 raise ConfigError("detector label model: its features or classes do not fit the layout")
