@@ -16,6 +16,7 @@ import sys
 from pathlib import Path
 
 from onboard.errors import V2C2VError
+from onboard.runtime.realtime import one_core
 
 log = logging.getLogger("v2c2v")
 
@@ -269,7 +270,7 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--duration", type=float, default=60.0)
     d.add_argument("--seed", type=int, default=7)
     d.add_argument("--vehicle", help="vehicle file (default: the shipped mid-size sedan)")
-    d.set_defaults(func=cmd_demo)
+    d.set_defaults(func=cmd_demo, one_core=True)
 
     ob = sub.add_parser("onboard", help="the vehicle side").add_subparsers(dest="onboard_cmd", required=True)
     r = ob.add_parser("replay", help="run the onboard pipeline over a CAN log (.log/.candump, .asc, .blf)")
@@ -284,7 +285,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--vehicle-id", help="vehicle_id for the reports (default from config)")
     r.add_argument("--plot", help="write estimator traces to this PNG")
     r.add_argument("--record", help="record frames, estimates and reports to this MCAP file")
-    r.set_defaults(func=cmd_onboard_replay)
+    r.set_defaults(func=cmd_onboard_replay, one_core=True)
 
     o = ob.add_parser("run", help="the live runtime on a CAN bus (SocketCAN or python-can virtual)")
     o.add_argument("--interface", choices=("socketcan", "virtual"), default="virtual")
@@ -299,7 +300,7 @@ def build_parser() -> argparse.ArgumentParser:
     o.add_argument("--broker", help="mqtt://HOST:PORT: upload reports and roughness through the outbox")
     o.add_argument("--outbox", help="the durable outbox (SQLite) for --broker")
     o.add_argument("--cloud-modes", action="store_true", help="send mode requests; apply fresh cloud mode commands")
-    o.set_defaults(func=cmd_onboard_run)
+    o.set_defaults(func=cmd_onboard_run, one_core=True)
 
     rp = sub.add_parser("replay", help="logs onto a bus").add_subparsers(dest="replay_cmd", required=True)
     pl = rp.add_parser("play", help="put a log onto a bus at its recorded timing")
@@ -356,7 +357,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--road-class", default="B", choices=list("ABCDE"))
     e.add_argument("--speed", type=float, default=12.0)
     e.add_argument("--actuator-delay", type=float, default=0.05, help="damper valve delay (s)")
-    e.set_defaults(func=cmd_sim_ecu)
+    e.set_defaults(func=cmd_sim_ecu, one_core=True)
     s = sm.add_parser("drive", help="simulate a drive and write it as a CAN log with ground truth")
     s.add_argument("--out", required=True, help="log file (.log candump, .asc, .blf)")
     s.add_argument("--truth-out", help="ground truth JSON (default: LOG.truth.json)")
@@ -382,6 +383,9 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
     try:
+        if getattr(args, "one_core", False):       # the vehicle side: one core, no BLAS helper threads
+            with one_core():
+                return int(args.func(args) or 0)
         return int(args.func(args) or 0)
     except V2C2VError as exc:
         log.error("%s", exc)

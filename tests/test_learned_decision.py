@@ -253,3 +253,39 @@ def test_a_model_with_a_bad_threshold_or_foreign_labels_is_refused():
     with pytest.raises(ConfigError, match="unknown labels"):
         WindowDetector(DetectorConfig(), TreeEnsemble.from_sklearn(clf, lay.to_meta() | {"threshold": "0.5"}),
                        label_model=lab)
+
+
+def test_bit_vector_evaluation_equals_the_tree_walk_and_falls_back_for_big_trees():
+    """QuickScorer's rule (the leftmost leaf no right-going split rules out) reaches the leaf the
+    walk reaches, NaN included; a tree of more than 64 leaves does not fit a mask and is walked."""
+    rng = np.random.default_rng(3)
+    for ens in load_models(SHIPPED_MODEL).values():
+        assert ens._qs is not None
+        X = rng.normal(size=(200, ens.n_features)) * rng.choice([0.01, 1.0, 30.0], size=(200, 1))
+        X[rng.random(X.shape) < 0.1] = np.nan
+        fast = np.array([ens.scores(x) for x in X])
+        walked = dataclasses.replace(ens)
+        object.__setattr__(walked, "_qs", None)
+        np.testing.assert_array_equal(fast, np.array([walked.scores(x) for x in X]))
+    from sklearn.ensemble import HistGradientBoostingClassifier
+    X = rng.normal(size=(4000, 6))
+    y = np.sin(3 * X[:, 0]) + X[:, 1] * X[:, 2] > 0
+    clf = HistGradientBoostingClassifier(max_iter=5, max_leaf_nodes=100, min_samples_leaf=5, random_state=0).fit(X, y)
+    big = TreeEnsemble.from_sklearn(clf)
+    assert big.is_leaf.sum(axis=1).max() > 64 and big._qs is None
+    np.testing.assert_allclose([big.probability(x) for x in X[:100]], clf.predict_proba(X[:100])[:, 1], atol=1e-12)
+
+
+def test_context_quantiles_are_numpys_bit_for_bit():
+    from onboard.detection.window import quantiles
+    rng = np.random.default_rng(4)
+    for n in [1, 2, 3, 7, 50, 51, 333]:
+        for x in (rng.normal(size=n), np.round(rng.normal(size=n), 1), np.zeros(n)):
+            np.testing.assert_array_equal(quantiles(x), np.quantile(x, (0.5, 0.9, 0.98)))
+
+
+def test_one_core_keeps_blas_on_the_calling_thread():
+    from threadpoolctl import threadpool_info
+    from onboard.runtime.realtime import one_core
+    with one_core():
+        assert all(p["num_threads"] == 1 for p in threadpool_info())

@@ -5,8 +5,13 @@ scikit-learn's ``HistGradientBoostingClassifier`` but not run with it: a
 single-row ``predict_proba`` costs 5–25 ms there (thread-pool start-up per
 call), more than the loop's 10 ms tick, and a pickled estimator is bound to
 the scikit-learn version that wrote it.  The trees are exported once to flat
-arrays (an ``.npz`` file, no pickle) and evaluated here for all trees at once,
-one tree level per numpy step: about 0.1 ms per candidate.
+arrays (an ``.npz`` file, no pickle) and evaluated here for all trees at once
+by QuickScorer's bit-vector rule (Lucchese et al., SIGIR 2015): every split
+whose test sends ``x`` right rules out the leaves of its left subtree, and the
+leaf reached is the leftmost one no split rules out.  That is a handful of
+numpy operations over all splits, whatever the depth: about 0.04 ms per
+candidate (a level-by-level walk, kept for trees of more than 64 leaves,
+takes 0.17 ms for 400 trees of depth up to 21).
 
 Semantics are those of scikit-learn's ``TreePredictor`` for numerical
 features: go left when ``x[feature] <= threshold``, a NaN goes the way
@@ -69,14 +74,73 @@ class TreeEnsemble:
         child = np.stack([left, right], axis=1).ravel()          # child[2k + go_right]
         object.__setattr__(self, "_flat", (self.feature.ravel(), self.threshold.ravel(), child,
                                            self.missing_left.ravel(), self.value.ravel(), base.ravel(), None))
+        object.__setattr__(self, "_qs", self._bitvectors())
+
+    def _bitvectors(self) -> tuple | None:
+        """QuickScorer's form: per split (of every tree, in tree order, each tree led by a
+        split that never fires) its feature, threshold, NaN way and the mask of the leaves
+        left standing when it sends ``x`` right; per tree its first split and its leaves'
+        values, left to right.  Built for all trees at once, a node index per step, which
+        needs children stored after their parent (as scikit-learn grows them).  None (the
+        walk is used) when that does not hold or a tree has more than 64 leaves."""
+        T, N = self.feature.shape
+        rows = np.arange(T)
+        inner = ~self.is_leaf
+        reach = np.zeros((T, N), bool)
+        reach[:, 0] = True
+        for k in range(N):                                   # which nodes the root reaches
+            r = rows[reach[:, k] & inner[:, k]]
+            if len(r):
+                if (self.left[r, k] <= k).any() or (self.right[r, k] <= k).any():
+                    return None
+                reach[r, self.left[r, k]] = True
+                reach[r, self.right[r, k]] = True
+        nl = np.ones((T, N), np.int64)                       # leaves under each node, bottom up
+        for k in range(N - 1, -1, -1):
+            r = rows[reach[:, k] & inner[:, k]]
+            nl[r, k] = nl[r, self.left[r, k]] + nl[r, self.right[r, k]]
+        if (nl[:, 0] > 64).any():
+            return None
+        first = np.zeros((T, N), np.int64)                   # rank of each node's leftmost leaf, top down
+        for k in range(N):
+            r = rows[reach[:, k] & inner[:, k]]
+            first[r, self.left[r, k]] = first[r, k]
+            first[r, self.right[r, k]] = first[r, k] + nl[r, self.left[r, k]]
+        split = reach & inner
+        a = np.where(split, first[rows[:, None], np.where(split, self.left, 0)], 0).astype(np.uint64)
+        c = np.where(split, nl[rows[:, None], np.where(split, self.left, 0)], 0).astype(np.uint64)
+        left_bits = ((np.uint64(1) << c) - np.uint64(1)) << a
+        leaf = reach & self.is_leaf
+        lv = np.zeros((T, int(nl[:, 0].max()) if T else 1))
+        t_idx, n_idx = np.nonzero(leaf)
+        lv[t_idx, first[t_idx, n_idx]] = self.value[t_idx, n_idx]
+        # one leading sentinel per tree (threshold +inf, NaN left: never sends x right)
+        keep = np.concatenate([np.ones((T, 1), bool), split], axis=1).ravel()
+        pad = lambda arr, v: np.concatenate([np.full((T, 1), v, arr.dtype), arr], axis=1).ravel()[keep]
+        counts = split.sum(axis=1) + 1
+        starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.intp)
+        return (pad(self.feature.astype(np.intp), 0), pad(self.threshold, np.inf), pad(self.missing_left, True),
+                pad(~left_bits, ~np.uint64(0)), starts, lv)
 
     def scores(self, x: np.ndarray) -> np.ndarray:
         """Raw scores (K,) of one feature vector ``x``: all trees walked together, a level per step."""
         x = np.asarray(x, float)
         if x.ndim != 1 or len(x) != self.n_features:
             raise ValueError(f"expected {self.n_features} features, got shape {x.shape}")
-        feat, thr, child, miss, value, node, _ = self._flat
         nan = bool(np.isnan(x).any())
+        if self._qs is not None and len(self.tree_class):
+            feat, thr, miss, masks, starts, leafval = self._qs
+            xv = x[feat]
+            go_right = xv > thr
+            if nan:
+                go_right = np.where(np.isnan(xv), ~miss, go_right)
+            # a split that sends x left keeps every leaf: its mask OR all ones (0 - 1 wraps)
+            alive = np.bitwise_and.reduceat(masks | (go_right.astype(np.uint64) - np.uint64(1)), starts)
+            lowest = alive & (~alive + np.uint64(1))                   # the leftmost leaf standing
+            leaf = np.frexp(lowest.astype(float))[1] - 1
+            vals = leafval[np.arange(len(starts)), leaf]
+            return self.baseline + np.bincount(self.tree_class, weights=vals, minlength=len(self.baseline))
+        feat, thr, child, miss, value, node, _ = self._flat
         for level in range(self.depth):
             xv = x[feat[node]]
             go_right = xv > thr[node]

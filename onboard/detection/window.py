@@ -41,6 +41,7 @@ import ast
 import math
 from collections import deque
 from dataclasses import asdict, dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -88,16 +89,23 @@ class WindowLayout:
     def th2(self, v: float) -> float:
         return _interp(v, self.norm_speeds_mps, self.norm_th2_mps)
 
-    @property
+    @cached_property
     def grid(self) -> np.ndarray:
         n = int(round((self.grid_to_m - self.grid_from_m) / self.grid_step_m)) + 1
-        return self.grid_from_m + self.grid_step_m * np.arange(n)
+        g = self.grid_from_m + self.grid_step_m * np.arange(n)
+        g.flags.writeable = False
+        return g
+
+    @cached_property
+    def defl_columns(self) -> np.ndarray:
+        """Which channels are suspension deflections (they enter as rates)."""
+        return np.array([c for c, name in enumerate(self.channels) if name.startswith("SuspDefl")], np.intp)
 
     @property
     def n_features(self) -> int:
         return (2 + len(self.channels)) * len(self.grid) + CONTEXT_FEATURES
 
-    @property
+    @cached_property
     def lag_m(self) -> float:
         """How far past a candidate the car must be before it is judged."""
         return max(self.grid_to_m, self.exclude_to_m) + self.context_ahead_m
@@ -125,6 +133,24 @@ class WindowLayout:
             raise ConfigError(f"detector model: bad layout ({e})") from None
 
 
+_CONTEXT_Q = np.array((0.5, 0.9, 0.98))
+
+
+def quantiles(x: np.ndarray, q: np.ndarray = _CONTEXT_Q) -> np.ndarray:
+    """``np.quantile(x, q)`` (the default, linear rule), bit for bit, at under half its cost:
+    one partition at the neighbouring order statistics and numpy's own interpolation."""
+    n = len(x)
+    vi = (n - 1) * q
+    prev = np.floor(vi)
+    gamma = vi - prev
+    lo = prev.astype(np.intp)
+    hi = np.minimum(lo + 1, n - 1)
+    p = np.partition(x, np.unique(np.concatenate([lo, hi])))
+    a, b = p[lo], p[hi]
+    d = b - a
+    return np.where(gamma >= 0.5, b - d * (1 - gamma), a + d * gamma)
+
+
 def window_features(layout: WindowLayout, i: int, t: np.ndarray, s: np.ndarray, v: np.ndarray, w: np.ndarray,
                     ch: np.ndarray, a: np.ndarray) -> np.ndarray:
     """The model's input for the candidate at sample ``i`` of the buffered arrays.
@@ -142,10 +168,16 @@ def window_features(layout: WindowLayout, i: int, t: np.ndarray, s: np.ndarray, 
     parts = [np.interp(xs, sg, w[g0:g1, 0]), np.interp(xs, sg, w[g0:g1, 1])]
     dt = np.gradient(tg) if len(tg) > 1 else np.ones(1)
     dt = np.where(dt > 0, dt, np.nan)
+    dcols = layout.defl_columns
+    if len(tg) > 1:          # all deflection rates in one pass (column by column, the same numbers)
+        rates = np.nan_to_num(np.gradient(ch[g0:g1, dcols], axis=0) / dt[:, None])
+    else:
+        rates = np.zeros((1, len(dcols)))
+    r = 0
     for c, name in enumerate(layout.channels):
-        if name.startswith("SuspDefl"):
-            rate = np.gradient(ch[g0:g1, c]) / dt if len(tg) > 1 else np.zeros(1)
-            parts.append(np.interp(xs, sg, np.nan_to_num(rate)))
+        if r < len(dcols) and dcols[r] == c:
+            parts.append(np.interp(xs, sg, rates[:, r]))
+            r += 1
         else:
             g = np.interp(xs, sg, ch[g0:g1, c])
             parts.append(g - g.mean())
@@ -153,7 +185,7 @@ def window_features(layout: WindowLayout, i: int, t: np.ndarray, s: np.ndarray, 
     hi = int(np.searchsorted(s, sc + layout.lag_m, 'right'))
     ss, aa = s[lo:hi], a[lo:hi]
     keep = (ss < sc + layout.exclude_from_m) | (ss > sc + layout.exclude_to_m)
-    q = np.quantile(aa[keep], (0.5, 0.9, 0.98)) if keep.any() else np.zeros(3)
+    q = quantiles(aa[keep]) if keep.any() else np.zeros(3)
     ctx = [v[i], a[i], q[0], q[1], q[2], a[i] / (q[1] + 1e-3), float(keep.sum()) / max(len(keep), 1)]
     return np.concatenate(parts + [np.asarray(ctx, float)])
 

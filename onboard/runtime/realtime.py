@@ -7,6 +7,11 @@
 * SCHED_FIFO at ``priority`` where the OS allows it (root, or CAP_SYS_NICE);
   otherwise it runs at normal priority and says so.
 
+:func:`one_core` keeps numpy's BLAS to the calling thread: OpenBLAS would
+otherwise start a helper thread per core that spins after every small matrix
+product of the estimator (100 a second), so a replay took two cores' CPU time
+for one core's work, and a live loop would steal the core its neighbours need.
+
 Everything is undone when the loop ends, the scheduling policy included: a
 thread left at SCHED_FIFO would hand the policy to every thread it starts
 later (Linux threads inherit it), and a SCHED_FIFO thread that then computes
@@ -55,6 +60,14 @@ def thread_priority(priority: int | None) -> Iterator[bool]:
                 os.sched_setscheduler(0, *previous)
             except OSError as exc:
                 log.warning("could not restore the thread's scheduling policy: %s", exc)
+
+
+@contextmanager
+def one_core() -> Iterator[None]:
+    """The numerical libraries' thread pools (BLAS, OpenMP) limited to one thread while inside."""
+    from threadpoolctl import threadpool_limits
+    with threadpool_limits(limits=1):
+        yield
 
 
 @contextmanager
