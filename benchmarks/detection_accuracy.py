@@ -68,12 +68,15 @@ def plant_for(v, off: float, seed: int):
                     roll_inertia_kgm2=f(), tire_stiffness_n_per_m=f(), unsprung_mass_kg=f())
 
 
-def pipeline_config(name: str) -> PipelineConfig:
-    """``kf``, ``jdp`` (default decision), ``jdp-thresholds`` or ``jdp-learned``."""
+def pipeline_config(name: str, model: str = "") -> PipelineConfig:
+    """``kf``, ``jdp`` (default decision), ``jdp-thresholds`` or ``jdp-learned``; ``model``: a
+    learned-decision model file instead of the shipped one (for the JDP's learned decision)."""
     est, _, decision = name.partition("-")
     cfg = PipelineConfig().with_estimator(est)
     if decision:
         cfg = dataclasses.replace(cfg, detector=dataclasses.replace(cfg.detector, decision=decision))
+    if model and est == "jdp" and decision != "thresholds":
+        cfg = dataclasses.replace(cfg, detector=dataclasses.replace(cfg.detector, model=model))
     return cfg
 
 
@@ -161,6 +164,7 @@ def main() -> None:
     ap.add_argument("--plot", help="write recall by kind and speed (JDP, nominal plant) to this PNG")
     ap.add_argument("--defl", default="FL,RL",
                     help="suspension deflection sensors of the car (vehicle file [sensors].susp_defl)")
+    ap.add_argument("--model", default="", help="learned-decision model file (default: the shipped one)")
     ap.add_argument("--ceiling", type=int, default=40, metavar="N",
                     help="random-search samples for the ceiling rows (0: skip them)")
     args = ap.parse_args()
@@ -178,7 +182,7 @@ def main() -> None:
             r = simulate_drive(spec, plant, v)
             frames = drive_frames(r)
             for kind in args.estimators.split(","):
-                cfg = pipeline_config(kind)
+                cfg = pipeline_config(kind, args.model)
                 keep = kind == "jdp" and not off and args.ceiling > 0
                 res = replay_frames(frames, v, cfg, make_tracker(v, cfg), keep_traces=keep)
                 if keep:

@@ -229,6 +229,9 @@ def test_trainer_refuses_bad_arguments_and_a_broken_cache(tmp_path):
     from onboard.cli import main
     assert main(["sim", "train-detector", "--drives", "3", "--out", str(tmp_path / "m.npz")]) == 2
     assert main(["sim", "train-detector", "--precision", "1.2", "--out", str(tmp_path / "m.npz")]) == 2
+    assert main(["sim", "train-detector", "--renderings", "envelope,cartoon", "--out", str(tmp_path / "m.npz")]) == 2
+    assert main(["sim", "train-detector", "--noise", "2,1", "--out", str(tmp_path / "m.npz")]) == 2
+    assert main(["sim", "train-detector", "--noise", "x", "--out", str(tmp_path / "m.npz")]) == 2
     (tmp_path / "car.toml").write_text("name = 'x'\n")
     assert main(["sim", "train-detector", "--vehicle", str(tmp_path / "car.toml"), "--out", str(tmp_path / "m.npz")]) == 2
     assert not (tmp_path / "m.npz").exists()
@@ -289,3 +292,36 @@ def test_one_core_keeps_blas_on_the_calling_thread():
     from onboard.runtime.realtime import one_core
     with one_core():
         assert all(p["num_threads"] == 1 for p in threadpool_info())
+
+
+def test_training_drives_take_the_renderings_in_turn_with_both_plants_and_noise_in_range():
+    from replay.sim.drive import DriveSpec
+    from replay.sim.train_detector import RENDERINGS, training_spec
+    specs = [training_spec(k, 1000, 60.0, RENDERINGS, (0.75, 1.5)) for k in range(12)]
+    # drive k has the plant off when k is odd: each rendering meets both plants and all three classes
+    seen = {(s.pothole_model, k % 2, s.road_class) for k, s in enumerate(specs)}
+    assert len(seen) == 12
+    scale = np.array([s.defl_noise / DriveSpec().defl_noise for s in specs])
+    assert np.all((scale >= 0.75) & (scale <= 1.5)) and scale.std() > 0.05
+    assert np.allclose([s.accel_noise / DriveSpec().accel_noise for s in specs], scale)
+    assert training_spec(3, 1000, 60.0) == training_spec(3, 1000, 60.0)      # deterministic by seed
+    assert {training_spec(k, 1000, 60.0).pothole_model for k in range(6)} == {"envelope"}
+
+
+def test_auto_picks_the_shipped_model_of_the_cars_sensor_set(vehicle, caplog):
+    from onboard.detection.select import choose_shipped, shipped_models
+    from onboard.detection.window import DEFAULT_CHANNELS
+    assert len(shipped_models()) >= 2
+    sensors = lambda *c: dataclasses.replace(vehicle, sensors=dataclasses.replace(vehicle.sensors, susp_defl=c))
+    four = make_detector(DetectorConfig(), sensors("FL", "FR", "RL", "RR"), "jdp")
+    assert isinstance(four, WindowDetector) and {"SuspDeflFR", "SuspDeflRR"} <= set(four.channels)
+    assert four.model.meta["estimator_outputs"] == "SuspDeflFL,SuspDeflFR,BodyAccelZ,RollRate"
+    thesis = make_detector(DetectorConfig(), vehicle, "jdp")
+    assert thesis.channels == DEFAULT_CHANNELS
+    assert thesis.model.meta["estimator_outputs"] == "SuspDeflFL,BodyAccelZ,RollRate"
+    # three corners: the four-corner model does not fit; the thesis car's does, trained on another estimator
+    with caplog.at_level("INFO", logger="onboard.detection.select"):
+        three = make_detector(DetectorConfig(), sensors("FL", "FR", "RL"), "jdp")
+    assert three.channels == DEFAULT_CHANNELS and "another sensor set" in caplog.text
+    with pytest.raises(ConfigError, match="no detector model"):
+        choose_shipped(vehicle, "jdp", paths=[])

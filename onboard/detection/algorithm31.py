@@ -98,7 +98,7 @@ class DetectorConfig:
     # the signals, onboard/detection/window.py; §8.3), or "auto" (learned where the model applies to the car
     # and the estimator, else thresholds)
     decision: str = "auto"
-    model: str = ""                  # model file for the learned decision; "" = the shipped one
+    model: str = ""                  # model file for the learned decision; "" = the shipped one for the car's sensors
     model_threshold: float = 0.0     # its probability threshold; 0 = the one the model was calibrated with
 
     def __post_init__(self) -> None:

@@ -5,9 +5,15 @@
 * ``"thresholds"`` — :class:`~onboard.detection.algorithm31.AnomalyDetector`, the thesis's
   Algorithm 3.1 with the calibrated th₁/th₂ tables;
 * ``"learned"`` — :class:`~onboard.detection.window.WindowDetector` with the model file
-  ``detector.model`` (the shipped one when empty); refused, with the reason, when the car
-  lacks a channel the model reads or the estimator is not the one it was trained on;
+  ``detector.model`` (the shipped one that fits the car when empty); refused, with the reason,
+  when the car lacks a channel the model reads or the estimator is not the one it was trained on;
 * ``"auto"`` (default) — learned where it applies, otherwise thresholds (the reason is logged).
+
+Several models ship (``models/window_jdp*.npz``), one per sensor set: the thesis car's
+(``SuspDeflFL``, ``SuspDeflRL``, ``BodyAccelZ``, ``RollRate``) and a four-corner one.  A model
+records the outputs its JDP estimator was built on (``estimator_outputs``: the half-car (3.1)–(3.3)
+for the training car's sensors); of the shipped models whose channels the car has, the one
+trained on the car's own estimator outputs is chosen, else the one reading the most channels.
 """
 from __future__ import annotations
 
@@ -15,14 +21,19 @@ import logging
 from pathlib import Path
 
 from onboard.detection.algorithm31 import AnomalyDetector, DetectorConfig
-from onboard.detection.trees import TreeEnsemble, load_models
+from onboard.detection.trees import TreeEnsemble, load_models, read_meta
 from onboard.detection.window import WindowDetector, WindowLayout
 from onboard.errors import ConfigError
 from onboard.vehicle import Vehicle
 
 log = logging.getLogger(__name__)
 
-SHIPPED_MODEL = Path(__file__).resolve().parent / "models" / "window_jdp.npz"
+MODELS_DIR = Path(__file__).resolve().parent / "models"
+SHIPPED_MODEL = MODELS_DIR / "window_jdp.npz"          # the thesis car's sensor set
+
+
+def shipped_models() -> list[Path]:
+    return sorted(MODELS_DIR.glob("window_jdp*.npz"))
 
 
 def vehicle_signals(vehicle: Vehicle) -> set[str]:
@@ -45,36 +56,75 @@ def _load(path: str | Path) -> dict[str, TreeEnsemble]:
     return models
 
 
-def _applicable(models: dict[str, TreeEnsemble], cfg: DetectorConfig, vehicle: Vehicle, estimator_kind: str) -> WindowDetector:
-    model = models["decide"]
-    layout = WindowLayout.from_meta(model.meta)
+def _fit(meta: dict[str, str], vehicle: Vehicle, estimator_kind: str) -> None:
+    """Raise, with the reason, where a model of this metadata cannot run on ``vehicle``."""
+    layout = WindowLayout.from_meta(meta)
     lacking = [c for c in layout.channels if c not in vehicle_signals(vehicle)]
     if lacking:
         raise ConfigError(f"the learned decision reads {', '.join(lacking)}, which vehicle {vehicle.name!r} "
                           "does not have (detector.decision = 'thresholds' runs without it)")
-    trained = model.meta.get("estimator", "jdp")
+    trained = meta.get("estimator", "jdp")
     if trained != estimator_kind:
         raise ConfigError(f"the detector model was trained on the {trained} estimator's ŵ, "
                           f"not the {estimator_kind}'s (detector.decision = 'thresholds')")
-    return WindowDetector(cfg, model, layout, cfg.model_threshold or None, models.get("label"))
+
+
+def _applicable(models: dict[str, TreeEnsemble], cfg: DetectorConfig, vehicle: Vehicle, estimator_kind: str) -> WindowDetector:
+    model = models["decide"]
+    _fit(model.meta, vehicle, estimator_kind)
+    return WindowDetector(cfg, model, WindowLayout.from_meta(model.meta), cfg.model_threshold or None,
+                          models.get("label"))
+
+
+def estimator_outputs(vehicle: Vehicle) -> str:
+    """The JDP's outputs for ``vehicle`` (what a model's ŵ was computed from), as recorded in a model."""
+    from onboard.halfcar import build_halfcar
+    return ",".join(build_halfcar(vehicle, check=False).outputs)
+
+
+def choose_shipped(vehicle: Vehicle, estimator_kind: str, paths: list[Path] | None = None) -> Path:
+    """The shipped model for ``vehicle``: of those that fit, the one trained on the car's own
+    estimator outputs, else the one reading the most channels; a ConfigError says why none fits."""
+    paths = shipped_models() if paths is None else paths
+    if not paths:
+        raise ConfigError(f"no detector model in {MODELS_DIR}")
+    own = estimator_outputs(vehicle)
+    fits, reasons = [], []
+    for p in paths:
+        try:
+            meta = read_meta(p)
+            _fit(meta, vehicle, estimator_kind)
+        except ConfigError as e:
+            reasons.append(str(e))
+            continue
+        fits.append((meta.get("estimator_outputs") == own, len(WindowLayout.from_meta(meta).channels), p.name, p))
+    if not fits:
+        raise ConfigError(reasons[0] if len(reasons) == 1 else "; ".join(sorted(set(reasons))))
+    best = max(fits)
+    if not best[0]:
+        log.info("detector model %s was trained on another sensor set than vehicle %r's estimator (%s)",
+                 best[2], vehicle.name, own)
+    return best[3]
 
 
 def make_detector(cfg: DetectorConfig, vehicle: Vehicle, estimator_kind: str) -> AnomalyDetector | WindowDetector:
     """The detector ``cfg.decision`` asks for (see the module docstring)."""
     if cfg.decision == "thresholds":
         return AnomalyDetector(cfg, vehicle.wheelbase_m)
-    if cfg.decision == "learned" or cfg.model:       # a model asked for by name must load
-        models = _load(cfg.model or SHIPPED_MODEL)
-    else:
+    if cfg.model:                                    # a model asked for by name must load
+        models = _load(cfg.model)
+        if cfg.decision == "learned":
+            return _applicable(models, cfg, vehicle, estimator_kind)
         try:
-            models = _load(SHIPPED_MODEL)
+            return _applicable(models, cfg, vehicle, estimator_kind)
         except ConfigError as e:
-            log.warning("detector: Algorithm 3.1 thresholds (%s)", e)
+            log.info("detector: Algorithm 3.1 thresholds (%s)", e)
             return AnomalyDetector(cfg, vehicle.wheelbase_m)
-    if cfg.decision == "learned":
-        return _applicable(models, cfg, vehicle, estimator_kind)
     try:
-        return _applicable(models, cfg, vehicle, estimator_kind)
+        path = choose_shipped(vehicle, estimator_kind)
     except ConfigError as e:
+        if cfg.decision == "learned":
+            raise
         log.info("detector: Algorithm 3.1 thresholds (%s)", e)
         return AnomalyDetector(cfg, vehicle.wheelbase_m)
+    return _applicable(_load(path), cfg, vehicle, estimator_kind)

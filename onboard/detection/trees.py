@@ -253,6 +253,25 @@ def save_models(path: str | Path, models: dict[str, "TreeEnsemble"]) -> None:
     np.savez_compressed(path, **arrs)
 
 
+def read_meta(path: str | Path, name: str = "decide") -> dict[str, str]:
+    """The metadata of ensemble ``name`` in a model file, without loading its trees (to choose a model)."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            names = z["names"].tolist() if "names" in z.files else [""]
+            if name not in names:
+                name = "" if "" in names else name
+            prefix = f"{name}." if name else ""
+            if prefix + "meta_keys" not in z.files:
+                raise ConfigError(f"detector model {path}: no ensemble {name!r}")
+            return dict(zip(z[prefix + "meta_keys"].tolist(), z[prefix + "meta_values"].tolist()))
+    except FileNotFoundError:
+        raise ConfigError(f"detector model {path}: no such file") from None
+    except ConfigError:
+        raise
+    except Exception as e:        # zip / format errors of a damaged file
+        raise ConfigError(f"detector model {path}: unreadable ({e})") from None
+
+
 def load_models(path: str | Path) -> dict[str, TreeEnsemble]:
     """Read what :func:`save_models` wrote; a missing or broken file is a :class:`ConfigError`."""
     try:

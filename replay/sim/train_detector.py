@@ -1,7 +1,10 @@
 """Train the learned decision of Algorithm 3.1 (``onboard/detection/window.py``) on simulated drives.
 
 Each training drive (ISO 8608 classes A, B, C in turn, 5–25 m/s, every second
-one with the plant about 20 % off the vehicle file, seeds from ``seed0`` —
+one with the plant about 20 % off the vehicle file; optionally (``--renderings``,
+``--noise``) potholes drawn by the simulator's two renderings in turn — tyre
+enveloping and the chapter 2 multi-phase model — and the sensor noise scaled by
+a factor drawn per drive; seeds from ``seed0`` —
 disjoint from the benchmark suite's 100–123 and the threshold calibration's
 500–) is written through the DBC and replayed by the full pipeline, whose
 detector collects every candidate's feature window instead of deciding
@@ -33,6 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from onboard.config import PipelineConfig
+from onboard.detection.select import estimator_outputs
 from onboard.detection.trees import TreeEnsemble, save_models
 from onboard.detection.window import WindowDetector, WindowLayout, chain_best
 from onboard.pipeline import OnboardPipeline
@@ -55,6 +59,14 @@ class DriveCandidates:
     truth_kind: list[str]
 
 
+def window_channels(vehicle: Vehicle) -> tuple[str, ...]:
+    """The learned decision's channels for ``vehicle``: every deflection it has (FL, FR, RL, RR order),
+    then ``BodyAccelZ`` and ``RollRate`` where it has them."""
+    ch = [f"SuspDefl{c}" for c in ("FL", "FR", "RL", "RR") if c in vehicle.sensors.susp_defl]
+    ch += [n for n, has in (("BodyAccelZ", vehicle.sensors.body_accel_z), ("RollRate", vehicle.sensors.roll_rate)) if has]
+    return tuple(ch)
+
+
 def plant_off(v: Vehicle, off: float, rng: np.random.Generator) -> Vehicle:
     """The plant about ``off`` away from the file, parameter by parameter (as the benchmark's)."""
     f = lambda: 1 + off * rng.choice([-1.0, 1.0]) * rng.uniform(0.75, 1.25)
@@ -62,8 +74,18 @@ def plant_off(v: Vehicle, off: float, rng: np.random.Generator) -> Vehicle:
                     roll_inertia_kgm2=f(), tire_stiffness_n_per_m=f(), unsprung_mass_kg=f())
 
 
-def training_spec(k: int, seed0: int, duration_s: float) -> DriveSpec:
-    return DriveSpec(duration_s=duration_s, seed=seed0 + k, speed_range_mps=(5, 25), road_class="ABC"[k % 3])
+RENDERINGS = ("envelope", "multiphase")
+
+
+def training_spec(k: int, seed0: int, duration_s: float, renderings: tuple[str, ...] = ("envelope",),
+                  noise: tuple[float, float] = (1.0, 1.0)) -> DriveSpec:
+    """Drive ``k``: road class A, B, C in turn; pothole rendering ``renderings[(k // 2) % n]`` (so each
+    comes with the plant nominal and off); sensor noise scaled by a factor drawn in ``noise``."""
+    scale = float(np.random.default_rng(seed0 + k + 555).uniform(*noise)) if noise[1] > noise[0] else noise[0]
+    base = DriveSpec()
+    return DriveSpec(duration_s=duration_s, seed=seed0 + k, speed_range_mps=(5, 25), road_class="ABC"[k % 3],
+                     pothole_model=renderings[(k // 2) % len(renderings)], accel_noise=base.accel_noise * scale,
+                     roll_noise=base.roll_noise * scale, defl_noise=base.defl_noise * scale)
 
 
 def collect_drive(spec: DriveSpec, plant: Vehicle, vehicle: Vehicle, cfg: PipelineConfig,
@@ -81,11 +103,12 @@ def collect_drive(spec: DriveSpec, plant: Vehicle, vehicle: Vehicle, cfg: Pipeli
 
 
 def _collect_job(args) -> DriveCandidates:
-    k, seed0, duration, off, vehicle_path, layout = args
+    k, seed0, duration, off, vehicle_path, layout, renderings, noise = args
     logging.getLogger("onboard").setLevel(logging.ERROR)
     vehicle = load_vehicle(vehicle_path)
     plant = plant_off(vehicle, off, np.random.default_rng(seed0 + k + 7777)) if (off and k % 2) else vehicle
-    return collect_drive(training_spec(k, seed0, duration), plant, vehicle, PipelineConfig(), layout)
+    spec = training_spec(k, seed0, duration, renderings, noise)
+    return collect_drive(spec, plant, vehicle, PipelineConfig(), layout)
 
 
 def true_kinds(d: DriveCandidates, layout: WindowLayout) -> tuple[np.ndarray, list[str]]:
@@ -169,7 +192,8 @@ def train_labels(drives: list[DriveCandidates], layout: WindowLayout, folds: int
 
 
 def train(drives: list[DriveCandidates], layout: WindowLayout, target_precision: float = 0.97,
-          folds: int = 5) -> tuple[dict[str, TreeEnsemble], dict]:
+          folds: int = 5, training: dict[str, str] | None = None,
+          estimator_outputs: str = "SuspDeflFL,BodyAccelZ,RollRate") -> tuple[dict[str, TreeEnsemble], dict]:
     """Fit on all drives; the threshold from out-of-fold probabilities grouped by drive.  Returns the
     ensembles ``decide`` and ``label`` (for :func:`~onboard.detection.trees.save_models`) and the figures."""
     X = np.concatenate([d.X for d in drives])
@@ -197,13 +221,16 @@ def train(drives: list[DriveCandidates], layout: WindowLayout, target_precision:
                "anomalies": int(sum(len(d.truth_s) for d in drives))}
     label_model, label_acc = train_labels(drives, layout, folds)
     figures["oof_label_accuracy"] = round(label_acc, 4)
-    meta = layout.to_meta() | {k: str(v) for k, v in figures.items()} | {"estimator": "jdp"}
+    meta = (layout.to_meta() | {k: str(v) for k, v in figures.items()}
+            | {"estimator": "jdp", "estimator_outputs": estimator_outputs}
+            | {f"training.{k}": v for k, v in (training or {}).items()})
     return {"decide": TreeEnsemble.from_sklearn(clf, meta), "label": label_model}, figures
 
 
 def collect(n: int, seed0: int, duration: float, off: float, vehicle_path: str | None, layout: WindowLayout,
-            jobs: int = 1, progress: bool = True) -> list[DriveCandidates]:
-    args = [(k, seed0, duration, off, vehicle_path, layout) for k in range(n)]
+            jobs: int = 1, progress: bool = True, renderings: tuple[str, ...] = ("envelope",),
+            noise: tuple[float, float] = (1.0, 1.0)) -> list[DriveCandidates]:
+    args = [(k, seed0, duration, off, vehicle_path, layout, renderings, noise) for k in range(n)]
     from tqdm import tqdm
     with ProcessPoolExecutor(max_workers=jobs) as ex:
         return list(tqdm(ex.map(_collect_job, args), total=n, desc="training drives", disable=not progress))
@@ -219,6 +246,11 @@ def add_parser(sub) -> None:
     t.add_argument("--precision", type=float, default=0.97,
                    help="target precision of the threshold on the training drives (out of fold); above the "
                         "0.95 wanted on the road, since a suite of ~200 anomalies measures precision to ±0.03")
+    t.add_argument("--renderings", default="envelope",
+                   help="pothole renderings of the simulator the drives take in turn (envelope, multiphase); "
+                        "the thesis-car model ships trained on envelope, the four-corner one on both")
+    t.add_argument("--noise", default="1,1", metavar="LO,HI",
+                   help="each drive's sensor noise, times the simulator's default, drawn in [LO, HI]")
     t.add_argument("--jobs", type=int, default=2)
     t.add_argument("--out", required=True, help="model file (.npz)")
     t.add_argument("--cache", help="keep the collected candidates in this file and reuse them when it exists "
@@ -252,17 +284,31 @@ def cmd_train_detector(args: argparse.Namespace) -> int:
         raise ValueError(f"--precision: must be in [0.5, 1), got {args.precision}")
     if not (args.duration >= 30.0 and 0.0 <= args.off < 1.0 and args.jobs >= 1):
         raise ValueError("--duration must be >= 30 s, --off in [0, 1), --jobs >= 1")
-    load_vehicle(args.vehicle)            # a bad vehicle file is refused here, not in every worker
-    layout = WindowLayout()
-    key = (args.drives, args.seed0, args.duration, args.off, args.vehicle, layout)
+    renderings = tuple(r.strip() for r in args.renderings.split(",") if r.strip())
+    if not renderings or set(renderings) - set(RENDERINGS):
+        raise ValueError(f"--renderings: a comma list of {', '.join(RENDERINGS)}, got {args.renderings!r}")
+    try:
+        noise = tuple(float(x) for x in args.noise.split(","))
+    except ValueError:
+        noise = ()
+    if len(noise) != 2 or not 0.0 < noise[0] <= noise[1]:
+        raise ValueError(f"--noise: LO,HI with 0 < LO <= HI, got {args.noise!r}")
+    vehicle = load_vehicle(args.vehicle)  # a bad vehicle file is refused here, not in every worker
+    layout = WindowLayout(channels=window_channels(vehicle))
+    key = (args.drives, args.seed0, args.duration, args.off, args.vehicle, layout, renderings, noise)
     drives = read_cache(args.cache, key) if args.cache else None
     if drives is None:
-        drives = collect(args.drives, args.seed0, args.duration, args.off, args.vehicle, layout, args.jobs)
+        drives = collect(args.drives, args.seed0, args.duration, args.off, args.vehicle, layout, args.jobs,
+                         renderings=renderings, noise=noise)
         if args.cache:
             import pickle
             with open(args.cache, "wb") as f:
                 pickle.dump((key, drives), f)
-    models, figures = train(drives, layout, args.precision)
+    models, figures = train(drives, layout, args.precision,
+                            training={"renderings": ",".join(renderings), "noise": args.noise,
+                                      "seed0": str(args.seed0), "plant_off": str(args.off),
+                                      "vehicle": vehicle.name},
+                            estimator_outputs=estimator_outputs(vehicle))
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     save_models(args.out, models)
     log.info("wrote %s: %s", args.out, figures)
