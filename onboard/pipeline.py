@@ -114,7 +114,8 @@ class OnboardPipeline:
         if speed_ok:
             self.odometer.update(t, max(snap.value("VehicleSpeed"), 0.0))
         self._update_gps(snap)
-        missing = [n for n in self.required if not snap.valid(n)]
+        vals = snap.values
+        missing = [n for n in self.required if not (n in vals and vals[n][2])]
         if missing:
             if self._active:
                 log.warning("t=%.2f: detection paused, stale or missing: %s", t, ", ".join(missing))
@@ -135,8 +136,9 @@ class OnboardPipeline:
             self._warm_until = t + self.cfg.runtime.warmup_s
             self._active = True
         st.active_ticks += 1
-        for i, name in enumerate(self.outputs):
-            self._y[i] = snap.value(name)
+        y = self._y
+        for i, name in enumerate(self.outputs):        # all valid: required holds the outputs
+            y[i] = vals[name][0]
         x_hat = self.estimator.step(self._y, self._mode)
         w_hat = self.observer.step(x_hat, self._mode)
         out.active = True
@@ -145,10 +147,10 @@ class OnboardPipeline:
         out.mode = self._mode
         if t >= self._warm_until:
             s = self.odometer.now
-            v = snap.value("VehicleSpeed")
+            v = vals["VehicleSpeed"][0]
             w1, w2 = float(w_hat[0]), float(w_hat[1])
             if self.channels:
-                dets = self.detector.step(t, s, v, w1, w2, [snap.value(c) for c in self.channels])
+                dets = self.detector.step(t, s, v, w1, w2, [vals[c][0] for c in self.channels])
             else:
                 dets = self.detector.step(t, s, v, w1, w2)
             if dets:

@@ -60,6 +60,9 @@ class SignalValue(NamedTuple):
     valid: bool
 
 
+_NEVER_SEEN = SignalValue(math.nan, math.inf, False)
+
+
 @dataclass(frozen=True)
 class Snapshot:
     """Latest value and age of every tracked signal at time ``t``."""
@@ -240,18 +243,18 @@ class SignalTracker:
     def snapshot(self, t: float) -> Snapshot:
         """Latest value, age and validity of each signal at tick time ``t``."""
         out: dict[str, SignalValue] = {}
+        latest = self._latest
+        make = tuple.__new__               # SignalValue(...) without the NamedTuple call overhead
         for fid, (st, outs, _) in self._by_id.items():
             stale = st.last_t is None or (t - st.last_t) > self.stale_periods * st.cycle_s + 1e-9
             if stale and st.last_t is not None and st.stale_since is None:
                 st.stale_since = st.last_t
                 self.stats.stale_periods += 1
                 log.warning("%s (0x%X) stale: no frame for %.3f s", st.name, fid, t - st.last_t)
+            ok = not stale
             for name, _ in outs:
-                v = self._latest.get(name)
-                if v is None:
-                    out[name] = SignalValue(math.nan, math.inf, False)
-                else:
-                    out[name] = SignalValue(v[0], t - v[1], not stale)
+                v = latest.get(name)
+                out[name] = _NEVER_SEEN if v is None else make(SignalValue, (v[0], t - v[1], ok))
         return Snapshot(t, out)
 
 
