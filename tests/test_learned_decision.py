@@ -210,8 +210,12 @@ def test_a_model_trained_by_the_trainer_runs_in_the_pipeline(tmp_path, vehicle):
     cfg = PipelineConfig()
     drives = [collect_drive(training_spec(k, 7000, 60.0), vehicle, vehicle, cfg, lay) for k in range(2)]
     assert all(len(d.s) > 10 and len(d.truth_s) > 5 for d in drives)
-    models, figures = train(drives, lay, target_precision=0.8, folds=2)
+    from onboard.detection.select import estimator_outputs
+    models, figures = train(drives, lay, target_precision=0.8, folds=2, training={"renderings": "envelope"},
+                            estimator_outputs=estimator_outputs(vehicle))
     save_models(tmp_path / "m.npz", models)
+    assert models["decide"].meta["estimator_outputs"] == "SuspDeflFL,BodyAccelZ,RollRate"
+    assert models["decide"].meta["training.renderings"] == "envelope"
     assert figures["drives"] == 2 and 0.3 <= figures["threshold"] < 1.0 and "oof_curve" in figures
     assert set(models["label"].classes) <= {"large_pothole_left", "large_pothole_right", "small_pothole_left",
                                            "small_pothole_right", "speed_bump", "road_joint"}
@@ -232,6 +236,7 @@ def test_trainer_refuses_bad_arguments_and_a_broken_cache(tmp_path):
     assert main(["sim", "train-detector", "--renderings", "envelope,cartoon", "--out", str(tmp_path / "m.npz")]) == 2
     assert main(["sim", "train-detector", "--noise", "2,1", "--out", str(tmp_path / "m.npz")]) == 2
     assert main(["sim", "train-detector", "--noise", "x", "--out", str(tmp_path / "m.npz")]) == 2
+    assert main(["sim", "train-detector", "--noise", "1,inf", "--out", str(tmp_path / "m.npz")]) == 2
     (tmp_path / "car.toml").write_text("name = 'x'\n")
     assert main(["sim", "train-detector", "--vehicle", str(tmp_path / "car.toml"), "--out", str(tmp_path / "m.npz")]) == 2
     assert not (tmp_path / "m.npz").exists()

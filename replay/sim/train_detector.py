@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -193,7 +194,7 @@ def train_labels(drives: list[DriveCandidates], layout: WindowLayout, folds: int
 
 def train(drives: list[DriveCandidates], layout: WindowLayout, target_precision: float = 0.97,
           folds: int = 5, training: dict[str, str] | None = None,
-          estimator_outputs: str = "SuspDeflFL,BodyAccelZ,RollRate") -> tuple[dict[str, TreeEnsemble], dict]:
+          estimator_outputs: str | None = None) -> tuple[dict[str, TreeEnsemble], dict]:
     """Fit on all drives; the threshold from out-of-fold probabilities grouped by drive.  Returns the
     ensembles ``decide`` and ``label`` (for :func:`~onboard.detection.trees.save_models`) and the figures."""
     X = np.concatenate([d.X for d in drives])
@@ -222,7 +223,7 @@ def train(drives: list[DriveCandidates], layout: WindowLayout, target_precision:
     label_model, label_acc = train_labels(drives, layout, folds)
     figures["oof_label_accuracy"] = round(label_acc, 4)
     meta = (layout.to_meta() | {k: str(v) for k, v in figures.items()}
-            | {"estimator": "jdp", "estimator_outputs": estimator_outputs}
+            | {"estimator": "jdp"} | ({"estimator_outputs": estimator_outputs} if estimator_outputs else {})
             | {f"training.{k}": v for k, v in (training or {}).items()})
     return {"decide": TreeEnsemble.from_sklearn(clf, meta), "label": label_model}, figures
 
@@ -291,7 +292,7 @@ def cmd_train_detector(args: argparse.Namespace) -> int:
         noise = tuple(float(x) for x in args.noise.split(","))
     except ValueError:
         noise = ()
-    if len(noise) != 2 or not 0.0 < noise[0] <= noise[1]:
+    if len(noise) != 2 or not all(math.isfinite(x) for x in noise) or not 0.0 < noise[0] <= noise[1]:
         raise ValueError(f"--noise: LO,HI with 0 < LO <= HI, got {args.noise!r}")
     vehicle = load_vehicle(args.vehicle)  # a bad vehicle file is refused here, not in every worker
     layout = WindowLayout(channels=window_channels(vehicle))
