@@ -175,3 +175,31 @@ def test_estimator_switches_gain_with_damping_mode(vehicle):
     est = make_estimator(vehicle, EstimatorConfig(), T)
     assert not np.allclose(est.gains[0], est.gains[4])
     assert len(est.gains) == vehicle.n_modes
+
+
+def test_foh_step_is_the_three_product_recursion_with_hand_over():
+    """FohStep's one product is x[k+1] = Φx[k] + G0u[k] + G1(u[k+1] − u[k]); a filter that takes
+    over (a damping-mode change) continues from the other's state and last input."""
+    from onboard.estimation.discretize import FohStep, foh
+    rng = np.random.default_rng(3)
+    A1, A2 = -np.eye(3) + 0.3 * rng.normal(size=(3, 3)), -2 * np.eye(3) + 0.3 * rng.normal(size=(3, 3))
+    B = rng.normal(size=(3, 2))
+    mats = [foh(A1, B, 0.01), foh(A2, B, 0.01)]
+    steps = [FohStep(*m) for m in mats]
+    us = rng.normal(size=(40, 2))
+    x_ref, u_prev = np.array([0.5, -0.2, 0.1]), None
+    last = None
+    for k, u in enumerate(us):
+        mode = 0 if k < 20 else 1
+        Phi, G0, G1 = mats[mode]
+        up = u if u_prev is None else u_prev
+        x_ref = Phi @ x_ref + G0 @ up + G1 @ (u - up)
+        u_prev = u
+        f = steps[mode]
+        if f is not last:
+            f.reset(np.array([0.5, -0.2, 0.1]) if last is None else last.state, None if last is None else last.u_prev)
+            last = f
+        f.u_slot[:] = u
+        x = f.advance()
+        np.testing.assert_allclose(x, x_ref, rtol=1e-12, atol=1e-14)
+    assert not np.allclose(x_ref, 0.0)

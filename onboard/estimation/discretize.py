@@ -48,3 +48,55 @@ def van_loan_q(A: np.ndarray, Qc: np.ndarray, T: float) -> np.ndarray:
     Phi = E[n:, n:].T
     Qd = Phi @ E[:n, n:]
     return 0.5 * (Qd + Qd.T)
+
+
+class FohStep:
+    """One tick of ``x[k+1] = Φ x[k] + G0 u[k] + G1 (u[k+1] − u[k])`` as one matrix product.
+
+    ``[Φ | G0 − G1 | G1]`` times the stacked ``[x[k]; u[k]; u[k+1]]``, kept in one buffer:
+    the same recursion as :func:`foh`'s three products, at a third of the numpy calls per
+    tick (the 100 Hz loop runs it twice, for the estimator and the observer).  The first
+    input holds ``u[k] = u[k+1]`` (no slope before the data starts).
+    """
+
+    def __init__(self, Phi: np.ndarray, G0: np.ndarray, G1: np.ndarray) -> None:
+        self.n, self.m = G0.shape
+        self.M = np.hstack([Phi, G0 - G1, G1])
+        self._z = np.zeros(self.n + 2 * self.m)
+        self._started = False
+
+    @property
+    def u_slot(self) -> np.ndarray:
+        """Where the caller writes ``u[k+1]`` before :meth:`advance` (a view, no copy)."""
+        return self._z[self.n + self.m:]
+
+    def reset(self, x0: np.ndarray | None = None, u_prev: np.ndarray | None = None) -> None:
+        """Start from state ``x0`` (zero if None); with ``u_prev``, as if that had been the last
+        input (a hand-over from another filter), else the first input holds."""
+        self._z[:] = 0.0
+        if x0 is not None:
+            self._z[:self.n] = x0
+        self._started = u_prev is not None
+        if u_prev is not None:
+            self._z[self.n:self.n + self.m] = u_prev
+
+    @property
+    def state(self) -> np.ndarray:
+        """``x[k]``, the state held (a view)."""
+        return self._z[:self.n]
+
+    @property
+    def u_prev(self) -> np.ndarray:
+        """The input of the last tick, ``u[k]`` (a view)."""
+        return self._z[self.n:self.n + self.m]
+
+    def advance(self) -> np.ndarray:
+        """``x[k+1]`` from the state held and the input in :attr:`u_slot`; the input becomes ``u[k]``."""
+        z, n, m = self._z, self.n, self.m
+        if not self._started:
+            z[n:n + m] = z[n + m:]
+            self._started = True
+        x = self.M @ z
+        z[:n] = x
+        z[n:n + m] = z[n + m:]
+        return x

@@ -26,7 +26,7 @@ import numpy as np
 from scipy.linalg import solve_continuous_are
 
 from onboard.estimation.base import AugmentedModel, EstimatorConfig, StateEstimator, sigma_xi_diag
-from onboard.estimation.discretize import foh
+from onboard.estimation.discretize import FohStep, foh
 
 
 def jdp_gain(m: AugmentedModel, cfg: EstimatorConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -54,7 +54,7 @@ class JDPEstimator(StateEstimator):
     """Steady-gain JDP estimator (3.8), one discrete filter per damping mode."""
 
     def __init__(self, vehicle, cfg: EstimatorConfig, period_s: float) -> None:
-        self._filters: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+        self._filters: list[FohStep] = []
         self.gains: list[np.ndarray] = []
         self.q_bounds: list[np.ndarray] = []   # Q[:4, :4] of Theorem 3.1 per mode (an error bound)
         super().__init__(vehicle, cfg, period_s)
@@ -66,8 +66,7 @@ class JDPEstimator(StateEstimator):
                 raise RuntimeError("JDP gain does not stabilise A + FC")
             c = (m.Gamma + F @ m.D) @ (cfg.lam * mu) if cfg.apply_mean_jump else np.zeros(m.A.shape[0])
             B = np.hstack([-F, c[:, None]])
-            Phi, G0, G1 = foh(Acl, B, period_s)
-            self._filters.append((Phi, G0, G1, c))
+            self._filters.append(FohStep(*foh(Acl, B, period_s)))
             self.gains.append(F)
             self.q_bounds.append(Q[:4, :4])
         self._ne = self.models[0].A.shape[0]
@@ -75,17 +74,20 @@ class JDPEstimator(StateEstimator):
 
     def reset(self) -> None:
         self._x = np.zeros(getattr(self, "_ne", 4 + 2))
-        self._u_prev: np.ndarray | None = None
+        for f in self._filters:
+            f.reset()
+        self._last: FohStep | None = None
 
     def step(self, y: np.ndarray, mode: int) -> np.ndarray:
-        Phi, G0, G1, _ = self._filters[mode]
-        u = np.empty(len(y) + 1)
+        f = self._filters[mode]
+        if f is not self._last:
+            # the start, or a mode change: this mode's filter takes over the state and the last input
+            f.reset(self._x, None if self._last is None else self._last.u_prev)
+            self._last = f
+        u = f.u_slot
         u[:-1] = y
         u[-1] = 1.0
-        if self._u_prev is None:
-            self._u_prev = u
-        self._x = Phi @ self._x + G0 @ self._u_prev + G1 @ (u - self._u_prev)
-        self._u_prev = u
+        self._x = f.advance()
         return self._x[:4]
 
     @property

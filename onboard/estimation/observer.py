@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from onboard.estimation.discretize import foh
+from onboard.estimation.discretize import FohStep, foh
 from onboard.halfcar import build_halfcar
 from onboard.vehicle import Vehicle
 
@@ -34,8 +34,7 @@ class InputObserver:
             m = build_halfcar(vehicle, mode, check=False)
             K = np.linalg.solve(m.Gamma.T @ m.Gamma, m.Gamma.T)
             B = gS @ K @ m.A + gS @ gS @ K
-            Phi, G0, G1 = foh(-gS, B, period_s)
-            self._steps.append((Phi, G0, G1, gS @ K))
+            self._steps.append((FohStep(*foh(-gS, B, period_s)), gS @ K))
         self.reset()
 
     @property
@@ -44,19 +43,22 @@ class InputObserver:
         return float(np.min(np.linalg.eigvalsh(self.gamma * self.S)))
 
     def reset(self) -> None:
-        self._eps = np.zeros(2)
-        self._x_prev: np.ndarray | None = None
+        for f, _ in self._steps:
+            f.reset()
+        self._last: FohStep | None = None
         self._w = np.zeros(2)
 
     def step(self, x_hat: np.ndarray, mode: int) -> np.ndarray:
         """Advance one period with the state estimate of this tick; return ŵ = [v̂₁, v̂₂]."""
-        Phi, G0, G1, gSK = self._steps[mode]
-        x = np.asarray(x_hat, float)
-        if self._x_prev is None:
-            # start as if the input had been ŵ = 0 so far: ε = γSK x
-            self._eps = gSK @ x
-            self._x_prev = x
-        self._eps = Phi @ self._eps + G0 @ self._x_prev + G1 @ (x - self._x_prev)
-        self._x_prev = x
-        self._w = -self._eps + gSK @ x
+        f, gSK = self._steps[mode]
+        if f is not self._last:
+            if self._last is None:
+                # start as if the input had been ŵ = 0 so far: ε = γSK x
+                f.reset(gSK @ x_hat)
+            else:     # a mode change: this mode's filter takes over ε and the last x̂
+                f.reset(self._last.state, self._last.u_prev)
+            self._last = f
+        f.u_slot[:] = x_hat
+        eps = f.advance()
+        self._w = -eps + gSK @ x_hat
         return self._w
