@@ -117,10 +117,10 @@ def test_auto_picks_the_learned_decision_where_it_applies_and_thresholds_elsewhe
     cfg = DetectorConfig()
     assert isinstance(make_detector(cfg, vehicle, "jdp"), WindowDetector)
     assert isinstance(make_detector(cfg, vehicle, "kf"), AnomalyDetector)          # trained on the JDP's ŵ
-    front_only = dataclasses.replace(vehicle, sensors=dataclasses.replace(vehicle.sensors, susp_defl=("FL",)))
-    assert isinstance(make_detector(cfg, front_only, "jdp"), AnomalyDetector)       # no SuspDeflRL
-    with pytest.raises(ConfigError, match="SuspDeflRL"):
-        make_detector(dataclasses.replace(cfg, decision="learned"), front_only, "jdp")
+    rear_only = dataclasses.replace(vehicle, sensors=dataclasses.replace(vehicle.sensors, susp_defl=("RL",)))
+    assert isinstance(make_detector(cfg, rear_only, "jdp"), AnomalyDetector)       # every model reads FL
+    with pytest.raises(ConfigError, match="SuspDeflFL"):
+        make_detector(dataclasses.replace(cfg, decision="learned"), rear_only, "jdp")
     with pytest.raises(ConfigError, match="kf"):
         make_detector(dataclasses.replace(cfg, decision="learned"), vehicle, "kf")
     assert isinstance(make_detector(dataclasses.replace(cfg, decision="thresholds"), vehicle, "jdp"), AnomalyDetector)
@@ -316,7 +316,7 @@ def test_training_drives_take_the_renderings_in_turn_with_both_plants_and_noise_
 def test_auto_picks_the_shipped_model_of_the_cars_sensor_set(vehicle, caplog):
     from onboard.detection.select import choose_shipped, shipped_models
     from onboard.detection.window import DEFAULT_CHANNELS
-    assert len(shipped_models()) >= 2
+    assert len(shipped_models()) >= 4
     sensors = lambda *c: dataclasses.replace(vehicle, sensors=dataclasses.replace(vehicle.sensors, susp_defl=c))
     four = make_detector(DetectorConfig(), sensors("FL", "FR", "RL", "RR"), "jdp")
     assert isinstance(four, WindowDetector) and {"SuspDeflFR", "SuspDeflRR"} <= set(four.channels)
@@ -324,9 +324,19 @@ def test_auto_picks_the_shipped_model_of_the_cars_sensor_set(vehicle, caplog):
     thesis = make_detector(DetectorConfig(), vehicle, "jdp")
     assert thesis.channels == DEFAULT_CHANNELS
     assert thesis.model.meta["estimator_outputs"] == "SuspDeflFL,BodyAccelZ,RollRate"
-    # three corners: the four-corner model does not fit; the thesis car's does, trained on another estimator
+    # the thesis's own set (FL only) and the front pair have models of their own
+    fl = make_detector(DetectorConfig(), sensors("FL"), "jdp")
+    assert fl.channels == ("SuspDeflFL", "BodyAccelZ", "RollRate")
+    front = make_detector(DetectorConfig(), sensors("FL", "FR"), "jdp")
+    assert front.channels == ("SuspDeflFL", "SuspDeflFR", "BodyAccelZ", "RollRate")
+    assert front.model.meta["estimator_outputs"] == "SuspDeflFL,SuspDeflFR,BodyAccelZ,RollRate"
+    # three corners: the four-corner model does not fit; the front pair's was trained on the car's
+    # own estimator outputs, so it wins over the thesis car's (one more channel, the rear's echo)
+    three = make_detector(DetectorConfig(), sensors("FL", "FR", "RL"), "jdp")
+    assert three.channels == front.channels
+    # with only the thesis car's model to choose from, it runs, and the log says it was trained on another set
     with caplog.at_level("INFO", logger="onboard.detection.select"):
-        three = make_detector(DetectorConfig(), sensors("FL", "FR", "RL"), "jdp")
-    assert three.channels == DEFAULT_CHANNELS and "another sensor set" in caplog.text
+        assert choose_shipped(sensors("FL", "FR", "RL"), "jdp", paths=[SHIPPED_MODEL]) == SHIPPED_MODEL
+    assert "another sensor set" in caplog.text
     with pytest.raises(ConfigError, match="no detector model"):
         choose_shipped(vehicle, "jdp", paths=[])

@@ -9,8 +9,10 @@
   when the car lacks a channel the model reads or the estimator is not the one it was trained on;
 * ``"auto"`` (default) — learned where it applies, otherwise thresholds (the reason is logged).
 
-Several models ship (``models/window_jdp*.npz``), one per sensor set: the thesis car's
-(``SuspDeflFL``, ``SuspDeflRL``, ``BodyAccelZ``, ``RollRate``) and a four-corner one.  A model
+Several models ship (``models/window_jdp*.npz``), one per deflection sensor set, each with
+``BodyAccelZ`` and ``RollRate``: ``window_jdp_fl`` (``SuspDeflFL``, the thesis's chapter 3 set),
+``window_jdp`` (``SuspDeflFL``, ``SuspDeflRL``: the default car), ``window_jdp_front`` (both
+fronts) and ``window_jdp_4corner`` (all four).  A model
 records the outputs its JDP estimator was built on (``estimator_outputs``: the half-car (3.1)–(3.3)
 for the training car's sensors); of the shipped models whose channels the car has, the one
 trained on the car's own estimator outputs is chosen, else the one reading the most channels.
