@@ -266,8 +266,9 @@ def test_a_model_with_a_bad_threshold_or_foreign_labels_is_refused():
 def test_bit_vector_evaluation_equals_the_tree_walk_and_falls_back_for_big_trees():
     """QuickScorer's rule (the leftmost leaf no right-going split rules out) reaches the leaf the
     walk reaches, NaN included; a tree of more than 64 leaves does not fit a mask and is walked."""
+    from onboard.detection.select import shipped_models
     rng = np.random.default_rng(3)
-    for ens in load_models(SHIPPED_MODEL).values():
+    for ens in [e for p in shipped_models() for e in load_models(p).values()]:
         assert ens._qs is not None
         X = rng.normal(size=(200, ens.n_features)) * rng.choice([0.01, 1.0, 30.0], size=(200, 1))
         X[rng.random(X.shape) < 0.1] = np.nan
@@ -340,3 +341,25 @@ def test_auto_picks_the_shipped_model_of_the_cars_sensor_set(vehicle, caplog):
     assert "another sensor set" in caplog.text
     with pytest.raises(ConfigError, match="no detector model"):
         choose_shipped(vehicle, "jdp", paths=[])
+
+
+def test_each_shipped_model_matches_the_vehicle_file_it_was_trained_on():
+    """A model's channels, estimator outputs and threshold agree with its training car (the vehicle
+    files shipped beside the models), so the selection by sensor set picks what was trained for it."""
+    from pathlib import Path
+    from onboard.detection.select import estimator_outputs, shipped_models, vehicle_signals
+    from onboard.detection.trees import read_meta
+    from onboard.vehicle import load_vehicle
+    from replay.sim.train_detector import window_channels
+    vehicles = {v.name: v for v in map(load_vehicle, sorted((Path(__import__("onboard").__file__).parent
+                                                               / "vehicles").glob("midsize-sedan*.toml")))}
+    sets = set()
+    for p in shipped_models():
+        meta = read_meta(p)
+        car = vehicles[meta["training.vehicle"]]
+        assert WindowLayout.from_meta(meta).channels == window_channels(car), p.name
+        assert meta["estimator_outputs"] == estimator_outputs(car), p.name
+        assert 0.0 < float(meta["threshold"]) < 1.0 and float(meta["oof_precision"]) >= 0.97
+        assert make_detector(DetectorConfig(), car, "jdp").model.meta["training.vehicle"] == car.name
+        sets.add(frozenset(vehicle_signals(car)))
+    assert len(sets) == len(shipped_models())          # one model per sensor set
