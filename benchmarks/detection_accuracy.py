@@ -4,10 +4,12 @@ For each drive of the suite (ISO 8608 roads A–C, speeds 5–25 m/s, potholes o
 both sizes on both sides, speed bumps, road joints, and the confounders
 sunk manhole covers and rough patches; sensor bias and noise, GPS error and
 outages) the log goes through the DBC and the full replay pipeline.  A report
-matches a true anomaly when it lies within ``--match-m`` of it (by true
-front-axle time, converted to distance).  Prints recall, precision, label
-accuracy, median localisation error, per-class recall (found/total), for JDP
-and KF, at nominal plant parameters and with the plant off the vehicle file;
+matches a true anomaly when it lies within 8 m of it.  Prints recall,
+precision, label accuracy, median localisation error, per-class recall
+(found/total) and the road feature each false report lies nearest to (a
+confounder, a duplicate, or the road itself), for JDP and KF, at nominal plant
+parameters and with the plant off the vehicle file (``--operating-points``: the
+learned decision at other probability thresholds too, its operating curve);
 and, as a baseline measured in the same run, a plain threshold on the
 deflection rate.  Recall and precision carry their 95 % Wilson intervals: the
 suite's ~190 anomalies measure recall to about ±0.07, a class to about ±0.17.
@@ -69,12 +71,17 @@ def plant_for(v, off: float, seed: int):
 
 
 def pipeline_config(name: str, model: str = "") -> PipelineConfig:
-    """``kf``, ``jdp`` (default decision), ``jdp-thresholds`` or ``jdp-learned``; ``model``: a
-    learned-decision model file instead of the shipped one (for the JDP's learned decision)."""
+    """``kf``, ``jdp`` (default decision), ``jdp-thresholds`` or ``jdp-learned``, and
+    ``jdp-learned@P``: the learned decision at probability threshold P (another point of the
+    model's operating curve, ``detector.model_threshold``); ``model``: a learned-decision model
+    file instead of the shipped one (for the JDP's learned decision)."""
+    name, _, at = name.partition("@")
     est, _, decision = name.partition("-")
     cfg = PipelineConfig().with_estimator(est)
     if decision:
         cfg = dataclasses.replace(cfg, detector=dataclasses.replace(cfg.detector, decision=decision))
+    if at:
+        cfg = dataclasses.replace(cfg, detector=dataclasses.replace(cfg.detector, model_threshold=float(at)))
     if model and est == "jdp" and decision != "thresholds":
         cfg = dataclasses.replace(cfg, detector=dataclasses.replace(cfg.detector, model=model))
     return cfg
@@ -165,10 +172,14 @@ def main() -> None:
     ap.add_argument("--defl", default="FL,RL",
                     help="suspension deflection sensors of the car (vehicle file [sensors].susp_defl)")
     ap.add_argument("--model", default="", help="learned-decision model file (default: the shipped one)")
+    ap.add_argument("--operating-points", default="", metavar="P,P,...",
+                    help="also score the learned decision at these probability thresholds (its operating "
+                         "curve on the suite: recall against precision, and what the false reports are)")
     ap.add_argument("--ceiling", type=int, default=40, metavar="N",
                     help="random-search samples for the ceiling rows (0: skip them)")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
+    pipelines = args.estimators.split(",") + [f"jdp-learned@{float(p):g}" for p in args.operating_points.split(",") if p]
     v = load_vehicle()
     v = dataclasses.replace(v, sensors=dataclasses.replace(v.sensors, susp_defl=tuple(args.defl.split(","))))
     for off in (0.0, args.off):
@@ -181,7 +192,7 @@ def main() -> None:
             plant = plant_for(v, off, spec.seed)
             r = simulate_drive(spec, plant, v)
             frames = drive_frames(r)
-            for kind in args.estimators.split(","):
+            for kind in pipelines:
                 cfg = pipeline_config(kind, args.model)
                 keep = kind == "jdp" and not off and args.ceiling > 0
                 res = replay_frames(frames, v, cfg, make_tracker(v, cfg), keep_traces=keep)

@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 import math
-from collections import defaultdict
+from collections import Counter, defaultdict
 
 import numpy as np
 from scipy.stats import binomtest
@@ -16,8 +16,13 @@ def dist_m(lat1, lon1, lat2, lon2) -> float:
     return math.hypot(dn, de)
 
 
-def score(truth: list[dict], reports: list[dict], match_m: float = 8.0) -> dict:
-    """Greedy nearest matching of reports to true anomalies by position."""
+def score(truth: list[dict], reports: list[dict], match_m: float = 8.0, attribute_m: float = 12.0) -> dict:
+    """Greedy nearest matching of reports to true anomalies by position.
+
+    Each false report is put down to the road feature nearest to it within ``attribute_m``
+    (a confounder such as ``manhole``, or an anomaly already matched: a duplicate) or to
+    ``road`` (the random roughness) in ``false_near``: what the detector mistakes, by kind.
+    """
     anomalies = [f for f in truth if f["anomaly"] and f["time"] is not None]
     used = set()
     tp = 0; correct = 0; errs = []
@@ -40,8 +45,16 @@ def score(truth: list[dict], reports: list[dict], match_m: float = 8.0) -> dict:
             errs.append(bd)
             correct += reports[best]["label"] == f["kind"]
     fp = len(reports) - len(used)
+    located = [f for f in truth if f.get("lat") is not None and f.get("lon") is not None]
+    false_near: Counter = Counter()
+    for i, r in enumerate(reports):
+        if i in used:
+            continue
+        near = min(((dist_m(f["lat"], f["lon"], r["lat"], r["lon"]), f["kind"]) for f in located),
+                   default=(math.inf, "road"))
+        false_near[near[1] if near[0] <= attribute_m else "road"] += 1
     return {"tp": tp, "fp": fp, "n_true": len(anomalies), "correct": correct, "errs": errs, "per_class": per_class,
-            "matched": matched}
+            "matched": matched, "false_near": false_near}
 
 
 def merge(a: dict, b: dict) -> dict:
@@ -53,6 +66,7 @@ def merge(a: dict, b: dict) -> dict:
         for k, (h, n) in src.items():
             pc[k][0] += h; pc[k][1] += n
     out["per_class"] = pc
+    out["false_near"] = a.get("false_near", Counter()) + b.get("false_near", Counter())
     return out
 
 
@@ -82,8 +96,10 @@ def fmt(name: str, s: dict, width: int = 28) -> str:
     loc = f"  median loc err {float(np.median(errs)):.2f} m" if errs else ""
     pcs = " ".join(f"{k.replace('_pothole', '').replace('large', 'L').replace('small', 'S')}={h / max(n, 1):.2f}"
                    f" ({h}/{n})" for k, (h, n) in sorted(s["per_class"].items()))
+    fn = s.get("false_near")
+    false = (f"\n{'':{width}s} false reports near: " + " ".join(f"{k}={n}" for k, n in fn.most_common())) if fn else ""
     return (f"{name:{width}s} recall {rec:.3f} [{rl:.2f}, {rh:.2f}]  precision {prec:.3f} [{pl:.2f}, {ph:.2f}]  "
             f"label acc {lab:.3f}{loc}  (tp {s['tp']}, fp {s['fp']}, true {s['n_true']})"
-            f"\n{'':{width}s} per class: {pcs}")
+            f"\n{'':{width}s} per class: {pcs}{false}")
 
 

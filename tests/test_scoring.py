@@ -1,0 +1,41 @@
+"""Scoring against simulator ground truth: matching, and what each false report is put down to."""
+from __future__ import annotations
+
+import math
+
+from replay.sim.scoring import EARTH_R, fmt, merge, score
+
+LAT0, LON0 = 42.3, -83.2
+
+
+def at(east_m: float) -> tuple[float, float]:
+    """A point ``east_m`` east of the origin."""
+    return LAT0, LON0 + math.degrees(east_m / (EARTH_R * math.cos(math.radians(LAT0))))
+
+
+def feature(kind: str, east_m: float, anomaly: bool) -> dict:
+    lat, lon = at(east_m)
+    return {"kind": kind, "anomaly": anomaly, "time": 1.0, "lat": lat, "lon": lon, "speed_mps": 15.0}
+
+
+def report(east_m: float, label: str = "small_pothole_left") -> dict:
+    lat, lon = at(east_m)
+    return {"lat": lat, "lon": lon, "label": label}
+
+
+def test_false_reports_are_put_down_to_the_nearest_feature_or_the_road():
+    truth = [feature("small_pothole_left", 100.0, True), feature("manhole", 200.0, False),
+             feature("rough_patch", 300.0, False)]
+    reps = [report(101.0), report(104.0),        # the pothole, and a duplicate of it 4 m on
+            report(199.0), report(209.0),        # a manhole mistaken, at 1 m and at 9 m
+            report(500.0)]                       # nothing within 12 m: the road itself
+    sc = score(truth, reps)
+    assert (sc["tp"], sc["fp"], sc["n_true"], sc["correct"]) == (1, 4, 1, 1)
+    assert sc["false_near"] == {"small_pothole_left": 1, "manhole": 2, "road": 1}
+    assert sum(sc["false_near"].values()) == sc["fp"]
+    # a tighter attribution radius sends the 9 m one to the road
+    assert score(truth, reps, attribute_m=5.0)["false_near"] == {"small_pothole_left": 1, "manhole": 1, "road": 2}
+    both = merge(sc, score(truth, [report(300.5)]))
+    assert both["fp"] == 5 and both["false_near"]["rough_patch"] == 1 and both["false_near"]["manhole"] == 2
+    assert "false reports near: manhole=2" in fmt("x", both)
+    assert "false reports near" not in fmt("x", score(truth, [report(100.0)]))
