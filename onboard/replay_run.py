@@ -94,7 +94,7 @@ def replay_frames(frames: Iterable[can.Message], vehicle: Vehicle, cfg: Pipeline
     tr: dict[str, list] = {"t": [], "x": [], "w": [], "mode": []} if keep_traces else {}
     next_tick = None
     t_first = t_last = None
-    n = 0
+    n = m = 0
 
     def tick(t: float) -> None:
         _collect(pipe.step(tracker.snapshot(t)), t, recorder, reports, segments, tr if keep_traces else None)
@@ -106,15 +106,22 @@ def replay_frames(frames: Iterable[can.Message], vehicle: Vehicle, cfg: Pipeline
             tracker.stats.decode_error += 1
             continue
         if next_tick is None:
+            # the tick grid: half a period after the first frame, then every period, each tick
+            # computed from the first (drift-free: summing periods onto an epoch timestamp drifts by
+            # ~0.1 µs a tick).  A message sent at the first frame's phase then lands mid-way between
+            # two ticks, not on one, where the timing jitter would make the tick hold it now once,
+            # now twice (a sample repeated, the next one skipped).
             t_first = ts
-            next_tick = ts + T
+            m = 1
+            next_tick = ts + T / 2
         elif ts < t_last - 1.0:
             tracker.stats.out_of_order += 1
             continue
         while ts > next_tick + 1e-9:
             tick(next_tick)
-            next_tick += T
-            if progress is not None and (round((next_tick - t_first) / T) % 500 == 0):
+            next_tick = t_first + T / 2 + m * T
+            m += 1
+            if progress is not None and m % 500 == 0:
                 progress(next_tick - t_first)
         if recorder is not None:
             recorder.frame(msg)
