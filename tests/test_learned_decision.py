@@ -138,10 +138,12 @@ def held_out_drive(vehicle):
 def test_streaming_decision_equals_the_batch_rule_the_threshold_was_chosen_with(vehicle, held_out_drive):
     """The trainer picks the threshold with chain_best on collected features; the runtime must decide
     exactly that: same candidates, same features, same survivors."""
-    model = load_models(SHIPPED_MODEL)["decide"]
+    from onboard.detection.select import _load
+    models, bank = _load(SHIPPED_MODEL)
+    model = models["decide"]
     cfg = PipelineConfig()
     frames = list(drive_frames(held_out_drive))
-    collector = WindowDetector(cfg.detector, None, WindowLayout.from_meta(model.meta))
+    collector = WindowDetector(cfg.detector, None, WindowLayout.from_meta(model.meta), bank=bank)
     replay_frames(frames, vehicle, cfg, make_tracker(vehicle, cfg),
                   pipeline=OnboardPipeline(vehicle, cfg, detector=collector))
     s = np.array([c.s for c in collector.collected])

@@ -23,7 +23,8 @@ import logging
 from pathlib import Path
 
 from onboard.detection.algorithm31 import AnomalyDetector, DetectorConfig
-from onboard.detection.trees import TreeEnsemble, load_models, read_meta
+from onboard.detection.templates import TemplateBank
+from onboard.detection.trees import TreeEnsemble, load_models, read_arrays, read_meta
 from onboard.detection.window import WindowDetector, WindowLayout
 from onboard.errors import ConfigError
 from onboard.vehicle import Vehicle
@@ -48,14 +49,16 @@ def vehicle_signals(vehicle: Vehicle) -> set[str]:
     return s
 
 
-def _load(path: str | Path) -> dict[str, TreeEnsemble]:
-    """The model file's ensembles: ``decide`` (and ``label``, if trained); a single unnamed one decides."""
-    models = load_models(path)
+def _load(path: str | Path) -> tuple[dict[str, TreeEnsemble], TemplateBank | None]:
+    """The model file's ensembles: ``decide`` (and ``label``, if trained; a single unnamed one
+    decides), and its template bank where the decision reads one."""
+    arrs = read_arrays(path)
+    models = load_models(path, arrs)
     if "" in models:
         models["decide"] = models.pop("")
     if "decide" not in models:
         raise ConfigError(f"detector model {path}: no 'decide' ensemble")
-    return models
+    return models, TemplateBank.from_arrays(arrs, where=f"detector model {path}")
 
 
 def _fit(meta: dict[str, str], vehicle: Vehicle, estimator_kind: str) -> None:
@@ -71,11 +74,13 @@ def _fit(meta: dict[str, str], vehicle: Vehicle, estimator_kind: str) -> None:
                           f"not the {estimator_kind}'s (detector.decision = 'thresholds')")
 
 
-def _applicable(models: dict[str, TreeEnsemble], cfg: DetectorConfig, vehicle: Vehicle, estimator_kind: str) -> WindowDetector:
+def _applicable(loaded: tuple[dict[str, TreeEnsemble], TemplateBank | None], cfg: DetectorConfig,
+                vehicle: Vehicle, estimator_kind: str) -> WindowDetector:
+    models, bank = loaded
     model = models["decide"]
     _fit(model.meta, vehicle, estimator_kind)
     return WindowDetector(cfg, model, WindowLayout.from_meta(model.meta), cfg.model_threshold or None,
-                          models.get("label"))
+                          models.get("label"), bank)
 
 
 def estimator_outputs(vehicle: Vehicle) -> str:
@@ -114,11 +119,11 @@ def make_detector(cfg: DetectorConfig, vehicle: Vehicle, estimator_kind: str) ->
     if cfg.decision == "thresholds":
         return AnomalyDetector(cfg, vehicle.wheelbase_m)
     if cfg.model:                                    # a model asked for by name must load
-        models = _load(cfg.model)
+        loaded = _load(cfg.model)
         if cfg.decision == "learned":
-            return _applicable(models, cfg, vehicle, estimator_kind)
+            return _applicable(loaded, cfg, vehicle, estimator_kind)
         try:
-            return _applicable(models, cfg, vehicle, estimator_kind)
+            return _applicable(loaded, cfg, vehicle, estimator_kind)
         except ConfigError as e:
             log.info("detector: Algorithm 3.1 thresholds (%s)", e)
             return AnomalyDetector(cfg, vehicle.wheelbase_m)

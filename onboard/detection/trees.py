@@ -245,12 +245,16 @@ class TreeEnsemble:
                    tree_class=np.array([k for _, k in trees], np.int32), depth=depth, meta=m, **out)
 
 
-def save_models(path: str | Path, models: dict[str, "TreeEnsemble"]) -> None:
-    """Write named ensembles to one ``.npz`` (the name "" for a single one)."""
+def save_models(path: str | Path, models: dict[str, "TreeEnsemble"], extra: dict[str, np.ndarray] | None = None) -> None:
+    """Write named ensembles to one ``.npz`` (the name "" for a single one), with ``extra`` arrays
+    (such as the decision's template bank) under their own keys."""
     arrs: dict[str, np.ndarray] = {"names": np.array(list(models), dtype=str)}
     for name, m in models.items():
         arrs |= m.to_arrays(f"{name}." if name else "")
-    np.savez_compressed(path, **arrs)
+    clash = set(arrs) & set(extra or {})
+    if clash:
+        raise ValueError(f"extra arrays clash with the ensembles' keys: {sorted(clash)}")
+    np.savez_compressed(path, **arrs, **(extra or {}))
 
 
 def read_meta(path: str | Path, name: str = "decide") -> dict[str, str]:
@@ -272,14 +276,21 @@ def read_meta(path: str | Path, name: str = "decide") -> dict[str, str]:
         raise ConfigError(f"detector model {path}: unreadable ({e})") from None
 
 
-def load_models(path: str | Path) -> dict[str, TreeEnsemble]:
-    """Read what :func:`save_models` wrote; a missing or broken file is a :class:`ConfigError`."""
+def read_arrays(path: str | Path) -> dict[str, np.ndarray]:
+    """Every array of a model file; a missing or broken file is a :class:`ConfigError`."""
     try:
         with np.load(path, allow_pickle=False) as z:
-            arrs = {k: z[k] for k in z.files}
+            return {k: z[k] for k in z.files}
     except FileNotFoundError:
         raise ConfigError(f"detector model {path}: no such file") from None
     except Exception as e:        # zip / format errors of a damaged file
         raise ConfigError(f"detector model {path}: unreadable ({e})") from None
+
+
+def load_models(path: str | Path, arrs: dict[str, np.ndarray] | None = None) -> dict[str, TreeEnsemble]:
+    """Read what :func:`save_models` wrote (from ``arrs`` where already read); a missing or broken
+    file is a :class:`ConfigError`."""
+    if arrs is None:
+        arrs = read_arrays(path)
     names = arrs["names"].tolist() if "names" in arrs else [""]
     return {n: TreeEnsemble.from_arrays(arrs, f"{n}." if n else "", f"detector model {path}") for n in names}

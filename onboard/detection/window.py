@@ -17,8 +17,12 @@ thesis proposes "machine learning techniques to determine optimal thresholds"
    the rate of each suspension deflection, the body acceleration and roll rate
    (less their window mean, so a sensor bias is not a feature), plus the speed
    and the level of ŵ around (the quantile context of
-   :class:`~onboard.detection.algorithm31.AnomalyDetector`); the model's
-   probability against its threshold;
+   :class:`~onboard.detection.algorithm31.AnomalyDetector`), and where the
+   model file has a template bank the whitened matched filters' score of each
+   kind of feature (:mod:`onboard.detection.templates`: small and large
+   potholes and sunk manholes on either side, bumps, joints), which tell a
+   small pothole from a sunk manhole where a plain window of samples cannot;
+   the model's probability against its threshold;
 3. accepted candidates closer than ``nms_m`` (a pothole and its rear-axle
    echo, 2.87 m on) keep the most probable one;
 4. **the label** comes from a second, multi-class ensemble on the same window
@@ -46,6 +50,7 @@ from functools import cached_property
 import numpy as np
 
 from onboard.detection.algorithm31 import Detection, DetectorConfig, _interp, classify
+from onboard.detection.templates import TemplateBank
 from onboard.detection.trees import TreeEnsemble
 from onboard.errors import ConfigError
 
@@ -77,6 +82,9 @@ class WindowLayout:
     # features, so it belongs to the model, not to the detector config a user may change
     norm_speeds_mps: tuple[float, ...] = DetectorConfig().speeds_mps
     norm_th2_mps: tuple[float, ...] = DetectorConfig().th2_mps
+    # the whitened matched filters' family scores appended to the window (onboard/detection/templates.py;
+    # the bank itself is in the model file): how many, 0 for none
+    templates: int = 0
 
     def __post_init__(self) -> None:
         if not self.channels:
@@ -103,7 +111,7 @@ class WindowLayout:
 
     @property
     def n_features(self) -> int:
-        return (2 + len(self.channels)) * len(self.grid) + CONTEXT_FEATURES
+        return (2 + len(self.channels)) * len(self.grid) + CONTEXT_FEATURES + self.templates
 
     @cached_property
     def lag_m(self) -> float:
@@ -239,7 +247,14 @@ class WindowDetector:
     """
 
     def __init__(self, cfg: DetectorConfig, model: TreeEnsemble | None, layout: WindowLayout | None = None,
-                 threshold: float | None = None, label_model: TreeEnsemble | None = None) -> None:
+                 threshold: float | None = None, label_model: TreeEnsemble | None = None,
+                 bank: TemplateBank | None = None) -> None:
+        lay = layout or (WindowLayout.from_meta(model.meta) if model is not None else WindowLayout())
+        if lay.templates != (bank.n_features if bank is not None else 0):
+            raise ConfigError(f"detector: the layout appends {lay.templates} template scores, the model file's "
+                              f"bank gives {bank.n_features if bank is not None else 'none'}")
+        if bank is not None and bank.channels != lay.channels:
+            raise ConfigError(f"detector template bank: channels {bank.channels} are not the layout's {lay.channels}")
         if model is not None:
             layout = layout or WindowLayout.from_meta(model.meta)
             if model.n_features != layout.n_features:
@@ -263,6 +278,7 @@ class WindowDetector:
         self.model = model
         self.label_model = label_model
         self.layout = layout or WindowLayout()
+        self.bank = bank
         self.threshold = threshold
         self.stats = WindowStats()
         self.collected: list[CollectedCandidate] = []
@@ -303,7 +319,9 @@ class WindowDetector:
             self._test_peak(self._next)
             self._next += 1
         out: list[Detection] = []
-        while self._pending and s >= self._pending[0].s + lay.lag_m:
+        after = self.bank.rows_after if self.bank is not None else 0
+        while (self._pending and s >= self._pending[0].s + lay.lag_m
+               and self._base + self._n - 1 - self._pending[0].idx >= after):
             out += self._judge(self._pending.popleft())
         if self._group and s > self._group_last_s + lay.nms_m + lay.lag_m + lay.peak_m:
             out += self._emit_group()
@@ -345,6 +363,8 @@ class WindowDetector:
         t, s, v, w, ch, a = b[:, 0], b[:, 1], b[:, 2], b[:, 3:5], b[:, 6:], b[:, 5]
         i -= lo
         x = window_features(self.layout, i, t, s, v, w, ch, a)
+        if self.bank is not None:
+            x = np.concatenate([x, self.bank.features(t, ch, self.layout.defl_columns, i, float(v[i]))])
         if self.model is None:
             self.collected.append(CollectedCandidate(float(t[i]), float(s[i]), x))
             return []

@@ -11,7 +11,11 @@ detector collects every candidate's feature window instead of deciding
 (:class:`~onboard.detection.window.WindowDetector` without a model): the
 features are those the runtime computes, by the same code.  A candidate is
 positive when a true anomaly's front-axle odometer lies in
-``[s_c + positive_from_m, s_c + positive_to_m]``.
+``[s_c + positive_from_m, s_c + positive_to_m]``.  Unless ``--no-templates``,
+the window is extended by the whitened matched filters' family scores
+(:mod:`onboard.detection.templates`), from a template bank built first by
+simulating the car alone over each template feature
+(:mod:`replay.sim.template_bank`) and stored in the model file.
 
 A ``HistGradientBoostingClassifier`` (scikit-learn) is fitted to decide; its threshold
 is the lowest whose out-of-fold probabilities (5 folds grouped by drive) give
@@ -38,6 +42,7 @@ import numpy as np
 
 from onboard.config import PipelineConfig
 from onboard.detection.select import estimator_outputs
+from onboard.detection.templates import TemplateBank
 from onboard.detection.trees import TreeEnsemble, save_models
 from onboard.detection.window import WindowDetector, WindowLayout, chain_best
 from onboard.pipeline import OnboardPipeline
@@ -90,10 +95,10 @@ def training_spec(k: int, seed0: int, duration_s: float, renderings: tuple[str, 
 
 
 def collect_drive(spec: DriveSpec, plant: Vehicle, vehicle: Vehicle, cfg: PipelineConfig,
-                  layout: WindowLayout) -> DriveCandidates:
+                  layout: WindowLayout, bank: TemplateBank | None = None) -> DriveCandidates:
     """Simulate, replay through the pipeline with a collecting detector, label nothing yet."""
     sim = simulate_drive(spec, plant, vehicle)
-    pipe = OnboardPipeline(vehicle, cfg, detector=WindowDetector(cfg.detector, None, layout))
+    pipe = OnboardPipeline(vehicle, cfg, detector=WindowDetector(cfg.detector, None, layout, bank=bank))
     replay_frames(drive_frames(sim), vehicle, cfg, make_tracker(vehicle, cfg), pipeline=pipe)
     cands = pipe.detector.collected
     truth = [(pipe.odometer.at(f["time"]), f["kind"]) for f in sim.truth_features
@@ -104,12 +109,12 @@ def collect_drive(spec: DriveSpec, plant: Vehicle, vehicle: Vehicle, cfg: Pipeli
 
 
 def _collect_job(args) -> DriveCandidates:
-    k, seed0, duration, off, vehicle_path, layout, renderings, noise = args
+    k, seed0, duration, off, vehicle_path, layout, renderings, noise, bank = args
     logging.getLogger("onboard").setLevel(logging.ERROR)
     vehicle = load_vehicle(vehicle_path)
     plant = plant_off(vehicle, off, np.random.default_rng(seed0 + k + 7777)) if (off and k % 2) else vehicle
     spec = training_spec(k, seed0, duration, renderings, noise)
-    return collect_drive(spec, plant, vehicle, PipelineConfig(), layout)
+    return collect_drive(spec, plant, vehicle, PipelineConfig(), layout, bank)
 
 
 def true_kinds(d: DriveCandidates, layout: WindowLayout) -> tuple[np.ndarray, list[str]]:
@@ -230,8 +235,8 @@ def train(drives: list[DriveCandidates], layout: WindowLayout, target_precision:
 
 def collect(n: int, seed0: int, duration: float, off: float, vehicle_path: str | None, layout: WindowLayout,
             jobs: int = 1, progress: bool = True, renderings: tuple[str, ...] = ("envelope",),
-            noise: tuple[float, float] = (1.0, 1.0)) -> list[DriveCandidates]:
-    args = [(k, seed0, duration, off, vehicle_path, layout, renderings, noise) for k in range(n)]
+            noise: tuple[float, float] = (1.0, 1.0), bank: TemplateBank | None = None) -> list[DriveCandidates]:
+    args = [(k, seed0, duration, off, vehicle_path, layout, renderings, noise, bank) for k in range(n)]
     from tqdm import tqdm
     with ProcessPoolExecutor(max_workers=jobs) as ex:
         return list(tqdm(ex.map(_collect_job, args), total=n, desc="training drives", disable=not progress))
@@ -252,6 +257,9 @@ def add_parser(sub) -> None:
                         "the thesis-car model ships trained on envelope, the four-corner one on both")
     t.add_argument("--noise", default="1,1", metavar="LO,HI",
                    help="each drive's sensor noise, times the simulator's default, drawn in [LO, HI]")
+    t.add_argument("--no-templates", action="store_true",
+                   help="leave out the whitened matched filters' family scores (onboard/detection/templates.py; "
+                        "their bank, built by simulating the car, about a minute, is stored in the model file)")
     t.add_argument("--jobs", type=int, default=2)
     t.add_argument("--out", required=True, help="model file (.npz)")
     t.add_argument("--cache", help="keep the collected candidates in this file and reuse them when it exists "
@@ -295,12 +303,17 @@ def cmd_train_detector(args: argparse.Namespace) -> int:
     if len(noise) != 2 or not all(math.isfinite(x) for x in noise) or not 0.0 < noise[0] <= noise[1]:
         raise ValueError(f"--noise: LO,HI with 0 < LO <= HI, got {args.noise!r}")
     vehicle = load_vehicle(args.vehicle)  # a bad vehicle file is refused here, not in every worker
-    layout = WindowLayout(channels=window_channels(vehicle))
+    channels = window_channels(vehicle)
+    bank = None
+    if not args.no_templates:
+        from replay.sim.template_bank import build_bank
+        bank = build_bank(vehicle, channels, jobs=args.jobs)
+    layout = WindowLayout(channels=channels, templates=bank.n_features if bank is not None else 0)
     key = (args.drives, args.seed0, args.duration, args.off, args.vehicle, layout, renderings, noise)
     drives = read_cache(args.cache, key) if args.cache else None
     if drives is None:
         drives = collect(args.drives, args.seed0, args.duration, args.off, args.vehicle, layout, args.jobs,
-                         renderings=renderings, noise=noise)
+                         renderings=renderings, noise=noise, bank=bank)
         if args.cache:
             import pickle
             with open(args.cache, "wb") as f:
@@ -311,7 +324,7 @@ def cmd_train_detector(args: argparse.Namespace) -> int:
                                       "vehicle": vehicle.name},
                             estimator_outputs=estimator_outputs(vehicle))
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    save_models(args.out, models)
+    save_models(args.out, models, bank.to_arrays() if bank is not None else None)
     log.info("wrote %s: %s", args.out, figures)
     import json
     print(json.dumps({"model": str(args.out), **figures}))

@@ -1,0 +1,139 @@
+"""Whitened matched filters: how well each kind of road feature explains a candidate's signals.
+
+The learned decision (:mod:`onboard.detection.window`) must tell small
+potholes from smooth sunk manholes, and at speed their responses have almost
+the same shape (correlation 0.97 at 12–25 m/s,
+``benchmarks/confounder_separability.py``).  What tells them apart lies where
+the road's own excitation is weak, so it is lost in a plain window of samples
+but not in a *whitened* one: for a response h in Gaussian noise of covariance
+Σ the best test statistic is the matched filter hᵀΣ⁻¹x, and its square over
+hᵀΣ⁻¹h is how much of x the best-scaled h explains, in noise units (the
+generalised likelihood ratio of "h is there" against "road only").  With the
+road itself as the noise (windows of featureless drives) the detectability of
+a small pothole against the best-fitting manhole is d' = 4–14 on class A–B
+roads at 12 m/s and 2–8 at 20–25 m/s (same benchmark), where a plain window
+barely tells them apart.
+
+A :class:`TemplateBank` holds, per speed bin, the whitened responses
+g = Σ⁻¹h of a grid of features of each family (small and large potholes and
+sunk manholes on either side, speed bumps, road joints) and their norms hᵀΣ⁻¹h;
+``replay/sim/template_bank.py`` builds one for a car by simulation, the trainer
+stores it in the model file.  :meth:`TemplateBank.features` gives, per
+family, log(1 + max over its templates and over time shifts of
+max(gᵀx, 0)² / hᵀΣ⁻¹h): one number per family, appended to the decision's window.
+
+Pure: arrays in, arrays out.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
+
+from onboard.errors import ConfigError
+
+#: the families, in the order of the features
+FAMILIES = ("small_left", "small_right", "manhole_left", "manhole_right", "large_left", "large_right",
+            "bump", "joint")
+
+
+@dataclass(frozen=True)
+class TemplateBank:
+    """Whitened responses of feature templates, per speed bin.
+
+    A template's window runs from ``pre`` samples before the front axle meets the
+    feature to ``post`` after; a candidate (the peak of ŵ, a few samples after
+    that) is matched at shifts ``lag_lo`` … ``lag_hi`` samples of that alignment.
+    Channels are those of the decision's layout (deflections as rates, m/s), each
+    less its window mean and over ``scale`` (the road's RMS of that channel).
+    """
+
+    channels: tuple[str, ...]
+    speeds: np.ndarray            # (B,) m/s, increasing
+    scale: np.ndarray             # (B, C)
+    filters: np.ndarray           # (B, T, D): Σ⁻¹ h, D = (pre + post) · C, sample-major
+    norms: np.ndarray             # (B, T): hᵀ Σ⁻¹ h
+    families: tuple[str, ...]     # (T,) one of FAMILIES each
+    pre: int = 15
+    post: int = 30
+    lag_lo: int = -5
+    lag_hi: int = 10
+
+    def __post_init__(self) -> None:
+        B, C = len(self.speeds), len(self.channels)
+        win = self.pre + self.post
+        ok = (B >= 1 and C >= 1 and win >= 2 and self.lag_lo <= self.lag_hi
+              and self.scale.shape == (B, C) and self.filters.shape[0] == B and self.filters.shape[2] == win * C
+              and self.norms.shape == self.filters.shape[:2] and len(self.families) == self.filters.shape[1]
+              and bool(np.all(np.diff(self.speeds) > 0)) and bool(np.all(self.scale > 0))
+              and bool(np.all(self.norms > 0)) and set(self.families) <= set(FAMILIES)
+              and bool(np.all(np.isfinite(self.filters))))
+        if not ok:
+            raise ConfigError("detector template bank: inconsistent arrays")
+        # which templates belong to each family (a family without templates gives 0)
+        object.__setattr__(self, "_members", [np.array([f == fam for f in self.families]) for fam in FAMILIES])
+
+    @property
+    def n_features(self) -> int:
+        return len(FAMILIES)
+
+    @property
+    def rows_before(self) -> int:
+        """Samples before the candidate a window needs (one more for the rates)."""
+        return self.pre - self.lag_lo + 1
+
+    @property
+    def rows_after(self) -> int:
+        """Samples after the candidate a window needs (one more for the rates)."""
+        return self.lag_hi + self.post
+
+    def features(self, t: np.ndarray, ch: np.ndarray, defl_columns: np.ndarray, k: int, speed: float) -> np.ndarray:
+        """The family scores of a candidate at row ``k`` of ``t`` (K,) and the raw channels ``ch`` (K, C)
+        (deflections in m, converted here to rates); rows missing at either end repeat the edge."""
+        win = self.pre + self.post
+        a = k + self.lag_lo - self.pre - 1          # first row needed (one before, for the rates)
+        b = k + self.lag_hi - self.pre + win + 1    # one past the last
+        lo, hi = max(a, 0), min(b, len(t))
+        x = ch[lo:hi].astype(float, copy=True)
+        tt = t[lo:hi]
+        if len(defl_columns):
+            if len(tt) > 1:
+                dt = np.gradient(tt)
+                dt = np.where(dt > 0, dt, np.nan)
+                x[:, defl_columns] = np.nan_to_num(np.gradient(x[:, defl_columns], axis=0) / dt[:, None])
+            else:
+                x[:, defl_columns] = 0.0
+        if lo > a or hi < b:
+            x = np.pad(x, ((lo - a, b - hi), (0, 0)), mode="edge")
+        x = x[1:-1]                                 # rows a+1 … b-2: every shift's window
+        j = int(np.argmin(np.abs(self.speeds - speed))) if np.isfinite(speed) else 0
+        segs = sliding_window_view(x, win, axis=0)  # (shifts, C, win)
+        segs = segs - segs.mean(axis=2, keepdims=True)
+        segs = (segs / self.scale[j][None, :, None]).transpose(0, 2, 1).reshape(len(segs), -1)
+        s = segs @ self.filters[j].T                # (shifts, T)
+        e = (np.maximum(s, 0.0) ** 2 / self.norms[j][None, :]).max(axis=0)
+        return np.array([np.log1p(e[m].max()) if m.any() else 0.0 for m in self._members])
+
+    # ------------------------------------------------------------------ storage
+    def to_arrays(self, prefix: str = "bank.") -> dict[str, np.ndarray]:
+        return {prefix + "channels": np.array(self.channels, dtype=str), prefix + "speeds": self.speeds,
+                prefix + "scale": self.scale, prefix + "filters": self.filters.astype(np.float32),
+                prefix + "norms": self.norms, prefix + "families": np.array(self.families, dtype=str),
+                prefix + "window": np.array([self.pre, self.post, self.lag_lo, self.lag_hi], np.int64)}
+
+    @classmethod
+    def from_arrays(cls, arrs: dict[str, np.ndarray], prefix: str = "bank.", where: str = "model") -> "TemplateBank | None":
+        """The bank stored under ``prefix``, or None where the file has none."""
+        if prefix + "filters" not in arrs:
+            return None
+        try:
+            pre, post, lo, hi = (int(x) for x in arrs[prefix + "window"])
+            return cls(tuple(arrs[prefix + "channels"].tolist()), np.asarray(arrs[prefix + "speeds"], float),
+                       np.asarray(arrs[prefix + "scale"], float), np.asarray(arrs[prefix + "filters"], float),
+                       np.asarray(arrs[prefix + "norms"], float), tuple(arrs[prefix + "families"].tolist()),
+                       pre, post, lo, hi)
+        except ConfigError:
+            raise
+        except (KeyError, ValueError, TypeError) as e:
+            raise ConfigError(f"{where}: bad template bank ({e})") from None

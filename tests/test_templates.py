@@ -1,0 +1,117 @@
+"""Whitened matched filters of the learned decision (onboard/detection/templates.py, replay/sim/template_bank.py)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from onboard.config import PipelineConfig
+from onboard.detection.templates import FAMILIES, TemplateBank
+from onboard.detection.window import WindowDetector, WindowLayout
+from onboard.errors import ConfigError
+
+PRE, POST = 3, 6
+
+
+def zero_mean(h: np.ndarray) -> np.ndarray:
+    return h - h.mean(axis=0)
+
+
+def toy_bank(rng: np.random.Generator, C: int = 2) -> tuple[TemplateBank, list[np.ndarray]]:
+    """Σ = I, scale 1: the filters are the templates themselves; two small-left, one manhole-left."""
+    H = [zero_mean(rng.normal(size=(PRE + POST, C))) for _ in range(3)]
+    F = np.stack([h.ravel() for h in H])[None]
+    bank = TemplateBank(tuple(f"c{j}" for j in range(C)), np.array([10.0]), np.ones((1, C)), F,
+                        np.einsum("btd,btd->bt", F, F), ("small_left", "small_left", "manhole_left"),
+                        PRE, POST, -2, 2)
+    return bank, H
+
+
+def test_a_template_in_the_signal_scores_its_family_by_its_energy():
+    rng = np.random.default_rng(1)
+    bank, H = toy_bank(rng)
+    K, k = 60, 30
+    t = 100.0 + 0.01 * np.arange(K)
+    for which, fam in ((0, "small_left"), (2, "manhole_left")):
+        ch = np.zeros((K, 2))
+        ch[k - PRE + 1:k + POST + 1] = 2.0 * H[which]       # placed one sample late: a shift finds it
+        f = bank.features(t, ch, np.array([], np.intp), k, 10.0)
+        assert len(f) == bank.n_features == len(FAMILIES)
+        e = 4.0 * float(H[which].ravel() @ H[which].ravel())
+        assert f[FAMILIES.index(fam)] == pytest.approx(np.log1p(e), rel=1e-9)
+        other = "manhole_left" if fam == "small_left" else "small_left"
+        assert f[FAMILIES.index(other)] < f[FAMILIES.index(fam)]
+        assert all(f[FAMILIES.index(x)] == 0.0 for x in FAMILIES if x not in ("small_left", "manhole_left"))
+    # the sign matters: a template upside down is not that feature (α ≥ 0)
+    ch = np.zeros((K, 2))
+    ch[k - PRE:k + POST] = -2.0 * H[2]
+    assert bank.features(t, ch, np.array([], np.intp), k, 10.0)[FAMILIES.index("manhole_left")] < np.log1p(
+        4.0 * float(H[2].ravel() @ H[2].ravel())) / 2
+
+
+def test_deflections_enter_as_rates_and_missing_rows_repeat_the_edge():
+    rng = np.random.default_rng(2)
+    bank, H = toy_bank(rng)
+    K, k = 80, 40
+    t = 100.0 + 0.01 * np.arange(K)
+    ch = np.zeros((K, 2))
+    ch[k - PRE:k + POST] = H[0]
+    ch[:, 0] = np.cumsum(ch[:, 0]) * 0.01                # channel 0 is a deflection (m)
+    rate = ch.copy()
+    rate[:, 0] = np.gradient(ch[:, 0], 0.01)             # ... which the bank takes as its rate (m/s)
+    f_rate = bank.features(t, rate, np.array([], np.intp), k, 10.0)
+    f_defl = bank.features(t, ch, np.array([0], np.intp), k, 10.0)
+    np.testing.assert_allclose(f_defl, f_rate, rtol=1e-9)
+    assert f_defl[0] > 0.5
+    # a candidate at the first or last row: edge-padded, finite
+    for kk in (0, K - 1):
+        assert np.all(np.isfinite(bank.features(t, ch, np.array([0], np.intp), kk, 10.0)))
+    assert bank.rows_after == 2 + POST and bank.rows_before == PRE + 2 + 1
+
+
+def test_bank_storage_round_trip_and_refusals():
+    rng = np.random.default_rng(3)
+    bank, _ = toy_bank(rng)
+    arrs = bank.to_arrays()
+    back = TemplateBank.from_arrays(arrs)
+    assert back.channels == bank.channels and back.families == bank.families
+    np.testing.assert_allclose(back.filters, bank.filters, rtol=1e-6)
+    assert TemplateBank.from_arrays({}) is None
+    bad = dict(arrs, **{"bank.norms": -arrs["bank.norms"]})
+    with pytest.raises(ConfigError, match="template bank"):
+        TemplateBank.from_arrays(bad)
+    with pytest.raises(ConfigError, match="template bank"):
+        TemplateBank.from_arrays({k: v for k, v in arrs.items() if k != "bank.window"})
+    # the layout must say the scores are there, and on the bank's channels
+    cfg = PipelineConfig().detector
+    with pytest.raises(ConfigError, match="template scores"):
+        WindowDetector(cfg, None, WindowLayout(channels=("c0", "c1")), bank=bank)
+    with pytest.raises(ConfigError, match="channels"):
+        WindowDetector(cfg, None, WindowLayout(channels=("c1", "c0"), templates=len(FAMILIES)), bank=bank)
+    WindowDetector(cfg, None, WindowLayout(channels=("c0", "c1"), templates=len(FAMILIES)), bank=bank)
+
+
+def test_built_bank_tells_a_small_pothole_from_a_sunk_manhole(vehicle):
+    """The bank from the simulator, at 15 m/s: at the true arrival, a small pothole's signals score
+    higher on small potholes than on manholes, a sunk manhole's the other way round, on a class B road
+    with the sensor noise and bias of the suite (other seeds than the bank's)."""
+    from replay.sim.drive import DriveSpec, simulate_drive
+    from replay.sim.road import Feature
+    from replay.sim.template_bank import build_bank, pipeline_rows
+    from replay.sim.train_detector import window_channels
+    channels = window_channels(vehicle)
+    bank = build_bank(vehicle, channels, speeds=(15.0,), progress=False)
+    assert bank.channels == channels and set(bank.families) == set(FAMILIES)
+    lay = WindowLayout(channels=channels)
+    margin = {}
+    for kind, f in (("small", Feature("small_pothole_left", 80.0, 0.3, "left", -0.035, {"edge_m": 0.02})),
+                    ("manhole", Feature("manhole", 80.0, 0.7, "left", -0.012, {"edge_m": 0.25}))):
+        diffs = []
+        for seed in (11, 12, 13):
+            r = simulate_drive(DriveSpec(duration_s=9.0, seed=seed, speed_mps=15.0, road_class="B", features=[f]),
+                               vehicle, vehicle)
+            t, ch = pipeline_rows(r, vehicle, channels)          # what the decision is handed, tick by tick
+            k = int(np.searchsorted(t, r.truth_features[0]["time"])) + 3   # ŵ peaks a few ticks on
+            x = bank.features(t, ch, lay.defl_columns, k, 15.0)
+            diffs.append(x[FAMILIES.index("small_left")] - x[FAMILIES.index("manhole_left")])
+        margin[kind] = float(np.mean(diffs))
+    assert margin["small"] > 0.0 > margin["manhole"], margin
