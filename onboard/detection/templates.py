@@ -10,9 +10,9 @@ but not in a *whitened* one: for a response h in Gaussian noise of covariance
 hᵀΣ⁻¹h is how much of x the best-scaled h explains, in noise units (the
 generalised likelihood ratio of "h is there" against "road only").  With the
 road itself as the noise (windows of featureless drives) the detectability of
-a small pothole against the best-fitting manhole is d' = 4–14 on class A–B
-roads at 12 m/s and 2–8 at 20–25 m/s (same benchmark), where a plain window
-barely tells them apart.
+a small pothole against the best-fitting manhole is d' = 9–15 on class A–B
+roads at 12 m/s and 4.5–8 at 20–25 m/s (same benchmark), where a plain
+window barely tells them apart.
 
 A :class:`TemplateBank` holds, per speed bin, the whitened responses
 g = Σ⁻¹h of a grid of features of each family (small and large potholes and
@@ -29,7 +29,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.lib.stride_tricks import sliding_window_view
+from numpy.lib.stride_tricks import as_strided
 
 from onboard.errors import ConfigError
 
@@ -71,8 +71,20 @@ class TemplateBank:
               and bool(np.all(np.isfinite(self.filters))))
         if not ok:
             raise ConfigError("detector template bank: inconsistent arrays")
-        # which templates belong to each family (a family without templates gives 0)
-        object.__setattr__(self, "_members", [np.array([f == fam for f in self.families]) for fam in FAMILIES])
+        T = self.filters.shape[1]
+        # the filters over each channel's scale, as (D, T) per bin, so a window of raw samples is taken
+        # as it lies in memory; the mean of each channel is taken out by the filters' sums per channel:
+        # ((x - m)/σ)·g = x·(g/σ) - Σ_c m_c Σ_i g_ic/σ_c
+        g = self.filters.reshape(B, T, win, C) / self.scale[:, None, None, :]
+        object.__setattr__(self, "_gT", [np.ascontiguousarray(g[j].reshape(T, win * C).T) for j in range(B)])
+        object.__setattr__(self, "_gsumT", [np.ascontiguousarray(g[j].sum(axis=1).T) for j in range(B)])
+        # the templates ordered by family, for one reduction per family (a family without templates gives 0)
+        fam_idx = np.array([FAMILIES.index(f) for f in self.families])
+        order = np.argsort(fam_idx, kind="stable")
+        present, starts = np.unique(fam_idx[order], return_index=True)
+        object.__setattr__(self, "_order", order)
+        object.__setattr__(self, "_starts", starts)
+        object.__setattr__(self, "_present", present)
 
     @property
     def n_features(self) -> int:
@@ -92,28 +104,41 @@ class TemplateBank:
         """The family scores of a candidate at row ``k`` of ``t`` (K,) and the raw channels ``ch`` (K, C)
         (deflections in m, converted here to rates); rows missing at either end repeat the edge."""
         win = self.pre + self.post
+        C = len(self.channels)
         a = k + self.lag_lo - self.pre - 1          # first row needed (one before, for the rates)
         b = k + self.lag_hi - self.pre + win + 1    # one past the last
         lo, hi = max(a, 0), min(b, len(t))
-        x = ch[lo:hi].astype(float, copy=True)
-        tt = t[lo:hi]
-        if len(defl_columns):
-            if len(tt) > 1:
-                dt = np.gradient(tt)
-                dt = np.where(dt > 0, dt, np.nan)
-                x[:, defl_columns] = np.nan_to_num(np.gradient(x[:, defl_columns], axis=0) / dt[:, None])
-            else:
-                x[:, defl_columns] = 0.0
-        if lo > a or hi < b:
-            x = np.pad(x, ((lo - a, b - hi), (0, 0)), mode="edge")
-        x = x[1:-1]                                 # rows a+1 … b-2: every shift's window
+        if lo == a and hi == b:                     # the usual case: central differences in place
+            x = np.array(ch[a + 1:b - 1], dtype=float)
+            if len(defl_columns):
+                dt = t[a + 2:b] - t[a:b - 2]
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    r = (ch[a + 2:b, defl_columns] - ch[a:b - 2, defl_columns]) / np.where(dt > 0, dt, np.nan)[:, None]
+                x[:, defl_columns] = np.nan_to_num(r)
+        else:                                       # at the buffer's ends: one-sided rates, the edge repeated
+            x = ch[lo:hi].astype(float, copy=True)
+            tt = t[lo:hi]
+            if len(defl_columns):
+                if len(tt) > 1:
+                    dt = np.gradient(tt)
+                    dt = np.where(dt > 0, dt, np.nan)
+                    x[:, defl_columns] = np.nan_to_num(np.gradient(x[:, defl_columns], axis=0) / dt[:, None])
+                else:
+                    x[:, defl_columns] = 0.0
+            x = np.pad(x, ((lo - a, b - hi), (0, 0)), mode="edge")[1:-1]
+        # rows a+1 … b-2 hold every shift's window; a window is a contiguous run of x's memory
+        x = np.ascontiguousarray(x)
+        n_shift = len(x) - win + 1
         j = int(np.argmin(np.abs(self.speeds - speed))) if np.isfinite(speed) else 0
-        segs = sliding_window_view(x, win, axis=0)  # (shifts, C, win)
-        segs = segs - segs.mean(axis=2, keepdims=True)
-        segs = (segs / self.scale[j][None, :, None]).transpose(0, 2, 1).reshape(len(segs), -1)
-        s = segs @ self.filters[j].T                # (shifts, T)
+        item = x.itemsize
+        segs = as_strided(x, shape=(n_shift, win * C), strides=(C * item, item), writeable=False)
+        cs = np.concatenate([np.zeros((1, C)), np.cumsum(x, axis=0)])
+        means = (cs[win:] - cs[:-win]) / win        # (shifts, C)
+        s = segs @ self._gT[j] - means @ self._gsumT[j]      # (shifts, T)
         e = (np.maximum(s, 0.0) ** 2 / self.norms[j][None, :]).max(axis=0)
-        return np.array([np.log1p(e[m].max()) if m.any() else 0.0 for m in self._members])
+        out = np.zeros(len(FAMILIES))
+        out[self._present] = np.log1p(np.maximum.reduceat(e[self._order], self._starts))
+        return out
 
     # ------------------------------------------------------------------ storage
     def to_arrays(self, prefix: str = "bank.") -> dict[str, np.ndarray]:
