@@ -145,3 +145,23 @@ def test_missing_and_unknown_log_files(tmp_path):
 
 def test_wanted_signals_follow_vehicle_sensors(vehicle):
     assert OnboardPipeline.wanted_signals(vehicle)[:3] == ["SuspDeflFL", "BodyAccelZ", "RollRate"]
+
+
+def test_replay_ticks_hold_every_sample_once_on_a_drift_free_grid(vehicle):
+    """The message sent first in each slot (BodyMotion, with 0–0.1 ms jitter) must not straddle the
+    ticks: every tick holds the next sample of every channel, none repeated or skipped, and the tick
+    times lie on first frame + T/2 + k·T without drift over the drive."""
+    from replay.sim.drive import DriveSpec, simulate_drive
+    from replay.sim.template_bank import pipeline_rows
+    channels = ("SuspDeflFL", "BodyAccelZ", "RollRate")
+    sim = simulate_drive(DriveSpec(duration_s=60.0, seed=31, road_class="B"), vehicle, vehicle)
+    t, x = pipeline_rows(sim, vehicle, channels)
+    first = min(m.timestamp for m in drive_frames(sim))
+    k = np.round((t - first - 0.005) / 0.01)
+    assert np.max(np.abs(t - (first + 0.005 + 0.01 * k))) < 1e-6
+    assert np.all(np.diff(k) == 1)
+    # each tick holds the sample sent just before it: the simulator's own values, up to the DBC resolution
+    idx = np.searchsorted(sim.t, t) - 1
+    for j, (c, res) in enumerate(zip(channels, (5e-5, 0.002, 0.0002))):
+        err = np.abs(x[:, j] - sim.signals[c][idx])
+        assert np.max(err) <= res / 2 + 1e-9, c
