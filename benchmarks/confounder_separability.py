@@ -8,7 +8,8 @@ simulator of ``replay/sim``, the default car) each small pothole of a grid
 over the suite's sizes and each sunk manhole of a grid over theirs, at the
 left wheels, and takes each one's *response*: the sensor signals with the
 feature less those of the same drive without it, on a class A road, with no
-sensor noise or bias.  The window runs from 0.2 s before to 0.8 s after the
+sensor noise or bias, each through the DBC and the pipeline as the decision
+sees it (``replay/sim/template_bank.py``).  The window runs from 0.2 s before to 0.8 s after the
 front axle's arrival (long enough for the rear axle's echo), on the
 channels the default car has (rates of ``SuspDeflFL`` and ``SuspDeflRL``,
 ``BodyAccelZ``, ``RollRate``): 400 numbers.
@@ -83,9 +84,20 @@ def grids() -> tuple[list, list]:
     return ([f for fam, f in feats if fam == "small_left"], [f for fam, f in feats if fam == "manhole_left"])
 
 
+def speeds(text: str) -> list[float]:
+    """``--speeds``: a comma list of speeds in m/s, each in 2–40 (the simulator's range)."""
+    try:
+        vs = [float(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"a comma list of speeds in m/s, got {text!r}") from None
+    if not vs or not all(2.0 <= x <= 40.0 for x in vs):
+        raise argparse.ArgumentTypeError(f"speeds must lie in 2–40 m/s, got {text!r}")
+    return vs
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--speeds", default="8,12,16,20,25", help="m/s")
+    ap.add_argument("--speeds", type=speeds, default=[8.0, 12.0, 16.0, 20.0, 25.0], help="m/s, comma list")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     v = load_vehicle()
@@ -93,7 +105,7 @@ def main() -> None:
     print(f"{len(potholes)} small potholes x {len(manholes)} sunk manholes, default car, left wheels; "
           f"window -0.2..+0.8 s, channels {', '.join(CHANNELS)} (deflections as rates); medians over the potholes")
     print(f"{'speed':>6s}  {'corr':>5s}  " + "  ".join(f"d' road {c}  d' manhole {c}" for c in "ABC"))
-    for speed in (float(x) for x in args.speeds.split(",")):
+    for speed in args.speeds:
         pre, post = BEFORE + MAX_LAG, AFTER + MAX_LAG
         rp = responses(v, CHANNELS, speed, potholes, pre, post)
         rm = responses(v, CHANNELS, speed, manholes, pre, post)

@@ -157,6 +157,17 @@ def print_ceiling(traces: list[dict], v, samples: int) -> None:
                  [round(x, 3) for x in cfg.th2_mps], cfg.th_perc, cfg.roughness_k)
 
 
+def probabilities(text: str) -> list[float]:
+    """``--operating-points``: a comma list of probability thresholds in (0, 1)."""
+    try:
+        ps = [float(p) for p in text.split(",") if p.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"a comma list of numbers, got {text!r}") from None
+    if not all(0.0 < p < 1.0 for p in ps):
+        raise argparse.ArgumentTypeError(f"each threshold must lie in (0, 1), got {text!r}")
+    return ps
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--drives", type=int, default=8)
@@ -172,14 +183,14 @@ def main() -> None:
     ap.add_argument("--defl", default="FL,RL",
                     help="suspension deflection sensors of the car (vehicle file [sensors].susp_defl)")
     ap.add_argument("--model", default="", help="learned-decision model file (default: the shipped one)")
-    ap.add_argument("--operating-points", default="", metavar="P,P,...",
+    ap.add_argument("--operating-points", type=probabilities, default=[], metavar="P,P,...",
                     help="also score the learned decision at these probability thresholds (its operating "
                          "curve on the suite: recall against precision, and what the false reports are)")
     ap.add_argument("--ceiling", type=int, default=40, metavar="N",
                     help="random-search samples for the ceiling rows (0: skip them)")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
-    pipelines = args.estimators.split(",") + [f"jdp-learned@{float(p):g}" for p in args.operating_points.split(",") if p]
+    pipelines = args.estimators.split(",") + [f"jdp-learned@{p:g}" for p in args.operating_points]
     v = load_vehicle()
     v = dataclasses.replace(v, sensors=dataclasses.replace(v.sensors, susp_defl=tuple(args.defl.split(","))))
     for off in (0.0, args.off):
