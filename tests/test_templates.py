@@ -90,6 +90,23 @@ def test_bank_storage_round_trip_and_refusals():
     WindowDetector(cfg, None, WindowLayout(channels=("c0", "c1"), templates=len(FAMILIES)), bank=bank)
 
 
+def test_a_candidate_cache_is_not_reused_under_another_bank(tmp_path):
+    """The trainer's cache key holds a digest of the bank's arrays: candidates collected with one bank
+    are refused (collected afresh) under a bank whose filters differ by one value."""
+    import pickle
+    from replay.sim.train_detector import bank_digest, read_cache
+    a, _ = toy_bank(np.random.default_rng(5))
+    b_filters = a.filters.copy()
+    b_filters[0, 0, 0] += 1e-3
+    b = TemplateBank(a.channels, a.speeds, a.scale, b_filters, a.norms, a.families, a.pre, a.post, a.lag_lo, a.lag_hi)
+    assert bank_digest(a) == bank_digest(toy_bank(np.random.default_rng(5))[0]) != bank_digest(b) and bank_digest(None) == ""
+    path = tmp_path / "c.pkl"
+    with open(path, "wb") as f:
+        pickle.dump((("drives", bank_digest(a)), ["candidates"]), f)
+    assert read_cache(path, ("drives", bank_digest(a))) == ["candidates"]
+    assert read_cache(path, ("drives", bank_digest(b))) is None
+
+
 def test_built_bank_tells_a_small_pothole_from_a_sunk_manhole(vehicle):
     """The bank from the simulator, at 15 m/s: at the true arrival, a small pothole's signals score
     higher on small potholes than on manholes, a sunk manhole's the other way round, on a class B road

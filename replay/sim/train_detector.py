@@ -259,12 +259,24 @@ def add_parser(sub) -> None:
                    help="each drive's sensor noise, times the simulator's default, drawn in [LO, HI]")
     t.add_argument("--no-templates", action="store_true",
                    help="leave out the whitened matched filters' family scores (onboard/detection/templates.py; "
-                        "their bank, built by simulating the car, about a minute, is stored in the model file)")
+                        "their bank, built by simulating the car, about 3 min, is stored in the model file)")
     t.add_argument("--jobs", type=int, default=2)
     t.add_argument("--out", required=True, help="model file (.npz)")
     t.add_argument("--cache", help="keep the collected candidates in this file and reuse them when it exists "
                                    "(same drives and layout: refit without re-simulating)")
     t.set_defaults(func=cmd_train_detector)
+
+
+def bank_digest(bank: TemplateBank | None) -> str:
+    """A digest of a bank's arrays, so that a candidate cache is not reused under another bank."""
+    if bank is None:
+        return ""
+    import hashlib
+    h = hashlib.sha256()
+    for k, a in sorted(bank.to_arrays().items()):
+        h.update(k.encode())
+        h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()[:16]
 
 
 def read_cache(path: str | Path, key: tuple) -> list[DriveCandidates] | None:
@@ -309,7 +321,8 @@ def cmd_train_detector(args: argparse.Namespace) -> int:
         from replay.sim.template_bank import build_bank
         bank = build_bank(vehicle, channels, jobs=args.jobs)
     layout = WindowLayout(channels=channels, templates=bank.n_features if bank is not None else 0)
-    key = (args.drives, args.seed0, args.duration, args.off, args.vehicle, layout, renderings, noise)
+    key = (args.drives, args.seed0, args.duration, args.off, args.vehicle, layout, renderings, noise,
+           bank_digest(bank))
     drives = read_cache(args.cache, key) if args.cache else None
     if drives is None:
         drives = collect(args.drives, args.seed0, args.duration, args.off, args.vehicle, layout, args.jobs,
