@@ -24,6 +24,7 @@ hindsight on the suite itself by an N-sample random search for the highest
 recall at precision ≥ 0.95, and scored by odometer (the same for all).
 
 Run: python benchmarks/detection_accuracy.py [--drives 8] [--off 0.2] [--ceiling 40]
+[--vehicle FILE] [--plant FILE] [--model FILE]
 """
 from __future__ import annotations
 
@@ -39,6 +40,7 @@ from tqdm import tqdm
 
 from onboard.config import PipelineConfig
 from onboard.replay_run import make_tracker, replay_frames
+from onboard.errors import ConfigError
 from onboard.vehicle import load_vehicle
 from replay.logs import drive_frames
 from replay.sim.drive import DriveSpec, simulate_drive
@@ -183,6 +185,10 @@ def main() -> None:
     ap.add_argument("--defl", default="FL,RL",
                     help="suspension deflection sensors of the car (vehicle file [sensors].susp_defl)")
     ap.add_argument("--model", default="", help="learned-decision model file (default: the shipped one)")
+    ap.add_argument("--vehicle", help="the car's vehicle file, the runtime's and the simulator's nominal plant "
+                                      "(default: the shipped one; --defl still sets its deflection sensors)")
+    ap.add_argument("--plant", help="the simulator's plant from this vehicle file instead (the car is not its "
+                                    "file: the runtime keeps --vehicle; 'plant off' then moves this one)")
     ap.add_argument("--operating-points", type=probabilities, default=[], metavar="P,P,...",
                     help="also score the learned decision at these probability thresholds (its operating "
                          "curve on the suite: recall against precision, and what the false reports are)")
@@ -191,8 +197,12 @@ def main() -> None:
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     pipelines = args.estimators.split(",") + [f"jdp-learned@{p:g}" for p in args.operating_points]
-    v = load_vehicle()
-    v = dataclasses.replace(v, sensors=dataclasses.replace(v.sensors, susp_defl=tuple(args.defl.split(","))))
+    try:
+        v = load_vehicle(args.vehicle)
+        v = dataclasses.replace(v, sensors=dataclasses.replace(v.sensors, susp_defl=tuple(args.defl.split(","))))
+        car = dataclasses.replace(load_vehicle(args.plant), sensors=v.sensors) if args.plant else v
+    except ConfigError as e:
+        ap.error(str(e))
     for off in (0.0, args.off):
         totals: dict[str, dict] = {}
         by_class: dict[str, dict] = {}
@@ -200,7 +210,7 @@ def main() -> None:
         traces: list[dict] = []
         label = "nominal plant" if not off else f"plant ~{off:.0%} off"
         for spec in tqdm(list(suite(args.drives, args.duration, args.pothole_model, args.noise)), desc=f"drives, {label}", file=sys.stderr):
-            plant = plant_for(v, off, spec.seed)
+            plant = plant_for(car, off, spec.seed)
             r = simulate_drive(spec, plant, v)
             frames = drive_frames(r)
             for kind in pipelines:
