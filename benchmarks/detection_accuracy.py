@@ -182,11 +182,12 @@ def main() -> None:
                     help="how the simulator renders pothole crossings (training and calibration used envelope)")
     ap.add_argument("--noise", type=float, default=1.0, help="sensor noise, times the simulator's default")
     ap.add_argument("--plot", help="write recall by kind and speed (JDP, nominal plant) to this PNG")
-    ap.add_argument("--defl", default="FL,RL",
-                    help="suspension deflection sensors of the car (vehicle file [sensors].susp_defl)")
+    ap.add_argument("--defl", default="",
+                    help="suspension deflection sensors of the car, e.g. FL or FL,FR,RL,RR (default: the "
+                         "vehicle file's [sensors].susp_defl)")
     ap.add_argument("--model", default="", help="learned-decision model file (default: the shipped one)")
     ap.add_argument("--vehicle", help="the car's vehicle file, the runtime's and the simulator's nominal plant "
-                                      "(default: the shipped one; --defl still sets its deflection sensors)")
+                                      "(default: the shipped one; --defl overrides its deflection sensors)")
     ap.add_argument("--plant", help="the simulator's plant from this vehicle file instead (the car is not its "
                                     "file: the runtime keeps --vehicle; 'plant off' then moves this one)")
     ap.add_argument("--operating-points", type=probabilities, default=[], metavar="P,P,...",
@@ -199,7 +200,11 @@ def main() -> None:
     pipelines = args.estimators.split(",") + [f"jdp-learned@{p:g}" for p in args.operating_points]
     try:
         v = load_vehicle(args.vehicle)
-        v = dataclasses.replace(v, sensors=dataclasses.replace(v.sensors, susp_defl=tuple(args.defl.split(","))))
+        if args.defl:
+            defl = tuple(c.strip() for c in args.defl.split(","))
+            if not defl or set(defl) - {"FL", "FR", "RL", "RR"}:
+                ap.error(f"--defl: a comma list of FL, FR, RL, RR, got {args.defl!r}")
+            v = dataclasses.replace(v, sensors=dataclasses.replace(v.sensors, susp_defl=defl))
         car = dataclasses.replace(load_vehicle(args.plant), sensors=v.sensors) if args.plant else v
     except ConfigError as e:
         ap.error(str(e))
@@ -242,7 +247,7 @@ def main() -> None:
         if args.plot and not off and "jdp" in totals:
             from onboard.plotting import plot_recall_by_speed
             plot_recall_by_speed(args.plot, totals["jdp"]["matched"],
-                                 title=f"JDP + Algorithm 3.1, {args.drives} simulated drives, sensors {args.defl}")
+                                 title=f"JDP + Algorithm 3.1, {args.drives} simulated drives, sensors {','.join(v.sensors.susp_defl)}")
             log.warning("wrote %s", args.plot)
         if traces:
             print_ceiling(traces, v, args.ceiling)
