@@ -144,7 +144,17 @@ class SignalTracker:
             for out, c in outs:
                 s = msg.get_signal_by_name(c.source_signal)
                 self._ranges[out] = (s.minimum, s.maximum)
+        # per message, what update() needs, flat: (state, decode, counter signal, [(output, source signal,
+        # min, max, scale, offset, gravity removed)]) — the per-frame path reads no attribute it can avoid
+        self._fast: dict[int, tuple] = {
+            fid: (st, msg.decode, st.counter_signal,
+                  tuple((out, c.source_signal, *self._ranges[out], c.scale, c.offset, c.remove_gravity)
+                        for out, c in outs))
+            for fid, (st, outs, msg) in self._by_id.items()}
         self._known_ids = {m.frame_id for m in db.messages}
+        # per message: its state, how old its last frame may be before it is stale, its signals' names
+        self._snap_plan = tuple((st, self.stale_periods * st.cycle_s + 1e-9, tuple(n for n, _ in outs))
+                                for st, outs, _ in self._by_id.values())
         self._latest: dict[str, tuple[float, float]] = {}    # name -> (value, t)
         self._unknown_logged: set[int] = set()
         self._warn_budget = 50
@@ -159,80 +169,83 @@ class SignalTracker:
             self._warn_budget -= 1
             log.warning(msg + ("" if self._warn_budget else " (further warnings suppressed)"), *args)
 
-    def update(self, t: float, arbitration_id: int, data: bytes | bytearray, *,
+    def update(self, t: float, arbitration_id: int, data: bytes | bytearray,
                is_extended: bool = False, is_remote: bool = False, is_error: bool = False) -> None:
-        """Apply one frame received at time ``t``."""
-        self.stats.frames += 1
+        """Apply one frame received at time ``t`` (the flags may be given by position: the replay's
+        per-frame path)."""
+        stats = self.stats
+        stats.frames += 1
         if is_remote or is_error:
-            self.stats.remote_or_error_frames += 1
+            stats.remote_or_error_frames += 1
             return
-        entry = self._by_id.get(arbitration_id) if not is_extended else None
+        entry = self._fast.get(arbitration_id) if not is_extended else None
         if entry is None:
             if not is_extended and arbitration_id in self._known_ids:
-                self.stats.unused += 1          # in the DBC, but no signal of it is wanted
+                stats.unused += 1          # in the DBC, but no signal of it is wanted
                 return
-            self.stats.unknown_id += 1
+            stats.unknown_id += 1
             if arbitration_id not in self._unknown_logged and len(self._unknown_logged) < 20:
                 self._unknown_logged.add(arbitration_id)
                 log.debug("ignoring frames with unknown ID 0x%X", arbitration_id)
             return
-        st, outs, msg = entry
-        if not math.isfinite(t):
-            self.stats.decode_error += 1
+        st, decode, counter_signal, outs = entry
+        if not (-math.inf < t < math.inf):             # NaN fails both comparisons
+            stats.decode_error += 1
             return
         if st.last_t is not None and t < st.last_t:
-            self.stats.out_of_order += 1
+            stats.out_of_order += 1
             st.errors["out_of_order"] += 1
             return
         if len(data) != st.dlc:
-            self.stats.bad_dlc += 1
+            stats.bad_dlc += 1
             st.errors["bad_dlc"] += 1
             self._warn("0x%X %s: DLC %d, expected %d; frame ignored", arbitration_id, st.name, len(data), st.dlc)
             return
         try:
-            decoded = msg.decode(bytes(data), decode_choices=False)
+            decoded = decode(bytes(data), decode_choices=False)
         except Exception as exc:  # cantools raises several types on bad payloads
-            self.stats.decode_error += 1
+            stats.decode_error += 1
             st.errors["decode_error"] += 1
             self._warn("0x%X %s: cannot decode (%s); frame ignored", arbitration_id, st.name, exc)
             return
-        if st.counter_signal is not None:
-            cnt = int(decoded[st.counter_signal])
-            if st.last_counter is not None:
-                delta = (cnt - st.last_counter) % 16
+        if counter_signal is not None:
+            cnt = int(decoded[counter_signal])
+            last = st.last_counter
+            if last is not None:
+                delta = (cnt - last) % 16
                 if delta == 0:
-                    self.stats.counter_repeat += 1
+                    stats.counter_repeat += 1
                     st.errors["counter_repeat"] += 1
                     return            # a repeated frame carries nothing new
                 if delta != 1:
-                    self.stats.counter_jump += 1
+                    stats.counter_jump += 1
                     st.errors["counter_jump"] += 1
             st.last_counter = cnt
         values: list[tuple[str, float]] = []
-        for out, c in outs:
-            raw = decoded[c.source_signal]
+        for out, src, lo, hi, scale, offset, gravity in outs:
+            raw = decoded[src]
             try:
                 raw = float(raw)
             except (TypeError, ValueError):
-                self.stats.decode_error += 1
+                stats.decode_error += 1
                 return
-            if math.isnan(raw):
-                self.stats.nan += 1
+            if raw != raw:
+                stats.nan += 1
                 st.errors["nan"] += 1
                 return
-            lo, hi = self._ranges[out]
             if (lo is not None and raw < lo - 1e-9) or (hi is not None and raw > hi + 1e-9):
-                self.stats.out_of_range += 1
+                stats.out_of_range += 1
                 st.errors["out_of_range"] += 1
                 self._warn("0x%X %s.%s = %g outside [%s, %s]; frame ignored", arbitration_id, st.name,
-                           c.source_signal, raw, lo, hi)
+                           src, raw, lo, hi)
                 return
-            val = raw * c.scale + c.offset
-            if c.remove_gravity:
+            val = raw * scale + offset
+            if gravity:
                 val -= 9.80665
             values.append((out, val))
+        latest = self._latest
         for out, val in values:
-            self._latest[out] = (val, t)
+            latest[out] = (val, t)
         st.last_t = t
         st.frames += 1
         if st.stale_since is not None:
@@ -245,14 +258,18 @@ class SignalTracker:
         out: dict[str, SignalValue] = {}
         latest = self._latest
         make = tuple.__new__               # SignalValue(...) without the NamedTuple call overhead
-        for fid, (st, outs, _) in self._by_id.items():
-            stale = st.last_t is None or (t - st.last_t) > self.stale_periods * st.cycle_s + 1e-9
-            if stale and st.last_t is not None and st.stale_since is None:
-                st.stale_since = st.last_t
+        for st, limit, names in self._snap_plan:
+            last = st.last_t
+            if last is None:
+                for name in names:
+                    out[name] = _NEVER_SEEN
+                continue
+            ok = t - last <= limit
+            if not ok and st.stale_since is None:
+                st.stale_since = last
                 self.stats.stale_periods += 1
-                log.warning("%s (0x%X) stale: no frame for %.3f s", st.name, fid, t - st.last_t)
-            ok = not stale
-            for name, _ in outs:
+                log.warning("%s (0x%X) stale: no frame for %.3f s", st.name, st.frame_id, t - last)
+            for name in names:
                 v = latest.get(name)
                 out[name] = _NEVER_SEEN if v is None else make(SignalValue, (v[0], t - v[1], ok))
         return Snapshot(t, out)
