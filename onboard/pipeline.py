@@ -24,6 +24,7 @@ import dataclasses
 import logging
 import math
 from dataclasses import dataclass, field
+from typing import Mapping
 
 import numpy as np
 
@@ -34,7 +35,7 @@ from onboard.detection.select import make_detector
 from onboard.estimation import InputObserver, make_estimator
 from onboard.positioning import GpsTrack, Odometer
 from onboard.reports import Report, make_report_id
-from onboard.signals import Snapshot
+from onboard.signals import SignalValue, Snapshot
 from onboard.vehicle import Vehicle
 
 log = logging.getLogger(__name__)
@@ -108,24 +109,17 @@ class OnboardPipeline:
         t = snap.t
         st = self.stats
         st.ticks += 1
-        out = TickOutput(t=t, active=False, mode=self._mode)
-        self._update_mode(snap)
-        speed_ok = snap.valid("VehicleSpeed")
-        if speed_ok:
-            self.odometer.update(t, max(snap.value("VehicleSpeed"), 0.0))
-        self._update_gps(snap)
         vals = snap.values
-        missing = [n for n in self.required if not (n in vals and vals[n][2])]
-        if missing:
-            if self._active:
-                log.warning("t=%.2f: detection paused, stale or missing: %s", t, ", ".join(missing))
-                st.pauses += 1
-                self.detector.reset()
-                self.roughness.gap()
-            self._active = False
-            st.paused_ticks += 1
-            out.reports = self._resolve(t, final=False)
-            return out
+        out = TickOutput(t, False, None, None, self._mode, [], [])
+        self._update_mode(vals, t)
+        sv = vals.get("VehicleSpeed")
+        if sv is not None and sv[2]:
+            self.odometer.update(t, max(sv[0], 0.0))
+        self._update_gps(vals, t)
+        for n in self.required:
+            sv = vals.get(n)
+            if sv is None or not sv[2]:
+                return self._pause(t, vals, out)
         if not self._active:
             if st.active_ticks or st.pauses:
                 st.restarts += 1
@@ -139,12 +133,14 @@ class OnboardPipeline:
         y = self._y
         for i, name in enumerate(self.outputs):        # all valid: required holds the outputs
             y[i] = vals[name][0]
-        x_hat = self.estimator.step(self._y, self._mode)
-        w_hat = self.observer.step(x_hat, self._mode)
+        mode = self._mode
+        # fresh arrays every tick (the estimators' steps return new ones), so the output keeps them
+        x_hat = self.estimator.step(y, mode)
+        w_hat = self.observer.step(x_hat, mode)
         out.active = True
-        out.x_hat = x_hat.copy()
-        out.w_hat = w_hat.copy()
-        out.mode = self._mode
+        out.x_hat = x_hat
+        out.w_hat = w_hat
+        out.mode = mode
         if t >= self._warm_until:
             s = self.odometer.now
             v = vals["VehicleSpeed"][0]
@@ -156,7 +152,25 @@ class OnboardPipeline:
             if dets:
                 st.detections += len(dets)
                 self._pending.extend(dets)
-            out.segments = [self._locate(g) for g in self.roughness.step(t, s, v, w1, w2)]
+            segs = self.roughness.step(t, s, v, w1, w2)
+            if segs:
+                out.segments = [self._locate(g) for g in segs]
+        if self._pending:
+            out.reports = self._resolve(t, final=False)
+        return out
+
+    def _pause(self, t: float, vals: Mapping[str, SignalValue], out: TickOutput) -> TickOutput:
+        """A required signal is stale or missing: detection pauses (an open event is dropped, the
+        roughness integral restarts); what waits for a GPS fix is still located."""
+        st = self.stats
+        if self._active:
+            missing = [n for n in self.required if not (n in vals and vals[n][2])]
+            log.warning("t=%.2f: detection paused, stale or missing: %s", t, ", ".join(missing))
+            st.pauses += 1
+            self.detector.reset()
+            self.roughness.gap()
+        self._active = False
+        st.paused_ticks += 1
         out.reports = self._resolve(t, final=False)
         return out
 
@@ -182,23 +196,24 @@ class OnboardPipeline:
         return dataclasses.replace(seg, lat=a.lat, lon=a.lon, lat_end=b.lat, lon_end=b.lon, heading_deg=heading)
 
     # ------------------------------------------------------------------
-    def _update_mode(self, snap: Snapshot) -> None:
-        if snap.valid("DampingModeActual"):
-            m = int(round(snap.value("DampingModeActual")))
-            if 0 <= m < self.vehicle.n_modes and m != self._mode:
-                log.info("t=%.2f: damping mode %d -> %d", snap.t, self._mode, m)
+    def _update_mode(self, vals: Mapping[str, SignalValue], t: float) -> None:
+        sv = vals.get("DampingModeActual")
+        if sv is not None and sv[2]:
+            m = int(round(sv[0]))
+            if m != self._mode and 0 <= m < self.vehicle.n_modes:
+                log.info("t=%.2f: damping mode %d -> %d", t, self._mode, m)
                 self._mode = m
 
-    def _update_gps(self, snap: Snapshot) -> None:
-        if not (snap.valid("GpsFixValid") and snap.valid("GpsLatitude") and snap.valid("GpsLongitude")):
+    def _update_gps(self, vals: Mapping[str, SignalValue], t: float) -> None:
+        fix, lat_sv, lon_sv = vals.get("GpsFixValid"), vals.get("GpsLatitude"), vals.get("GpsLongitude")
+        if fix is None or lat_sv is None or lon_sv is None or not (fix[2] and lat_sv[2] and lon_sv[2]):
             return
-        if snap.value("GpsFixValid") < 0.5:
+        if fix[0] < 0.5:
             return
-        lat_sv = snap["GpsLatitude"]
-        t_fix = snap.t - lat_sv.age_s
+        t_fix = t - lat_sv[1]
         if self._last_fix_age_key is not None and t_fix <= self._last_fix_age_key:
             return
-        lat, lon = lat_sv.value, snap.value("GpsLongitude")
+        lat, lon = lat_sv[0], lon_sv[0]
         if lat == 0.0 and lon == 0.0:
             return
         self._last_fix_age_key = t_fix

@@ -96,8 +96,13 @@ def replay_frames(frames: Iterable[can.Message], vehicle: Vehicle, cfg: Pipeline
     t_first = t_last = None
     n = m = 0
 
+    update, snapshot, step = tracker.update, tracker.snapshot, pipe.step
+    traces_to = tr if keep_traces else None
+
     def tick(t: float) -> None:
-        _collect(pipe.step(tracker.snapshot(t)), t, recorder, reports, segments, tr if keep_traces else None)
+        out = step(snapshot(t))
+        if out.reports or out.segments or recorder is not None or traces_to is not None:
+            _collect(out, t, recorder, reports, segments, traces_to)
 
     for msg in frames:
         n += 1
@@ -125,9 +130,9 @@ def replay_frames(frames: Iterable[can.Message], vehicle: Vehicle, cfg: Pipeline
                 progress(next_tick - t_first)
         if recorder is not None:
             recorder.frame(msg)
-        tracker.update(ts, msg.arbitration_id, msg.data, is_extended=msg.is_extended_id,
-                       is_remote=msg.is_remote_frame, is_error=msg.is_error_frame)
-        t_last = ts if t_last is None else max(t_last, ts)
+        update(ts, msg.arbitration_id, msg.data, msg.is_extended_id, msg.is_remote_frame, msg.is_error_frame)
+        if t_last is None or ts > t_last:
+            t_last = ts
     if next_tick is not None:
         tick(next_tick)
         out = pipe.finish(next_tick)

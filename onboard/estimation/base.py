@@ -127,7 +127,8 @@ class StateEstimator(ABC):
 
     @abstractmethod
     def step(self, y: np.ndarray, mode: int) -> np.ndarray:
-        """Advance one period with measurement ``y`` under damping ``mode``; return x̂ (4,)."""
+        """Advance one period with measurement ``y`` under damping ``mode``; return x̂ (4,), an array
+        no later step changes (the pipeline keeps it in its tick output without a copy)."""
 
     @property
     @abstractmethod

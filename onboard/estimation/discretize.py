@@ -63,12 +63,14 @@ class FohStep:
         self.n, self.m = G0.shape
         self.M = np.hstack([Phi, G0 - G1, G1])
         self._z = np.zeros(self.n + 2 * self.m)
+        # views into the one buffer (it is only ever changed in place, so they stay valid):
+        #: where the caller writes ``u[k+1]`` before :meth:`advance`
+        self.u_slot: np.ndarray = self._z[self.n + self.m:]
+        #: ``x[k]``, the state held
+        self.state: np.ndarray = self._z[:self.n]
+        #: the input of the last tick, ``u[k]``
+        self.u_prev: np.ndarray = self._z[self.n:self.n + self.m]
         self._started = False
-
-    @property
-    def u_slot(self) -> np.ndarray:
-        """Where the caller writes ``u[k+1]`` before :meth:`advance` (a view, no copy)."""
-        return self._z[self.n + self.m:]
 
     def reset(self, x0: np.ndarray | None = None, u_prev: np.ndarray | None = None) -> None:
         """Start from state ``x0`` (zero if None); with ``u_prev``, as if that had been the last
@@ -79,16 +81,6 @@ class FohStep:
         self._started = u_prev is not None
         if u_prev is not None:
             self._z[self.n:self.n + self.m] = u_prev
-
-    @property
-    def state(self) -> np.ndarray:
-        """``x[k]``, the state held (a view)."""
-        return self._z[:self.n]
-
-    @property
-    def u_prev(self) -> np.ndarray:
-        """The input of the last tick, ``u[k]`` (a view)."""
-        return self._z[self.n:self.n + self.m]
 
     def advance(self) -> np.ndarray:
         """``x[k+1]`` from the state held and the input in :attr:`u_slot`; the input becomes ``u[k]``."""
