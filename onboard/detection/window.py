@@ -159,6 +159,16 @@ def quantiles(x: np.ndarray, q: np.ndarray = _CONTEXT_Q) -> np.ndarray:
     return np.where(gamma >= 0.5, b - d * (1 - gamma), a + d * gamma)
 
 
+def _diff(f: np.ndarray) -> np.ndarray:
+    """``np.gradient(f, axis=0)`` for ``len(f) ≥ 2``, the same numbers, without its generic set-up
+    (central differences inside, one-sided at the ends; a window is judged on every candidate)."""
+    out = np.empty_like(f, dtype=float)
+    out[1:-1] = (f[2:] - f[:-2]) / 2.0
+    out[0] = f[1] - f[0]
+    out[-1] = f[-1] - f[-2]
+    return out
+
+
 def window_features(layout: WindowLayout, i: int, t: np.ndarray, s: np.ndarray, v: np.ndarray, w: np.ndarray,
                     ch: np.ndarray, a: np.ndarray) -> np.ndarray:
     """The model's input for the candidate at sample ``i`` of the buffered arrays.
@@ -174,11 +184,11 @@ def window_features(layout: WindowLayout, i: int, t: np.ndarray, s: np.ndarray, 
     g1 = min(int(np.searchsorted(s, xs[-1] + 1.0, 'right')) + 1, len(s))
     sg, tg = s[g0:g1], t[g0:g1]
     parts = [np.interp(xs, sg, w[g0:g1, 0]), np.interp(xs, sg, w[g0:g1, 1])]
-    dt = np.gradient(tg) if len(tg) > 1 else np.ones(1)
+    dt = _diff(tg) if len(tg) > 1 else np.ones(1)
     dt = np.where(dt > 0, dt, np.nan)
     dcols = layout.defl_columns
     if len(tg) > 1:          # all deflection rates in one pass (column by column, the same numbers)
-        rates = np.nan_to_num(np.gradient(ch[g0:g1, dcols], axis=0) / dt[:, None])
+        rates = np.nan_to_num(_diff(ch[g0:g1, dcols]) / dt[:, None])
     else:
         rates = np.zeros((1, len(dcols)))
     r = 0
@@ -295,7 +305,9 @@ class WindowDetector:
         self._buf = np.empty((4096, 6 + len(self.layout.channels)))
         self._n = 0
         self._base = 0                 # absolute index of the buffer's first row
-        self._next = 0                 # absolute index of the next sample to test for a peak
+        # (absolute index, odometer) of the samples above c0 not yet tested for a peak, in order: a
+        # sample is tested once the car is peak_m past it (those below c0 are never candidates)
+        self._untested: deque[tuple[int, float]] = deque()
         self._pending: deque[_Pending] = deque()
         self._group: list[tuple[float, Detection]] = []
         self._group_last_s = -math.inf
@@ -310,14 +322,13 @@ class WindowDetector:
             self._trim(s, force=True)
         ok = v >= cfg.min_speed_mps and math.isfinite(w1) and math.isfinite(w2)
         a = max(abs(w1), abs(w2)) / lay.th2(v) if ok else 0.0
-        row = self._buf[self._n]
-        row[:6] = (t, s, v, w1, w2, a)
-        row[6:] = channels
+        self._buf[self._n] = (t, s, v, w1, w2, a, *channels)
+        if a > lay.c0:
+            self._untested.append((self._base + self._n, s))
         self._n += 1
-        sv = self._buf[:self._n, 1]
-        while self._next - self._base < self._n and sv[self._next - self._base] <= s - lay.peak_m:
-            self._test_peak(self._next)
-            self._next += 1
+        untested, passed = self._untested, s - lay.peak_m
+        while untested and untested[0][1] <= passed:
+            self._test_peak(untested.popleft()[0])
         out: list[Detection] = []
         after = self.bank.rows_after if self.bank is not None else 0
         while (self._pending and s >= self._pending[0].s + lay.lag_m
@@ -332,9 +343,8 @@ class WindowDetector:
     def flush(self) -> list[Detection]:
         """End of data: judge what waits, on the window there is."""
         out: list[Detection] = []
-        while self._next - self._base < self._n:
-            self._test_peak(self._next)
-            self._next += 1
+        while self._untested:
+            self._test_peak(self._untested.popleft()[0])
         while self._pending:
             out += self._judge(self._pending.popleft())
         out += self._emit_group()
@@ -415,7 +425,7 @@ class WindowDetector:
         """Shift out the rows no window will need again; grow the buffer if none can go."""
         keep_from = s_now - (self.layout.context_behind_m + self.layout.lag_m + 2 * self.layout.peak_m + 5.0)
         n = int(np.searchsorted(self._buf[:self._n, 1], keep_from, "left"))
-        n = min(n, self._next - self._base, self._n - 1)
+        n = min(n, self._untested[0][0] - self._base if self._untested else n, self._n - 1)
         if n > 0:
             self._buf[:self._n - n] = self._buf[n:self._n]
             self._n -= n
