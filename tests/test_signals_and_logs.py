@@ -122,16 +122,24 @@ def test_log_formats_round_trip(tmp_path, short_drive, suffix):
     assert back[-1].timestamp - ref == pytest.approx(frames[-1].timestamp, abs=1e-5)
 
 
-def test_candump_variants(tmp_path):
+def test_candump_variants(tmp_path, caplog):
     p = tmp_path / "v.candump"
-    p.write_text("(1484869955.91) can1 101#E803000000000000\n"
+    p.write_text("# recorded on the bench\n"
+                 "(1484869955.91) can1 101#E803000000000000\n"
                  "(1484869955.920) can1 101#E803000000000010 R\n"
+                 "\n"
                  "(1484869955.930000) vcan0 101#E803000000000020 T\n"
                  "not a frame at all\n"
                  "(1484869955.94) can0 10G#00\n"
+                 "(1484869955.945) can0\n"
                  "(1484869955.950001) can0 101#E803000000000030\n")
-    msgs = list(read_log(p))
+    with caplog.at_level("WARNING", logger="replay.logs"):
+        msgs = list(read_log(p))
     assert [round(m.timestamp, 6) for m in msgs] == [1484869955.91, 1484869955.92, 1484869955.93, 1484869955.950001]
+    warned = [r.getMessage() for r in caplog.records]
+    # each bad line named by its number, the comment not at all, and the count at the end
+    assert [w.split(":")[1] for w in warned[:-1]] == ["6", "7", "8"], warned
+    assert "3 malformed line(s)" in warned[-1]
 
 
 def test_missing_and_unknown_log_files(tmp_path):
