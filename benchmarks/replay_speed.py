@@ -15,14 +15,23 @@ overstates the parts made of many small calls (reading, decoding) against those
 spent inside numpy (the decision): its shares are a map, not a measurement.
 The template scores are then timed alone, without the profiler: the learned
 decision's bank over as many windows of the same drive as the replay judged.
-Run: python benchmarks/replay_speed.py
+With ``--against REV`` it also compares this checkout with git revision REV on the
+same log: each in its own process, the two alternating for ``--rounds`` rounds (a
+slow spell of a shared machine then hits both), each replaying the drive three
+times and keeping its least CPU time; it prints each round's pair and their ratio.
+On a machine whose speed drifts by tens of percent over minutes this is the figure
+that says whether a change made the replay faster.
+Run: python benchmarks/replay_speed.py [--against REV [--rounds N]]
 """
 from __future__ import annotations
 
+import argparse
 import cProfile
 import dataclasses
 import logging
 import pstats
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -69,13 +78,72 @@ def breakdown(run) -> list[tuple[str, float, int]]:
     return out
 
 
+ROOT = Path(__file__).resolve().parent.parent
+
+#: run in a child process: replay LOG three times with the checkout at ROOT; print the least CPU time
+_ONE_CHECKOUT = '''
+import logging, sys, time
+root, log = sys.argv[1], sys.argv[2]
+sys.path.insert(0, root)
+import onboard
+assert onboard.__file__.startswith(root), f"imported {onboard.__file__}, not from {root}"
+from onboard.config import PipelineConfig
+from onboard.replay_run import replay_file
+from onboard.runtime.realtime import one_core
+from onboard.vehicle import load_vehicle
+logging.basicConfig(level=logging.ERROR)
+v, cfg, best = load_vehicle(), PipelineConfig(), float("inf")
+with one_core():
+    for _ in range(3):
+        t = time.process_time()
+        replay_file(log, v, cfg)
+        best = min(best, time.process_time() - t)
+print(best)
+'''
+
+
+def cpu_seconds(root: Path, log: Path) -> float:
+    """The least CPU time of three replays of ``log`` by the checkout at ``root`` (a child process)."""
+    out = subprocess.run([sys.executable, "-c", _ONE_CHECKOUT, str(root), str(log)], check=True,
+                         capture_output=True, text=True, cwd=tempfile.gettempdir())
+    return float(out.stdout.split()[-1])
+
+
+def compare(rev: str, log: Path, rounds: int) -> None:
+    """This checkout against git revision ``rev`` on ``log``, alternating, ``rounds`` times."""
+    with tempfile.TemporaryDirectory() as d:
+        wt = Path(d) / "rev"
+        try:
+            subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(wt), rev], check=True,
+                           capture_output=True, text=True)
+        except subprocess.CalledProcessError as e:
+            raise SystemExit(f"--against {rev}: {e.stderr.strip()}") from None
+        try:
+            ratios = []
+            print(f"this checkout against {rev} (CPU seconds of one replay, least of 3, alternating):")
+            for k in range(rounds):
+                a = cpu_seconds(wt, log)
+                b = cpu_seconds(ROOT, log)
+                ratios.append(b / a)
+                print(f"  round {k + 1}: {rev} {a:.3f} s, this checkout {b:.3f} s, ratio {b / a:.2f}")
+            print(f"  median ratio {float(np.median(ratios)):.2f} (below 1: this checkout is faster)")
+        finally:
+            subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(wt)], capture_output=True)
+
+
 def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--against", metavar="REV", help="also compare with this git revision, alternating runs")
+    ap.add_argument("--rounds", type=int, default=4, help="rounds of the comparison (default 4)")
+    args = ap.parse_args()
+    if args.rounds < 1:
+        ap.error("--rounds: at least 1")
     logging.basicConfig(level=logging.WARNING)
     with one_core():          # as `v2c2v onboard replay` runs: BLAS on the calling thread only
-        _main()
+        _main(args)
 
 
-def _main() -> None:
+def _main(args: argparse.Namespace) -> None:
     v = load_vehicle()
     with tempfile.TemporaryDirectory() as d:
         log = Path(d) / "drive.log"
@@ -138,6 +206,8 @@ def _main() -> None:
             print(f"template scores alone: {judged} windows x {alone / judged * 1e6:.0f} us = {alone * 1e3:.0f} ms, "
                   f"{alone / b:.1%} of the JDP replay ({det.bank.filters.shape[1]} templates, "
                   f"{len(det.channels)} channels; best of 5)")
+        if args.against:
+            compare(args.against, log, args.rounds)
 
 if __name__ == "__main__":
     main()
