@@ -24,7 +24,7 @@ hindsight on the suite itself by an N-sample random search for the highest
 recall at precision ≥ 0.95, and scored by odometer (the same for all).
 
 Run: python benchmarks/detection_accuracy.py [--drives 8] [--off 0.2] [--ceiling 40]
-[--vehicle FILE] [--plant FILE] [--model FILE]
+[--vehicle FILE] [--plant FILE] [--model FILE] [--runtime-knows-plant]
 """
 from __future__ import annotations
 
@@ -190,6 +190,10 @@ def main() -> None:
                                       "(default: the shipped one; --defl overrides its deflection sensors)")
     ap.add_argument("--plant", help="the simulator's plant from this vehicle file instead (the car is not its "
                                     "file: the runtime keeps --vehicle; 'plant off' then moves this one)")
+    ap.add_argument("--runtime-knows-plant", action="store_true",
+                    help="the runtime's vehicle file is each drive's true plant (an identification that is "
+                         "never wrong: what adapting the JDP, the observer and c_s alone to the car can win "
+                         "back; the decision's model and template bank stay the shipped ones)")
     ap.add_argument("--operating-points", type=probabilities, default=[], metavar="P,P,...",
                     help="also score the learned decision at these probability thresholds (its operating "
                          "curve on the suite: recall against precision, and what the false reports are)")
@@ -221,7 +225,8 @@ def main() -> None:
             for kind in pipelines:
                 cfg = pipeline_config(kind, args.model)
                 keep = kind == "jdp" and not off and args.ceiling > 0
-                res = replay_frames(frames, v, cfg, make_tracker(v, cfg), keep_traces=keep)
+                rv = plant if args.runtime_knows_plant else v
+                res = replay_frames(frames, rv, cfg, make_tracker(rv, cfg), keep_traces=keep)
                 if keep:
                     d = detector_trace(r, res, cfg.runtime.warmup_s)
                     tt = r.truth_traces
