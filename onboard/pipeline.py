@@ -79,7 +79,7 @@ class OnboardPipeline:
         T = cfg.runtime.period_s
         self.estimator = make_estimator(vehicle, cfg.estimator, T)
         self.observer = InputObserver(vehicle, cfg.observer.gamma, T)
-        self.detector = detector if detector is not None else make_detector(cfg.detector, vehicle, cfg.estimator.kind)
+        self.detector = detector if detector is not None else make_detector(cfg.detector, vehicle, cfg.estimator.kind, T)
         self.channels: tuple[str, ...] = getattr(self.detector, "channels", ())   # the learned decision's
         self.roughness = RoughnessAccumulator(cfg.roughness.segment_m)
         self.odometer = Odometer()

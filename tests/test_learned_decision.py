@@ -8,7 +8,7 @@ import pytest
 
 from onboard.config import PipelineConfig
 from onboard.detection.algorithm31 import AnomalyDetector, DetectorConfig
-from onboard.detection.select import SHIPPED_MODEL, make_detector
+from onboard.detection.select import MODELS_DIR, SHIPPED_MODEL, make_detector
 from onboard.detection.trees import TreeEnsemble, load_models, save_models
 from onboard.detection.window import WindowDetector, WindowLayout, chain_best
 from onboard.errors import ConfigError
@@ -205,10 +205,12 @@ def test_trainer_labels_and_scores_by_the_positive_span():
     assert (thr, round(rec, 3), prec) == (0.31, 0.667, 1.0)
 
 
-def test_a_model_trained_by_the_trainer_runs_in_the_pipeline(tmp_path, vehicle):
-    """Collect → fit → export → load → decide: the whole path on two short drives."""
+@pytest.mark.parametrize("bands", [(), (0.5, 0.88, 1.25)], ids=["plain", "wheel-hop bands"])
+def test_a_model_trained_by_the_trainer_runs_in_the_pipeline(tmp_path, vehicle, bands):
+    """Collect → fit → export → load → decide: the whole path on two short drives (and with the
+    wheel-hop bands of onboard/detection/plantid.py appended to the window)."""
     from replay.sim.train_detector import collect_drive, train, training_spec
-    lay = WindowLayout()
+    lay = WindowLayout(plant_bands=bands)
     cfg = PipelineConfig()
     drives = [collect_drive(training_spec(k, 7000, 60.0), vehicle, vehicle, cfg, lay) for k in range(2)]
     assert all(len(d.s) > 10 and len(d.truth_s) > 5 for d in drives)
@@ -227,8 +229,11 @@ def test_a_model_trained_by_the_trainer_runs_in_the_pipeline(tmp_path, vehicle):
     pipe = OnboardPipeline(vehicle, run)
     assert isinstance(pipe.detector, WindowDetector) and pipe.detector.threshold == figures["threshold"]
     assert pipe.detector.label_model is not None
+    assert (pipe.detector.plant is not None) == bool(bands) and pipe.detector.layout.plant_bands == bands
     res = replay_frames(drive_frames(r), vehicle, run, make_tracker(vehicle, run), pipeline=pipe)
     assert pipe.detector.stats.candidates > 10 and res.reports
+    if bands:         # the runtime fed the bands: they hold the drive's averages at its end
+        assert np.isfinite(pipe.detector.plant.features()).all()
 
 
 def test_trainer_refuses_bad_arguments_and_a_broken_cache(tmp_path):
@@ -239,6 +244,12 @@ def test_trainer_refuses_bad_arguments_and_a_broken_cache(tmp_path):
     assert main(["sim", "train-detector", "--noise", "2,1", "--out", str(tmp_path / "m.npz")]) == 2
     assert main(["sim", "train-detector", "--noise", "x", "--out", str(tmp_path / "m.npz")]) == 2
     assert main(["sim", "train-detector", "--noise", "1,inf", "--out", str(tmp_path / "m.npz")]) == 2
+    assert main(["sim", "train-detector", "--plant-bands", "0.5,x", "--out", str(tmp_path / "m.npz")]) == 2
+    assert main(["sim", "train-detector", "--plant-bands", "1.2,0.5,2", "--out", str(tmp_path / "m.npz")]) == 2
+    assert main(["sim", "train-detector", "--plant-bands", "0.5,1", "--out", str(tmp_path / "m.npz")]) == 2
+    fl_model = str(MODELS_DIR / "window_jdp_fl.npz")           # another sensor set's bank: refused
+    assert main(["sim", "train-detector", "--bank-from", fl_model, "--out", str(tmp_path / "m.npz")]) == 2
+    assert main(["sim", "train-detector", "--bank-from", str(tmp_path / "none.npz"), "--out", str(tmp_path / "m.npz")]) == 2
     (tmp_path / "car.toml").write_text("name = 'x'\n")
     assert main(["sim", "train-detector", "--vehicle", str(tmp_path / "car.toml"), "--out", str(tmp_path / "m.npz")]) == 2
     assert not (tmp_path / "m.npz").exists()
@@ -365,3 +376,15 @@ def test_each_shipped_model_matches_the_vehicle_file_it_was_trained_on():
         assert make_detector(DetectorConfig(), car, "jdp").model.meta["training.vehicle"] == car.name
         sets.add(frozenset(vehicle_signals(car)))
     assert len(sets) == len(shipped_models())          # one model per sensor set
+
+
+def test_a_bank_is_taken_from_a_model_of_the_same_car(vehicle):
+    from replay.sim.train_detector import bank_from, window_channels
+    from onboard.detection.templates import TemplateBank
+    from onboard.detection.trees import read_arrays
+    shipped = MODELS_DIR / "window_jdp.npz"
+    bank = bank_from(shipped, vehicle, window_channels(vehicle))
+    ref = TemplateBank.from_arrays(read_arrays(shipped))
+    assert bank.channels == window_channels(vehicle) and np.array_equal(bank.filters, ref.filters)
+    with pytest.raises(ConfigError, match="not 'other'"):
+        bank_from(shipped, dataclasses.replace(vehicle, name="other"), window_channels(vehicle))

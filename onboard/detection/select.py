@@ -23,6 +23,7 @@ import logging
 from pathlib import Path
 
 from onboard.detection.algorithm31 import AnomalyDetector, DetectorConfig
+from onboard.detection.plantid import HopBands, hop_frequency_hz
 from onboard.detection.templates import TemplateBank
 from onboard.detection.trees import TreeEnsemble, load_models, read_arrays, read_meta
 from onboard.detection.window import WindowDetector, WindowLayout
@@ -74,13 +75,22 @@ def _fit(meta: dict[str, str], vehicle: Vehicle, estimator_kind: str) -> None:
                           f"not the {estimator_kind}'s (detector.decision = 'thresholds')")
 
 
+def plant_bands(layout: WindowLayout, vehicle: Vehicle, period_s: float) -> HopBands | None:
+    """The wheel-hop bands a layout reads, on ``vehicle``'s file (None where it reads none)."""
+    if not layout.n_plant:
+        return None
+    return HopBands(len(layout.defl_columns), hop_frequency_hz(vehicle), layout.plant_bands, period_s,
+                    layout.plant_tau_s)
+
+
 def _applicable(loaded: tuple[dict[str, TreeEnsemble], TemplateBank | None], cfg: DetectorConfig,
-                vehicle: Vehicle, estimator_kind: str) -> WindowDetector:
+                vehicle: Vehicle, estimator_kind: str, period_s: float) -> WindowDetector:
     models, bank = loaded
     model = models["decide"]
     _fit(model.meta, vehicle, estimator_kind)
-    return WindowDetector(cfg, model, WindowLayout.from_meta(model.meta), cfg.model_threshold or None,
-                          models.get("label"), bank)
+    layout = WindowLayout.from_meta(model.meta)
+    return WindowDetector(cfg, model, layout, cfg.model_threshold or None, models.get("label"), bank,
+                          plant_bands(layout, vehicle, period_s))
 
 
 def estimator_outputs(vehicle: Vehicle) -> str:
@@ -114,16 +124,17 @@ def choose_shipped(vehicle: Vehicle, estimator_kind: str, paths: list[Path] | No
     return best[3]
 
 
-def make_detector(cfg: DetectorConfig, vehicle: Vehicle, estimator_kind: str) -> AnomalyDetector | WindowDetector:
-    """The detector ``cfg.decision`` asks for (see the module docstring)."""
+def make_detector(cfg: DetectorConfig, vehicle: Vehicle, estimator_kind: str,
+                  period_s: float = 0.01) -> AnomalyDetector | WindowDetector:
+    """The detector ``cfg.decision`` asks for (see the module docstring); ``period_s`` is the loop's."""
     if cfg.decision == "thresholds":
         return AnomalyDetector(cfg, vehicle.wheelbase_m)
     if cfg.model:                                    # a model asked for by name must load
         loaded = _load(cfg.model)
         if cfg.decision == "learned":
-            return _applicable(loaded, cfg, vehicle, estimator_kind)
+            return _applicable(loaded, cfg, vehicle, estimator_kind, period_s)
         try:
-            return _applicable(loaded, cfg, vehicle, estimator_kind)
+            return _applicable(loaded, cfg, vehicle, estimator_kind, period_s)
         except ConfigError as e:
             log.info("detector: Algorithm 3.1 thresholds (%s)", e)
             return AnomalyDetector(cfg, vehicle.wheelbase_m)
@@ -134,4 +145,4 @@ def make_detector(cfg: DetectorConfig, vehicle: Vehicle, estimator_kind: str) ->
             raise
         log.info("detector: Algorithm 3.1 thresholds (%s)", e)
         return AnomalyDetector(cfg, vehicle.wheelbase_m)
-    return _applicable(_load(path), cfg, vehicle, estimator_kind)
+    return _applicable(_load(path), cfg, vehicle, estimator_kind, period_s)

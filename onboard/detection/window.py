@@ -50,6 +50,7 @@ from functools import cached_property
 import numpy as np
 
 from onboard.detection.algorithm31 import Detection, DetectorConfig, _interp, classify
+from onboard.detection.plantid import HopBands
 from onboard.detection.templates import TemplateBank
 from onboard.detection.trees import TreeEnsemble
 from onboard.errors import ConfigError
@@ -58,6 +59,7 @@ DEFAULT_CHANNELS = ("SuspDeflFL", "SuspDeflRL", "BodyAccelZ", "RollRate")
 LABELS = {"large_pothole_left", "large_pothole_right", "small_pothole_left", "small_pothole_right",
           "speed_bump", "road_joint"}
 CONTEXT_FEATURES = 7
+PLANT_BLOCK = 100                      # rows handed to the wheel-hop bands at a time (1 s at 100 Hz)
 
 
 @dataclass(frozen=True)
@@ -85,6 +87,10 @@ class WindowLayout:
     # the whitened matched filters' family scores appended to the window (onboard/detection/templates.py;
     # the bank itself is in the model file): how many, 0 for none
     templates: int = 0
+    # the car's wheel-hop bands (onboard/detection/plantid.py) appended after the template scores: band
+    # edges as fractions of the vehicle file's wheel-hop frequency, () for none; their averaging time
+    plant_bands: tuple[float, ...] = ()
+    plant_tau_s: float = 30.0
 
     def __post_init__(self) -> None:
         if not self.channels:
@@ -93,6 +99,8 @@ class WindowLayout:
             raise ConfigError("detector window: norm_speeds_mps and norm_th2_mps must pair up, th2 > 0")
         if not (self.grid_step_m > 0 and self.grid_to_m > self.grid_from_m and self.peak_m > 0 and self.c0 > 0):
             raise ConfigError("detector window: need grid_step_m > 0, grid_to_m > grid_from_m, peak_m > 0, c0 > 0")
+        if self.plant_bands and (len(self.plant_bands) < 3 or not self.plant_tau_s > 0):
+            raise ConfigError("detector window: plant_bands needs at least 3 edges (2 bands), plant_tau_s > 0")
 
     def th2(self, v: float) -> float:
         return _interp(v, self.norm_speeds_mps, self.norm_th2_mps)
@@ -111,7 +119,12 @@ class WindowLayout:
 
     @property
     def n_features(self) -> int:
-        return (2 + len(self.channels)) * len(self.grid) + CONTEXT_FEATURES + self.templates
+        return (2 + len(self.channels)) * len(self.grid) + CONTEXT_FEATURES + self.templates + self.n_plant
+
+    @property
+    def n_plant(self) -> int:
+        """How many wheel-hop band features (one per band and deflection channel)."""
+        return max(len(self.plant_bands) - 1, 0) * len(self.defl_columns)
 
     @cached_property
     def lag_m(self) -> float:
@@ -258,8 +271,14 @@ class WindowDetector:
 
     def __init__(self, cfg: DetectorConfig, model: TreeEnsemble | None, layout: WindowLayout | None = None,
                  threshold: float | None = None, label_model: TreeEnsemble | None = None,
-                 bank: TemplateBank | None = None) -> None:
+                 bank: TemplateBank | None = None, plant: HopBands | None = None) -> None:
+        """``plant``: the car's wheel-hop bands, where the layout reads them
+        (:func:`~onboard.detection.plantid.HopBands` on the vehicle file's wheel-hop frequency)."""
         lay = layout or (WindowLayout.from_meta(model.meta) if model is not None else WindowLayout())
+        if lay.n_plant != (plant.n_features if plant is not None else 0) or (
+                plant is not None and plant.channels != len(lay.defl_columns)):
+            raise ConfigError(f"detector: the layout appends {lay.n_plant} wheel-hop band features, the detector "
+                              f"was given {plant.n_features if plant is not None else 'none'}")
         if lay.templates != (bank.n_features if bank is not None else 0):
             raise ConfigError(f"detector: the layout appends {lay.templates} template scores, the model file's "
                               f"bank gives {bank.n_features if bank is not None else 'none'}")
@@ -289,6 +308,7 @@ class WindowDetector:
         self.label_model = label_model
         self.layout = layout or WindowLayout()
         self.bank = bank
+        self.plant = plant
         self.threshold = threshold
         self.stats = WindowStats()
         self.collected: list[CollectedCandidate] = []
@@ -312,6 +332,9 @@ class WindowDetector:
         self._group: list[tuple[float, Detection]] = []
         self._group_last_s = -math.inf
         self._s_now = 0.0
+        self._plant_next = 0           # absolute index of the first row the wheel-hop bands have not had
+        if self.plant is not None:
+            self.plant.restart()
 
     # ------------------------------------------------------------------
     def step(self, t: float, s: float, v: float, w1: float, w2: float, channels) -> list[Detection]:
@@ -336,6 +359,8 @@ class WindowDetector:
             out += self._judge(self._pending.popleft())
         if self._group and s > self._group_last_s + lay.nms_m + lay.lag_m + lay.peak_m:
             out += self._emit_group()
+        if self.plant is not None and self._base + self._n - self._plant_next >= PLANT_BLOCK:
+            self._feed_plant()
         if self._n > 3072:
             self._trim(s)
         return out
@@ -375,6 +400,8 @@ class WindowDetector:
         x = window_features(self.layout, i, t, s, v, w, ch, a)
         if self.bank is not None:
             x = np.concatenate([x, self.bank.features(t, ch, self.layout.defl_columns, i, float(v[i]))])
+        if self.plant is not None:
+            x = np.concatenate([x, self.plant.features()])
         if self.model is None:
             self.collected.append(CollectedCandidate(float(t[i]), float(s[i]), x))
             return []
@@ -421,11 +448,22 @@ class WindowDetector:
             label = classify(v1, v2, th1, th2, cfg.th_perc, bool(lead < 0.0)) or "small_pothole_left"
         return Detection(label, float(t[i0]), float(s[i0]), float(t[hi - 1]), v1, v2, vbar)
 
+    def _feed_plant(self) -> None:
+        """Hand the rows since the last block to the wheel-hop bands, as deflection rates."""
+        i0 = self._plant_next - self._base
+        rows = self._buf[max(i0 - 1, 0):self._n]          # with the row before, for the first difference
+        q = rows[:, 6 + self.layout.defl_columns]
+        dt = np.diff(rows[:, 0])
+        self.plant.push(np.diff(q, axis=0) / np.where(dt > 0, dt, np.nan)[:, None])
+        self._plant_next = self._base + self._n
+
     def _trim(self, s_now: float, force: bool = False) -> None:
         """Shift out the rows no window will need again; grow the buffer if none can go."""
         keep_from = s_now - (self.layout.context_behind_m + self.layout.lag_m + 2 * self.layout.peak_m + 5.0)
         n = int(np.searchsorted(self._buf[:self._n, 1], keep_from, "left"))
         n = min(n, self._untested[0][0] - self._base if self._untested else n, self._n - 1)
+        if self.plant is not None:
+            n = min(n, max(self._plant_next - self._base - 1, 0))
         if n > 0:
             self._buf[:self._n - n] = self._buf[n:self._n]
             self._n -= n

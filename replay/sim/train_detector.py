@@ -41,7 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from onboard.config import PipelineConfig
-from onboard.detection.select import estimator_outputs
+from onboard.detection.select import estimator_outputs, plant_bands
 from onboard.detection.templates import TemplateBank
 from onboard.detection.trees import TreeEnsemble, save_models
 from onboard.detection.window import WindowDetector, WindowLayout, chain_best
@@ -98,7 +98,9 @@ def collect_drive(spec: DriveSpec, plant: Vehicle, vehicle: Vehicle, cfg: Pipeli
                   layout: WindowLayout, bank: TemplateBank | None = None) -> DriveCandidates:
     """Simulate, replay through the pipeline with a collecting detector, label nothing yet."""
     sim = simulate_drive(spec, plant, vehicle)
-    pipe = OnboardPipeline(vehicle, cfg, detector=WindowDetector(cfg.detector, None, layout, bank=bank))
+    det = WindowDetector(cfg.detector, None, layout, bank=bank,
+                         plant=plant_bands(layout, vehicle, cfg.runtime.period_s))
+    pipe = OnboardPipeline(vehicle, cfg, detector=det)
     replay_frames(drive_frames(sim), vehicle, cfg, make_tracker(vehicle, cfg), pipeline=pipe)
     cands = pipe.detector.collected
     truth = [(pipe.odometer.at(f["time"]), f["kind"]) for f in sim.truth_features
@@ -260,11 +262,35 @@ def add_parser(sub) -> None:
     t.add_argument("--no-templates", action="store_true",
                    help="leave out the whitened matched filters' family scores (onboard/detection/templates.py; "
                         "their bank, built by simulating the car, about 3 min, is stored in the model file)")
+    t.add_argument("--bank-from", metavar="MODEL",
+                   help="take the template bank from this model file instead of building it (about 3 min or "
+                        "more): only a model trained on a car of the same name and channels, and the same "
+                        "vehicle file, is a right source")
+    t.add_argument("--plant-bands", default="none", metavar="E,E,E[,...]",
+                   help="append the car's wheel-hop band powers (onboard/detection/plantid.py): band edges as "
+                        "fractions of the vehicle file's wheel-hop frequency, e.g. 0.5,0.88,1.25; 'none' (the "
+                        "default, as the shipped models: on the suite they gained 0.005, within its noise) "
+                        "leaves them out")
     t.add_argument("--jobs", type=int, default=2)
     t.add_argument("--out", required=True, help="model file (.npz)")
     t.add_argument("--cache", help="keep the collected candidates in this file and reuse them when it exists "
                                    "(same drives and layout: refit without re-simulating)")
     t.set_defaults(func=cmd_train_detector)
+
+
+def bank_from(path: str | Path, vehicle: Vehicle, channels: tuple[str, ...]) -> TemplateBank:
+    """The template bank stored in model file ``path``, refused unless it was built for a car of
+    ``vehicle``'s name on ``channels`` (the bank is the car's response: another car's would be wrong)."""
+    from onboard.detection.trees import read_arrays, read_meta
+    from onboard.errors import ConfigError
+    meta, arrs = read_meta(path), read_arrays(path)        # a missing or broken file: ConfigError
+    bank = TemplateBank.from_arrays(arrs, where=f"--bank-from {path}")
+    if bank is None:
+        raise ConfigError(f"--bank-from {path}: the model file holds no template bank")
+    if meta.get("training.vehicle") != vehicle.name or bank.channels != channels:
+        raise ConfigError(f"--bank-from {path}: built for vehicle {meta.get('training.vehicle')!r} on "
+                          f"{', '.join(bank.channels)}, not {vehicle.name!r} on {', '.join(channels)}")
+    return bank
 
 
 def bank_digest(bank: TemplateBank | None) -> str:
@@ -314,13 +340,25 @@ def cmd_train_detector(args: argparse.Namespace) -> int:
         noise = ()
     if len(noise) != 2 or not all(math.isfinite(x) for x in noise) or not 0.0 < noise[0] <= noise[1]:
         raise ValueError(f"--noise: LO,HI with 0 < LO <= HI, got {args.noise!r}")
+    if args.plant_bands.strip().lower() == "none":
+        bands: tuple[float, ...] = ()
+    else:
+        try:
+            bands = tuple(float(x) for x in args.plant_bands.split(","))
+        except ValueError:
+            raise ValueError(f"--plant-bands: a comma list of band edges or 'none', got {args.plant_bands!r}") from None
     vehicle = load_vehicle(args.vehicle)  # a bad vehicle file is refused here, not in every worker
+    # bad band edges too, before the bank is built
+    plant_bands(WindowLayout(plant_bands=bands), vehicle, PipelineConfig().runtime.period_s)
     channels = window_channels(vehicle)
     bank = None
-    if not args.no_templates:
+    if args.bank_from and not args.no_templates:
+        bank = bank_from(args.bank_from, vehicle, channels)
+    elif not args.no_templates:
         from replay.sim.template_bank import build_bank
         bank = build_bank(vehicle, channels, jobs=args.jobs)
-    layout = WindowLayout(channels=channels, templates=bank.n_features if bank is not None else 0)
+    layout = WindowLayout(channels=channels, templates=bank.n_features if bank is not None else 0,
+                          plant_bands=bands)
     key = (args.drives, args.seed0, args.duration, args.off, args.vehicle, layout, renderings, noise,
            bank_digest(bank))
     drives = read_cache(args.cache, key) if args.cache else None
