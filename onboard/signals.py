@@ -63,12 +63,18 @@ class SignalValue(NamedTuple):
 _NEVER_SEEN = SignalValue(math.nan, math.inf, False)
 
 
-@dataclass(frozen=True)
 class Snapshot:
-    """Latest value and age of every tracked signal at time ``t``."""
+    """Latest value and age of every tracked signal at time ``t`` (built once per tick and only read
+    after: a plain slotted class, since a frozen dataclass's ``__init__`` costs a tick ~1 µs more)."""
 
-    t: float
-    values: Mapping[str, SignalValue]
+    __slots__ = ("t", "values")
+
+    def __init__(self, t: float, values: Mapping[str, SignalValue]) -> None:
+        self.t = t
+        self.values = values
+
+    def __repr__(self) -> str:
+        return f"Snapshot(t={self.t!r}, values={dict(self.values)!r})"
 
     def __getitem__(self, name: str) -> SignalValue:
         return self.values[name]
