@@ -17,27 +17,9 @@ import argparse
 import logging
 import pickle
 
-import numpy as np
-
-from replay.sim.train_detector import choose_threshold, labels, make_classifier, score
+from replay.sim.train_detector import choose_threshold, out_of_fold, score
 
 log = logging.getLogger("bench.learning_curve")
-
-
-def out_of_fold(drives, layout, folds: int = 5) -> list[np.ndarray]:
-    """Per drive, the probabilities of its candidates from the fold that left it out."""
-    X = np.concatenate([d.X for d in drives])
-    y = np.concatenate([labels(d, layout) for d in drives])
-    g = np.concatenate([np.full(len(d.s), i) for i, d in enumerate(drives)])
-    p = np.zeros(len(y))
-    for f in range(folds):
-        test = g % folds == f
-        p[test] = make_classifier(f).fit(X[~test], y[~test]).predict_proba(X[test])[:, 1]
-    out, k = [], 0
-    for d in drives:
-        out.append(p[k:k + len(d.s)])
-        k += len(d.s)
-    return out
 
 
 def main() -> None:

@@ -199,11 +199,9 @@ def train_labels(drives: list[DriveCandidates], layout: WindowLayout, folds: int
     return TreeEnsemble.from_sklearn(make_label_classifier().fit(X, y), {"oof_label_accuracy": f"{acc:.4f}"}), acc
 
 
-def train(drives: list[DriveCandidates], layout: WindowLayout, target_precision: float = 0.97,
-          folds: int = 5, training: dict[str, str] | None = None,
-          estimator_outputs: str | None = None) -> tuple[dict[str, TreeEnsemble], dict]:
-    """Fit on all drives; the threshold from out-of-fold probabilities grouped by drive.  Returns the
-    ensembles ``decide`` and ``label`` (for :func:`~onboard.detection.trees.save_models`) and the figures."""
+def out_of_fold(drives: list[DriveCandidates], layout: WindowLayout, folds: int = 5) -> list[np.ndarray]:
+    """Per drive, the decision's probabilities of its candidates from the fold that left it out
+    (folds grouped by drive: drive i is in fold i mod ``folds``)."""
     X = np.concatenate([d.X for d in drives])
     y = np.concatenate([labels(d, layout) for d in drives])
     g = np.concatenate([np.full(len(d.s), i) for i, d in enumerate(drives)])
@@ -216,6 +214,17 @@ def train(drives: list[DriveCandidates], layout: WindowLayout, target_precision:
     for d in drives:
         probs.append(oof[k:k + len(d.s)])
         k += len(d.s)
+    return probs
+
+
+def train(drives: list[DriveCandidates], layout: WindowLayout, target_precision: float = 0.97,
+          folds: int = 5, training: dict[str, str] | None = None,
+          estimator_outputs: str | None = None) -> tuple[dict[str, TreeEnsemble], dict]:
+    """Fit on all drives; the threshold from out-of-fold probabilities grouped by drive.  Returns the
+    ensembles ``decide`` and ``label`` (for :func:`~onboard.detection.trees.save_models`) and the figures."""
+    probs = out_of_fold(drives, layout, folds)
+    X = np.concatenate([d.X for d in drives])
+    y = np.concatenate([labels(d, layout) for d in drives])
     thr, rec, prec = choose_threshold(drives, probs, layout, target_precision)
     clf = make_classifier().fit(X, y)
     curve = []
