@@ -104,8 +104,11 @@ print(best)
 
 def cpu_seconds(root: Path, log: Path) -> float:
     """The least CPU time of three replays of ``log`` by the checkout at ``root`` (a child process)."""
-    out = subprocess.run([sys.executable, "-c", _ONE_CHECKOUT, str(root), str(log)], check=True,
+    out = subprocess.run([sys.executable, "-c", _ONE_CHECKOUT, str(root), str(log)],
                          capture_output=True, text=True, cwd=tempfile.gettempdir())
+    if out.returncode != 0:
+        last = (out.stderr.strip().splitlines() or ["no output"])[-1]
+        raise SystemExit(f"replay by the checkout at {root} failed: {last}")
     return float(out.stdout.split()[-1])
 
 
@@ -118,6 +121,8 @@ def compare(rev: str, log: Path, rounds: int) -> None:
                            capture_output=True, text=True)
         except subprocess.CalledProcessError as e:
             raise SystemExit(f"--against {rev}: {e.stderr.strip()}") from None
+        except FileNotFoundError:
+            raise SystemExit("--against: needs git on the PATH and this checkout to be a git clone") from None
         try:
             ratios = []
             print(f"this checkout against {rev} (CPU seconds of one replay, least of 3, alternating):")
