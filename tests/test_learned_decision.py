@@ -236,6 +236,19 @@ def test_a_model_trained_by_the_trainer_runs_in_the_pipeline(tmp_path, vehicle, 
         assert np.isfinite(pipe.detector.plant.features()).all()
 
 
+def test_trainer_can_give_the_runtime_each_drives_true_plant():
+    """--runtime-knows-plant (a diagnostic): the runtime of a plant-off drive runs on its true plant,
+    so its features change and its truth does not; a nominal drive is the same either way."""
+    from replay.sim.train_detector import _collect_job
+    lay = WindowLayout()
+    job = lambda k, knows: _collect_job((k, 7000, 40.0, 0.2, None, lay, ("envelope",), (1.0, 1.0), None, knows))
+    off, off_known = job(1, False), job(1, True)           # odd drives have the plant off
+    assert np.allclose(off.truth_s, off_known.truth_s) and off.truth_kind == off_known.truth_kind
+    assert len(off.s) > 5 and not (off.X.shape == off_known.X.shape and np.allclose(off.X, off_known.X))
+    nominal, nominal_known = job(0, False), job(0, True)
+    assert np.array_equal(nominal.X, nominal_known.X) and np.array_equal(nominal.s, nominal_known.s)
+
+
 def test_trainer_refuses_bad_arguments_and_a_broken_cache(tmp_path):
     from onboard.cli import main
     assert main(["sim", "train-detector", "--drives", "3", "--out", str(tmp_path / "m.npz")]) == 2

@@ -111,12 +111,15 @@ def collect_drive(spec: DriveSpec, plant: Vehicle, vehicle: Vehicle, cfg: Pipeli
 
 
 def _collect_job(args) -> DriveCandidates:
-    k, seed0, duration, off, vehicle_path, layout, renderings, noise, bank = args
+    k, seed0, duration, off, vehicle_path, layout, renderings, noise, bank, knows_plant = args
     logging.getLogger("onboard").setLevel(logging.ERROR)
     vehicle = load_vehicle(vehicle_path)
     plant = plant_off(vehicle, off, np.random.default_rng(seed0 + k + 7777)) if (off and k % 2) else vehicle
     spec = training_spec(k, seed0, duration, renderings, noise)
-    return collect_drive(spec, plant, vehicle, PipelineConfig(), layout, bank)
+    # knows_plant: the runtime is given the drive's true plant as its vehicle file (the estimator's
+    # gains, observer and c_s fit the car; the bank stays the file's), as detection_accuracy.py's
+    # --runtime-knows-plant: the decision an ideal plant identification would be trained for
+    return collect_drive(spec, plant, plant if knows_plant else vehicle, PipelineConfig(), layout, bank)
 
 
 def true_kinds(d: DriveCandidates, layout: WindowLayout) -> tuple[np.ndarray, list[str]]:
@@ -246,8 +249,10 @@ def train(drives: list[DriveCandidates], layout: WindowLayout, target_precision:
 
 def collect(n: int, seed0: int, duration: float, off: float, vehicle_path: str | None, layout: WindowLayout,
             jobs: int = 1, progress: bool = True, renderings: tuple[str, ...] = ("envelope",),
-            noise: tuple[float, float] = (1.0, 1.0), bank: TemplateBank | None = None) -> list[DriveCandidates]:
-    args = [(k, seed0, duration, off, vehicle_path, layout, renderings, noise, bank) for k in range(n)]
+            noise: tuple[float, float] = (1.0, 1.0), bank: TemplateBank | None = None,
+            runtime_knows_plant: bool = False) -> list[DriveCandidates]:
+    args = [(k, seed0, duration, off, vehicle_path, layout, renderings, noise, bank, runtime_knows_plant)
+            for k in range(n)]
     from tqdm import tqdm
     with ProcessPoolExecutor(max_workers=jobs) as ex:
         return list(tqdm(ex.map(_collect_job, args), total=n, desc="training drives", disable=not progress))
@@ -280,6 +285,10 @@ def add_parser(sub) -> None:
                         "fractions of the vehicle file's wheel-hop frequency, e.g. 0.5,0.88,1.25; 'none' (the "
                         "default, as the shipped models: on the suite they gained 0.005, within its noise) "
                         "leaves them out")
+    t.add_argument("--runtime-knows-plant", action="store_true",
+                   help="a diagnostic: the runtime of each training drive is given its true plant as the vehicle "
+                        "file (an identification that is never wrong; score the model with detection_accuracy.py "
+                        "--runtime-knows-plant); the model file records it (training.runtime_knows_plant)")
     t.add_argument("--jobs", type=int, default=2)
     t.add_argument("--out", required=True, help="model file (.npz)")
     t.add_argument("--cache", help="keep the collected candidates in this file and reuse them when it exists "
@@ -369,11 +378,12 @@ def cmd_train_detector(args: argparse.Namespace) -> int:
     layout = WindowLayout(channels=channels, templates=bank.n_features if bank is not None else 0,
                           plant_bands=bands)
     key = (args.drives, args.seed0, args.duration, args.off, args.vehicle, layout, renderings, noise,
-           bank_digest(bank))
+           bank_digest(bank)) + (("runtime knows the plant",) if args.runtime_knows_plant else ())
     drives = read_cache(args.cache, key) if args.cache else None
     if drives is None:
         drives = collect(args.drives, args.seed0, args.duration, args.off, args.vehicle, layout, args.jobs,
-                         renderings=renderings, noise=noise, bank=bank)
+                         renderings=renderings, noise=noise, bank=bank,
+                         runtime_knows_plant=args.runtime_knows_plant)
         if args.cache:
             import pickle
             with open(args.cache, "wb") as f:
@@ -381,7 +391,8 @@ def cmd_train_detector(args: argparse.Namespace) -> int:
     models, figures = train(drives, layout, args.precision,
                             training={"renderings": ",".join(renderings), "noise": args.noise,
                                       "seed0": str(args.seed0), "plant_off": str(args.off),
-                                      "vehicle": vehicle.name},
+                                      "vehicle": vehicle.name}
+                            | ({"runtime_knows_plant": "true"} if args.runtime_knows_plant else {}),
                             estimator_outputs=estimator_outputs(vehicle))
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     save_models(args.out, models, bank.to_arrays() if bank is not None else None)
