@@ -18,12 +18,15 @@ candidate's window, so its trees, trained on cars whose plants are off their
 files in every direction, can judge a shape by the car that made it.
 
 Measured (``docs/estimation.md``): the default car retrained with the bands
-(``v2c2v sim train-detector --plant-bands 0.5,0.88,1.25``, else the shipped
-recipe) found 0.814 with the plant ~20 % off on 24 drives, against 0.809
-without, and the same 0.860 nominal; out of fold 0.797 against 0.795.  The
-bands do see the plant (a tyre 20 % softer moves the ratio by about −0.2, the
-road class moves it too, by about +0.35 from A to C), but 400 training drives
-do not teach the trees what to make of it; so no shipped model reads them.
+(``v2c2v sim train-detector --plant-bands 0.5,0.88,1.25``, else the recipe of
+the 400-drive model then shipped) found 0.814 with the plant ~20 % off on 24
+drives, against 0.809 without, and the same 0.860 nominal; out of fold 0.797
+against 0.795.  The bands do see the plant (a tyre 20 % softer moves the ratio
+by about −0.2, the road class moves it too, by about +0.35 from A to C), but
+400 training drives do not teach the trees what to make of it; so no shipped
+model reads them.  Even a decision trained and run on each drive's *true* plant
+(``train-detector --runtime-knows-plant``) finds only 0.814: what the plant-off
+drives lose is in their signals, not in a mismatch a descriptor could undo.
 
 Pure: the caller hands over blocks of deflection rates at the loop rate; no
 clock.  A signal outage restarts the filters (their state is of the signals
