@@ -15,9 +15,8 @@ from __future__ import annotations
 
 import argparse
 import logging
-import pickle
 
-from replay.sim.train_detector import choose_threshold, out_of_fold, score
+from replay.sim.train_detector import choose_threshold, load_cache, out_of_fold, score
 
 log = logging.getLogger("bench.learning_curve")
 
@@ -36,11 +35,9 @@ def main() -> None:
     if not 0.5 <= args.precision < 1.0:
         ap.error(f"--precision: in [0.5, 1), got {args.precision}")
     try:
-        with open(args.cache, "rb") as f:
-            key, drives = pickle.load(f)       # the trainer's own file: do not point this at others'
-        layout = key[5]
-    except (OSError, pickle.UnpicklingError, EOFError, ValueError, TypeError, IndexError, AttributeError) as e:
-        ap.error(f"{args.cache}: not a train-detector candidate cache ({e})")
+        layout, drives = load_cache(args.cache)     # the trainer's own file: do not point this at others'
+    except ValueError as e:
+        ap.error(str(e))
     bad = [n for n in sizes if not 10 <= n <= len(drives)]
     if bad:
         ap.error(f"--drives: each size in 10..{len(drives)} (the cache holds {len(drives)} drives), got {bad}")

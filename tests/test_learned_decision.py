@@ -236,6 +236,26 @@ def test_a_model_trained_by_the_trainer_runs_in_the_pipeline(tmp_path, vehicle, 
         assert np.isfinite(pipe.detector.plant.features()).all()
 
 
+def test_benchmarks_read_a_trainer_cache_and_refuse_anything_else(tmp_path):
+    import pickle
+    from replay.sim.train_detector import DriveCandidates, load_cache
+    lay = WindowLayout()
+    d = DriveCandidates(3, s=np.array([1.0]), X=np.zeros((1, lay.n_features)), truth_s=np.array([1.5]),
+                        truth_kind=["speed_bump"])
+    good = tmp_path / "c.pkl"
+    good.write_bytes(pickle.dumps(((10, 1000, 120.0, 0.2, None, lay), [d])))
+    layout, drives = load_cache(good)
+    assert layout == lay and len(drives) == 1 and drives[0].truth_kind == ["speed_bump"]
+    for name, data in (("text", b"# not a pickle"), ("other", pickle.dumps({"a": 1})),
+                       ("short key", pickle.dumps(((1, 2), [d]))), ("not drives", pickle.dumps(((0,) * 5 + (lay,), [1])))):
+        bad = tmp_path / name
+        bad.write_bytes(data)
+        with pytest.raises(ValueError, match="not a train-detector candidate cache"):
+            load_cache(bad)
+    with pytest.raises(ValueError, match="not a train-detector candidate cache"):
+        load_cache(tmp_path / "missing.pkl")
+
+
 def test_trainer_can_give_the_runtime_each_drives_true_plant():
     """--runtime-knows-plant (a diagnostic): the runtime of a plant-off drive runs on its true plant,
     so its features change and its truth does not; a nominal drive is the same either way."""

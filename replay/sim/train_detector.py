@@ -342,6 +342,22 @@ def read_cache(path: str | Path, key: tuple) -> list[DriveCandidates] | None:
     return cached
 
 
+def load_cache(path: str | Path) -> tuple[WindowLayout, list[DriveCandidates]]:
+    """The layout and candidates of any cache the trainer wrote (``--cache``), for the benchmarks that
+    refit on it; ValueError with the reason for anything else.  Read with pickle: the trainer's own
+    files only."""
+    import pickle
+    try:
+        with open(path, "rb") as f:
+            key, drives = pickle.load(f)
+        layout = key[5]
+    except (OSError, pickle.UnpicklingError, EOFError, ValueError, TypeError, IndexError, AttributeError) as e:
+        raise ValueError(f"{path}: not a train-detector candidate cache ({e})") from None
+    if not isinstance(layout, WindowLayout) or not all(isinstance(d, DriveCandidates) for d in drives):
+        raise ValueError(f"{path}: not a train-detector candidate cache")
+    return layout, drives
+
+
 def cmd_train_detector(args: argparse.Namespace) -> int:
     if args.drives < 10:
         raise ValueError(f"--drives: need at least 10 (5 folds of 2), got {args.drives}")
