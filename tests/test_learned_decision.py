@@ -421,3 +421,23 @@ def test_a_bank_is_taken_from_a_model_of_the_same_car(vehicle):
     assert bank.channels == window_channels(vehicle) and np.array_equal(bank.filters, ref.filters)
     with pytest.raises(ConfigError, match="not 'other'"):
         bank_from(shipped, dataclasses.replace(vehicle, name="other"), window_channels(vehicle))
+
+
+def test_a_candidate_cache_of_fewer_drives_is_grown_to_the_drives_a_fresh_run_collects(tmp_path):
+    """`train-detector --cache` on more drives of the same recipe keeps the cached drives and collects
+    only the rest; the result is what collecting them all afresh gives.  A cache of another recipe is
+    not grown."""
+    from replay.sim.train_detector import collect, collect_cached
+    lay = WindowLayout()
+    kw = dict(seed0=4300, duration=14.0, off=0.2, vehicle_path=None, layout=lay, jobs=1, progress=False)
+    path = tmp_path / "c.pkl"
+    first = collect_cached(path, (2, "recipe"), 2, **kw)
+    assert [d.seed for d in first] == [4300, 4301]
+    grown = collect_cached(path, (3, "recipe"), 3, **kw)
+    fresh = collect(3, **kw)
+    assert all(np.array_equal(a.X, b.X) for a, b in zip(grown[:2], first))
+    assert [d.seed for d in grown] == [d.seed for d in fresh] == [4300, 4301, 4302]
+    for a, b in zip(grown, fresh):
+        assert np.array_equal(a.s, b.s) and np.array_equal(a.X, b.X) and a.truth_kind == b.truth_kind
+    other = collect_cached(path, (4, "another recipe"), 1, **kw)     # refused, collected afresh
+    assert [d.seed for d in other] == [4300]

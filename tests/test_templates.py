@@ -1,6 +1,8 @@
 """Whitened matched filters of the learned decision (onboard/detection/templates.py, replay/sim/template_bank.py)."""
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -132,3 +134,38 @@ def test_built_bank_tells_a_small_pothole_from_a_sunk_manhole(vehicle):
             diffs.append(x[FAMILIES.index("small_left")] - x[FAMILIES.index("manhole_left")])
         margin[kind] = float(np.mean(diffs))
     assert margin["small"] > 0.0 > margin["manhole"], margin
+
+
+def test_bank_keeps_a_small_pothole_off_its_phase_and_speed_where_one_full_window_at_one_phase_does_not(vehicle):
+    """A whitened filter is sharp: built at one arrival phase on a window that holds the rear axle's hit
+    too, it keeps little of a small pothole's score half a tick (5 ms) off that phase or 1 m/s off the
+    bin's speed (the rear hit's delay, wheelbase / speed, moves; the road's own front-to-rear echo, which
+    the whitening leans on, moves with it).  The shipped recipe (templates at four phases, windows ending
+    before the rear axle's hit at the bin's top speed) keeps most of it.  Noise-free drives on a class A
+    road; the family score is log(1 + explained energy), so the energies are compared."""
+    from replay.sim.road import Feature
+    from replay.sim.template_bank import build_bank, pipeline_rows, steady_drive
+    from replay.sim.train_detector import window_channels
+    channels = window_channels(vehicle)
+    pothole = Feature("small_pothole_left", 0.0, 0.3, "left", -0.035, {"edge_m": 0.02})
+    feats = [("small_left", pothole)]
+    kw = dict(speeds=(12.5, 15.0), progress=False, features=feats, noise_s=120.0)
+    shipped = build_bank(vehicle, channels, **kw)
+    single = build_bank(vehicle, channels, phases_s=(0.0,), front_only=False, **kw)
+    assert shipped.filters.shape[1] == 4 and single.filters.shape[1] == 1
+    lay = WindowLayout(channels=channels)
+    j = FAMILIES.index("small_left")
+
+    def energy(bank, speed, phase_s):
+        x0 = 75.0 + speed * phase_s        # met 5 s into the drive at 15 m/s (at 16 m/s 7.5 ms off that phase too)
+        r = steady_drive(vehicle, speed, "A", [dataclasses.replace(pothole, x_start_m=x0)], False, x0 / speed + 2.0)
+        t, ch = pipeline_rows(r, vehicle, channels)
+        k = int(np.searchsorted(t, r.truth_features[0]["time"])) + 3
+        return float(np.expm1(bank.features(t, ch, lay.defl_columns, k, speed)[j]))
+
+    on_grid = {b: energy(bank, 15.0, 0.0) for b, bank in (("shipped", shipped), ("single", single))}
+    kept = {(speed, phase): (energy(single, speed, phase) / on_grid["single"],
+                             energy(shipped, speed, phase) / on_grid["shipped"])
+            for speed, phase in ((15.0, 0.005), (16.0, 0.0), (16.0, 0.005))}
+    print(kept)
+    assert all(k_single < 0.7 and k_shipped > 0.8 for k_single, k_shipped in kept.values()), kept

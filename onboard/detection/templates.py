@@ -76,7 +76,12 @@ class TemplateBank:
         # as it lies in memory; the mean of each channel is taken out by the filters' sums per channel:
         # ((x - m)/σ)·g = x·(g/σ) - Σ_c m_c Σ_i g_ic/σ_c
         g = self.filters.reshape(B, T, win, C) / self.scale[:, None, None, :]
-        object.__setattr__(self, "_gT", [np.ascontiguousarray(g[j].reshape(T, win * C).T) for j in range(B)])
+        # a bin whose windows end early (front-axle templates) has zero filters beyond: those samples are
+        # left out of the product
+        gT = [g[j].reshape(T, win * C).T for j in range(B)]
+        used = [int(np.flatnonzero(np.any(m != 0, axis=1))[-1]) + 1 if np.any(m != 0) else 1 for m in gT]
+        object.__setattr__(self, "_used", used)
+        object.__setattr__(self, "_gT", [np.ascontiguousarray(m[:u]) for m, u in zip(gT, used)])
         object.__setattr__(self, "_gsumT", [np.ascontiguousarray(g[j].sum(axis=1).T) for j in range(B)])
         # the templates ordered by family, for one reduction per family (a family without templates gives 0)
         fam_idx = np.array([FAMILIES.index(f) for f in self.families])
@@ -134,7 +139,7 @@ class TemplateBank:
         segs = as_strided(x, shape=(n_shift, win * C), strides=(C * item, item), writeable=False)
         cs = np.concatenate([np.zeros((1, C)), np.cumsum(x, axis=0)])
         means = (cs[win:] - cs[:-win]) / win        # (shifts, C)
-        s = segs @ self._gT[j] - means @ self._gsumT[j]      # (shifts, T)
+        s = segs[:, :self._used[j]] @ self._gT[j] - means @ self._gsumT[j]      # (shifts, T)
         e = (np.maximum(s, 0.0) ** 2 / self.norms[j][None, :]).max(axis=0)
         out = np.zeros(len(FAMILIES))
         out[self._present] = np.log1p(np.maximum.reduceat(e[self._order], self._starts))

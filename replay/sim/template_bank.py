@@ -12,7 +12,12 @@ noise is the road: windows of a 300 s featureless class B drive at that
 speed with the suite's sensor noise, their covariance Σ by Ledoit–Wolf
 shrinkage (scikit-learn).  The bank keeps Σ⁻¹h and hᵀΣ⁻¹h per template.
 
-About a minute on two cores.  Used by ``v2c2v sim train-detector``.
+A whitened filter is sharp, so each template is built at four arrival phases
+against the 100 Hz tick grid, and each bin's window ends before the rear axle
+meets the feature at the bin's top speed (:func:`build_bank`;
+``benchmarks/template_robustness.py`` measures what either costs).
+
+About 11 minutes on two cores.  Used by ``v2c2v sim train-detector``.
 """
 from __future__ import annotations
 
@@ -117,47 +122,85 @@ def road_noise(v: Vehicle, channels: tuple[str, ...], speed: float, road_class: 
 
 
 def responses(v: Vehicle, channels: tuple[str, ...], speed: float, features: list[Feature], pre: int,
-              post: int) -> list[np.ndarray]:
-    """Each feature's response ((pre + post) × C): a noise-free class A drive over it less the same
-    drive without it, from ``pre`` samples before the front axle meets it to ``post`` after."""
-    x0 = max(X0, 5.0 * speed)      # met well after the pipeline's warm-up (2 s)
+              post: int, phases_s: tuple[float, ...] = (0.0,)) -> list[np.ndarray]:
+    """Each feature's response ((pre + post) × C) at each arrival phase (feature-major: the features of
+    ``features`` in turn, each at every phase): a noise-free class A drive over it less the same drive
+    without it, from ``pre`` samples before the front axle meets it to ``post`` after.  A phase φ moves
+    the feature by ``speed``·φ, so that the front axle meets it φ later against the 100 Hz tick grid."""
+    x0 = max(X0, 5.0 * speed)      # met well after the pipeline's warm-up (2 s), on a whole second
     dur = x0 / speed + 3.0
     t_ref, ref = pipeline_channels(steady_drive(v, speed, "A", [], False, dur), v, channels)
     out = []
     for f in features:
-        r = steady_drive(v, speed, "A", [dataclasses.replace(f, x_start_m=x0)], False, dur)
-        t, x = pipeline_channels(r, v, channels)
-        if len(t) != len(t_ref):
-            raise RuntimeError("template drive and its reference ticked differently")
-        k = int(np.searchsorted(t, r.truth_features[0]["time"]))
-        out.append((x - ref)[k - pre:k + post])
+        for ph in phases_s:
+            r = steady_drive(v, speed, "A", [dataclasses.replace(f, x_start_m=x0 + speed * ph)], False, dur)
+            t, x = pipeline_channels(r, v, channels)
+            if len(t) != len(t_ref):
+                raise RuntimeError("template drive and its reference ticked differently")
+            k = int(np.searchsorted(t, r.truth_features[0]["time"]))
+            out.append((x - ref)[k - pre:k + post])
     return out
 
 
+def front_post(v: Vehicle, speed_hi: float, post: int, period_s: float) -> int:
+    """Samples after the front axle meets a feature that a front-axle template keeps: up to the sample
+    before the rear axle meets it at ``speed_hi`` (the top of the bin), at most ``post``."""
+    return int(max(2, min(post, np.floor(v.wheelbase_m / max(speed_hi, 0.1) / period_s) - 1)))
+
+
 def speed_bin(v: Vehicle, channels: tuple[str, ...], speed: float, pre: int, post: int,
-              noise_s: float = 300.0) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[str]]:
-    """One bin: (scale (C,), Σ⁻¹h (T, D), hᵀΣ⁻¹h (T,), families)."""
-    feats = template_features()
-    H = responses(v, channels, speed, [f for _, f in feats], pre, post)
-    fams = [fam for fam, _ in feats]
-    scale, P = road_noise(v, channels, speed, "B", pre + post, noise_s)
+              noise_s: float = 300.0, phases_s: tuple[float, ...] = (0.0,), post_used: int | None = None,
+              features: list[tuple[str, Feature]] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[str]]:
+    """One bin: (scale (C,), Σ⁻¹h (T, D), hᵀΣ⁻¹h (T,), families), T = templates × phases.
+
+    With ``post_used`` < ``post`` the templates and Σ cover ``pre + post_used`` samples only and the
+    filters are zero beyond, so the scores read nothing after that."""
+    n_post = post if post_used is None else post_used
+    feats = template_features() if features is None else features
+    H = responses(v, channels, speed, [f for _, f in feats], pre, n_post, phases_s)
+    fams = [fam for fam, _ in feats for _ in phases_s]
+    scale, P = road_noise(v, channels, speed, "B", pre + n_post, noise_s)
     Hs = np.stack([(h / scale).ravel() for h in H])
     G = Hs @ P
-    return scale, G, np.einsum("td,td->t", G, Hs), fams
+    norms = np.einsum("td,td->t", G, Hs)
+    C = len(channels)
+    Gp = np.zeros((len(G), (pre + post) * C))
+    Gp[:, :(pre + n_post) * C] = G          # sample-major: the samples kept come first
+    return scale, Gp, norms, fams
 
 
 def _bin_job(args):
-    v, channels, speed, pre, post = args
+    v, channels, speed, pre, post, phases_s, post_used, features, noise_s = args
     logging.getLogger("onboard").setLevel(logging.ERROR)
-    return speed_bin(v, channels, speed, pre, post)
+    return speed_bin(v, channels, speed, pre, post, noise_s, phases_s=phases_s, post_used=post_used, features=features)
+
+
+#: arrival phases of the templates against the 100 Hz tick grid: a whitened filter built at one phase
+#: keeps 0.56–0.70 of a small pothole's explained energy when it arrives half a tick (5 ms) off
+#: (``benchmarks/template_robustness.py``, 12.5 and 20 m/s)
+PHASES_S = (0.0, 0.0025, 0.005, 0.0075)
 
 
 def build_bank(vehicle: Vehicle, channels: tuple[str, ...], speeds: tuple[float, ...] = SPEEDS,
                pre: int = 15, post: int = 30, lag_lo: int = -5, lag_hi: int = 10, jobs: int = 1,
-               progress: bool = True) -> TemplateBank:
-    """The bank of ``vehicle`` (nominal plant) on the decision's ``channels``."""
+               progress: bool = True, phases_s: tuple[float, ...] = PHASES_S, front_only: bool = True,
+               period_s: float = 0.01, features: list[tuple[str, Feature]] | None = None,
+               noise_s: float = 300.0) -> TemplateBank:
+    """The bank of ``vehicle`` (nominal plant) on the decision's ``channels``.
+
+    ``phases_s``: each template at these arrival phases against the tick grid.  ``front_only``: each
+    bin's templates end before the rear axle meets the feature at the bin's top speed
+    (:func:`front_post`); a window that holds the rear axle's hit too fits only at the template's exact
+    speed (the hit's delay, wheelbase / speed, moves 17 ms per m/s at 12.5 m/s), and a filter whitened
+    against the road's own front-to-rear echo keeps 0.22–0.64 of a small pothole's explained energy
+    0.6–1 m/s off its bin; with both changes 0.87 or more (``benchmarks/template_robustness.py``).  ``features``: (family, feature)
+    pairs instead of :func:`template_features`; ``noise_s``: length of each bin's featureless drive."""
     from tqdm import tqdm
-    args = [(vehicle, tuple(channels), float(s), pre, post) for s in speeds]
+    sp = np.asarray(speeds, float)
+    edges = np.append((sp[:-1] + sp[1:]) / 2, sp[-1] + (sp[-1] - sp[-2]) / 2 if len(sp) > 1 else sp[-1])
+    args = [(vehicle, tuple(channels), float(s), pre, post, tuple(phases_s),
+             front_post(vehicle, float(e), post, period_s) if front_only else None, features, noise_s)
+            for s, e in zip(sp, edges)]
     with ProcessPoolExecutor(max_workers=jobs) as ex:
         bins = list(tqdm(ex.map(_bin_job, args), total=len(args), desc="template bank", disable=not progress))
     fams = bins[0][3]

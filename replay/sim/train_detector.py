@@ -250,12 +250,26 @@ def train(drives: list[DriveCandidates], layout: WindowLayout, target_precision:
 def collect(n: int, seed0: int, duration: float, off: float, vehicle_path: str | None, layout: WindowLayout,
             jobs: int = 1, progress: bool = True, renderings: tuple[str, ...] = ("envelope",),
             noise: tuple[float, float] = (1.0, 1.0), bank: TemplateBank | None = None,
-            runtime_knows_plant: bool = False) -> list[DriveCandidates]:
+            runtime_knows_plant: bool = False, start: int = 0) -> list[DriveCandidates]:
+    """Candidates of drives ``start`` … ``n - 1`` of the recipe."""
     args = [(k, seed0, duration, off, vehicle_path, layout, renderings, noise, bank, runtime_knows_plant)
-            for k in range(n)]
+            for k in range(start, n)]
     from tqdm import tqdm
     with ProcessPoolExecutor(max_workers=jobs) as ex:
-        return list(tqdm(ex.map(_collect_job, args), total=n, desc="training drives", disable=not progress))
+        return list(tqdm(ex.map(_collect_job, args), total=len(args), desc="training drives", disable=not progress))
+
+
+def collect_cached(cache: str | Path | None, key: tuple, n: int, *args, **kw) -> list[DriveCandidates]:
+    """:func:`collect`'s ``n`` drives through the candidate cache ``cache`` (None: none): reused when it
+    holds ``key``'s, grown when it holds the first drives of the same recipe, written when collected."""
+    drives = (read_cache(cache, key, grow=True) if cache else None) or []
+    if len(drives) < n:
+        drives = drives + collect(n, *args, start=len(drives), **kw)
+        if cache:
+            import pickle
+            with open(cache, "wb") as f:
+                pickle.dump((key, drives), f)
+    return drives
 
 
 def add_parser(sub) -> None:
@@ -275,9 +289,9 @@ def add_parser(sub) -> None:
                    help="each drive's sensor noise, times the simulator's default, drawn in [LO, HI]")
     t.add_argument("--no-templates", action="store_true",
                    help="leave out the whitened matched filters' family scores (onboard/detection/templates.py; "
-                        "their bank, built by simulating the car, about 3 min, is stored in the model file)")
+                        "their bank, built by simulating the car, about 11 min on two cores, is stored in the model file)")
     t.add_argument("--bank-from", metavar="MODEL",
-                   help="take the template bank from this model file instead of building it (about 3 min or "
+                   help="take the template bank from this model file instead of building it (about 11 min or "
                         "more): only a model trained on a car of the same name and channels, and the same "
                         "vehicle file, is a right source")
     t.add_argument("--plant-bands", default="none", metavar="E,E,E[,...]",
@@ -292,7 +306,8 @@ def add_parser(sub) -> None:
     t.add_argument("--jobs", type=int, default=2)
     t.add_argument("--out", required=True, help="model file (.npz)")
     t.add_argument("--cache", help="keep the collected candidates in this file and reuse them when it exists "
-                                   "(same drives and layout: refit without re-simulating)")
+                                   "(same drives and layout: refit without re-simulating); a cache of the same "
+                                   "recipe on fewer drives is grown: its drives kept, the rest collected")
     t.set_defaults(func=cmd_train_detector)
 
 
@@ -323,8 +338,10 @@ def bank_digest(bank: TemplateBank | None) -> str:
     return h.hexdigest()[:16]
 
 
-def read_cache(path: str | Path, key: tuple) -> list[DriveCandidates] | None:
-    """The cached candidates if ``path`` holds those of ``key``; None (and a warning) otherwise.
+def read_cache(path: str | Path, key: tuple, grow: bool = False) -> list[DriveCandidates] | None:
+    """The cached candidates if ``path`` holds those of ``key``; None (and a warning) otherwise.  With
+    ``grow``, also those of a cache of the same recipe on fewer drives (``key[0]`` is the number of
+    drives): the first drives of ``key``'s, the caller collects the rest.
     The file is the trainer's own (``--cache``), read with pickle: do not point it at others' files."""
     import pickle
     try:
@@ -335,6 +352,10 @@ def read_cache(path: str | Path, key: tuple) -> list[DriveCandidates] | None:
     except Exception as e:
         log.warning("%s is not a candidate cache (%s); collecting afresh", path, e)
         return None
+    if (grow and isinstance(cached_key, tuple) and len(cached_key) == len(key) and cached_key[1:] == key[1:]
+            and isinstance(cached_key[0], int) and cached_key[0] < key[0] and len(cached) == cached_key[0]):
+        log.info("candidates of the first %d of %d drives from %s; collecting the rest", len(cached), key[0], path)
+        return cached
     if cached_key != key:
         log.warning("%s holds other drives or another layout; collecting afresh", path)
         return None
@@ -395,15 +416,9 @@ def cmd_train_detector(args: argparse.Namespace) -> int:
                           plant_bands=bands)
     key = (args.drives, args.seed0, args.duration, args.off, args.vehicle, layout, renderings, noise,
            bank_digest(bank)) + (("runtime knows the plant",) if args.runtime_knows_plant else ())
-    drives = read_cache(args.cache, key) if args.cache else None
-    if drives is None:
-        drives = collect(args.drives, args.seed0, args.duration, args.off, args.vehicle, layout, args.jobs,
-                         renderings=renderings, noise=noise, bank=bank,
-                         runtime_knows_plant=args.runtime_knows_plant)
-        if args.cache:
-            import pickle
-            with open(args.cache, "wb") as f:
-                pickle.dump((key, drives), f)
+    drives = collect_cached(args.cache, key, args.drives, args.seed0, args.duration, args.off, args.vehicle,
+                            layout, args.jobs, renderings=renderings, noise=noise, bank=bank,
+                            runtime_knows_plant=args.runtime_knows_plant)
     models, figures = train(drives, layout, args.precision,
                             training={"renderings": ",".join(renderings), "noise": args.noise,
                                       "seed0": str(args.seed0), "plant_off": str(args.off),
