@@ -150,7 +150,8 @@ def front_post(v: Vehicle, speed_hi: float, post: int, period_s: float) -> int:
 
 def speed_bin(v: Vehicle, channels: tuple[str, ...], speed: float, pre: int, post: int,
               noise_s: float = 300.0, phases_s: tuple[float, ...] = (0.0,), post_used: int | None = None,
-              features: list[tuple[str, Feature]] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[str]]:
+              features: list[tuple[str, Feature]] | None = None, road_class: str = "B"
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[str]]:
     """One bin: (scale (C,), Σ⁻¹h (T, D), hᵀΣ⁻¹h (T,), families), T = templates × phases.
 
     With ``post_used`` < ``post`` the templates and Σ cover ``pre + post_used`` samples only and the
@@ -159,7 +160,7 @@ def speed_bin(v: Vehicle, channels: tuple[str, ...], speed: float, pre: int, pos
     feats = template_features() if features is None else features
     H = responses(v, channels, speed, [f for _, f in feats], pre, n_post, phases_s)
     fams = [fam for fam, _ in feats for _ in phases_s]
-    scale, P = road_noise(v, channels, speed, "B", pre + n_post, noise_s)
+    scale, P = road_noise(v, channels, speed, road_class, pre + n_post, noise_s)
     Hs = np.stack([(h / scale).ravel() for h in H])
     G = Hs @ P
     norms = np.einsum("td,td->t", G, Hs)
@@ -170,9 +171,10 @@ def speed_bin(v: Vehicle, channels: tuple[str, ...], speed: float, pre: int, pos
 
 
 def _bin_job(args):
-    v, channels, speed, pre, post, phases_s, post_used, features, noise_s = args
+    v, channels, speed, pre, post, phases_s, post_used, features, noise_s, road_class = args
     logging.getLogger("onboard").setLevel(logging.ERROR)
-    return speed_bin(v, channels, speed, pre, post, noise_s, phases_s=phases_s, post_used=post_used, features=features)
+    return speed_bin(v, channels, speed, pre, post, noise_s, phases_s=phases_s, post_used=post_used, features=features,
+                     road_class=road_class)
 
 
 #: arrival phases of the templates against the 100 Hz tick grid: a whitened filter built at one phase
@@ -185,7 +187,7 @@ def build_bank(vehicle: Vehicle, channels: tuple[str, ...], speeds: tuple[float,
                pre: int = 15, post: int = 30, lag_lo: int = -5, lag_hi: int = 10, jobs: int = 1,
                progress: bool = True, phases_s: tuple[float, ...] = PHASES_S, front_only: bool = True,
                period_s: float = 0.01, features: list[tuple[str, Feature]] | None = None,
-               noise_s: float = 300.0) -> TemplateBank:
+               noise_s: float = 300.0, road_class: str = "B") -> TemplateBank:
     """The bank of ``vehicle`` (nominal plant) on the decision's ``channels``.
 
     ``phases_s``: each template at these arrival phases against the tick grid.  ``front_only``: each
@@ -194,12 +196,13 @@ def build_bank(vehicle: Vehicle, channels: tuple[str, ...], speeds: tuple[float,
     speed (the hit's delay, wheelbase / speed, moves 17 ms per m/s at 12.5 m/s), and a filter whitened
     against the road's own front-to-rear echo keeps 0.22–0.64 of a small pothole's explained energy
     0.6–1 m/s off its bin; with both changes 0.87 or more (``benchmarks/template_robustness.py``).  ``features``: (family, feature)
-    pairs instead of :func:`template_features`; ``noise_s``: length of each bin's featureless drive."""
+    pairs instead of :func:`template_features`; ``noise_s``: length of each bin's featureless drive, of
+    ISO 8608 class ``road_class`` (the noise the filters are whitened against)."""
     from tqdm import tqdm
     sp = np.asarray(speeds, float)
     edges = np.append((sp[:-1] + sp[1:]) / 2, sp[-1] + (sp[-1] - sp[-2]) / 2 if len(sp) > 1 else sp[-1])
     args = [(vehicle, tuple(channels), float(s), pre, post, tuple(phases_s),
-             front_post(vehicle, float(e), post, period_s) if front_only else None, features, noise_s)
+             front_post(vehicle, float(e), post, period_s) if front_only else None, features, noise_s, road_class)
             for s, e in zip(sp, edges)]
     with ProcessPoolExecutor(max_workers=jobs) as ex:
         bins = list(tqdm(ex.map(_bin_job, args), total=len(args), desc="template bank", disable=not progress))
