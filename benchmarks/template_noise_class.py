@@ -55,7 +55,12 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     logging.getLogger("onboard").setLevel(logging.ERROR)
-    lo, hi = (int(x) for x in args.seeds.split("-"))
+    try:
+        lo, hi = (int(x) for x in args.seeds.split("-"))
+    except ValueError:
+        ap.error(f"--seeds: FIRST-LAST, e.g. 9000-9011, got {args.seeds!r}")
+    if hi < lo:
+        ap.error(f"--seeds: LAST before FIRST in {args.seeds!r}")
     v = load_vehicle(None)
     channels = window_channels(v)
     lay = WindowLayout(channels=channels)

@@ -62,9 +62,14 @@ def main(argv: list[str] | None = None) -> int:
     logging.getLogger("onboard").setLevel(logging.ERROR)
     v = load_vehicle(args.vehicle)
     channels = window_channels(v)
-    speeds = [float(x) for x in args.speeds.split(",")]
-    offsets = [float(x) for x in args.offsets.split(",")]
-    phases = [float(x) / 1000 for x in args.phases_ms.split(",")]
+    try:
+        speeds = [float(x) for x in args.speeds.split(",")]
+        offsets = [float(x) for x in args.offsets.split(",")]
+        phases = [float(x) / 1000 for x in args.phases_ms.split(",")]
+    except ValueError as e:
+        ap.error(f"--speeds, --offsets and --phases-ms take comma lists of numbers ({e})")
+    if any(not 5.0 <= s <= 78.0 for s in speeds) or any(not 0.0 <= p < 0.01 for p in phases):
+        ap.error("--speeds: 5 … 78 m/s (a bin 2.5 m/s below each); --phases-ms: 0 … <10")
     cols = [(dv, ph) for dv in offsets for ph in phases]
     print("energy kept, relative to the arrival on the bin's speed and the template's phase")
     print(f"{'speed':>6} {'recipe':<22} " + " ".join(f"{f'+{dv:g} m/s {ph*1000:g} ms':>15}" for dv, ph in cols))

@@ -441,3 +441,4 @@ def test_a_candidate_cache_of_fewer_drives_is_grown_to_the_drives_a_fresh_run_co
         assert np.array_equal(a.s, b.s) and np.array_equal(a.X, b.X) and a.truth_kind == b.truth_kind
     other = collect_cached(path, (4, "another recipe"), 1, **kw)     # refused, collected afresh
     assert [d.seed for d in other] == [4300]
+    assert not (tmp_path / "c.pkl.part").exists()                  # written beside, moved into place

@@ -169,3 +169,11 @@ def test_bank_keeps_a_small_pothole_off_its_phase_and_speed_where_one_full_windo
             for speed, phase in ((15.0, 0.005), (16.0, 0.0), (16.0, 0.005))}
     print(kept)
     assert all(k_single < 0.7 and k_shipped > 0.8 for k_single, k_shipped in kept.values()), kept
+
+
+def test_build_bank_refuses_bad_speeds_and_phases(vehicle):
+    from replay.sim.template_bank import build_bank
+    for kw in (dict(speeds=()), dict(speeds=(15.0, 12.5)), dict(speeds=(0.0,)), dict(phases_s=()),
+               dict(phases_s=(0.0, 0.01)), dict(phases_s=(-0.001,))):
+        with pytest.raises(ValueError, match="template bank"):
+            build_bank(vehicle, ("SuspDeflFL",), progress=False, **kw)

@@ -200,6 +200,10 @@ def build_bank(vehicle: Vehicle, channels: tuple[str, ...], speeds: tuple[float,
     ISO 8608 class ``road_class`` (the noise the filters are whitened against)."""
     from tqdm import tqdm
     sp = np.asarray(speeds, float)
+    if len(sp) == 0 or not np.all(np.isfinite(sp)) or np.any(sp <= 0) or np.any(np.diff(sp) <= 0):
+        raise ValueError(f"template bank: speeds must be positive and increasing, got {tuple(speeds)}")
+    if not phases_s or any(not (0.0 <= p < period_s) for p in phases_s):
+        raise ValueError(f"template bank: phases must lie in [0, {period_s}) s, got {tuple(phases_s)}")
     edges = np.append((sp[:-1] + sp[1:]) / 2, sp[-1] + (sp[-1] - sp[-2]) / 2 if len(sp) > 1 else sp[-1])
     args = [(vehicle, tuple(channels), float(s), pre, post, tuple(phases_s),
              front_post(vehicle, float(e), post, period_s) if front_only else None, features, noise_s, road_class)

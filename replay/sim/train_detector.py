@@ -265,10 +265,13 @@ def collect_cached(cache: str | Path | None, key: tuple, n: int, *args, **kw) ->
     drives = (read_cache(cache, key, grow=True) if cache else None) or []
     if len(drives) < n:
         drives = drives + collect(n, *args, start=len(drives), **kw)
-        if cache:
+        if cache:      # written beside and moved into place: an interrupted write leaves the old cache whole
+            import os
             import pickle
-            with open(cache, "wb") as f:
+            tmp = Path(f"{cache}.part")
+            with open(tmp, "wb") as f:
                 pickle.dump((key, drives), f)
+            os.replace(tmp, cache)
     return drives
 
 
