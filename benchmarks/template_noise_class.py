@@ -43,9 +43,9 @@ PRE, POST = 15, 30
 def bank_for(v, channels, road_class: str) -> TemplateBank:
     """The shipped 15 m/s bin's small-pothole and manhole templates, whitened against ``road_class``."""
     feats = [(f, x) for f, x in template_features() if f in ("small_left", "manhole_left", "small_right", "manhole_right")]
-    scale, G, norms, fams = speed_bin(v, channels, SPEED, PRE, POST, 300.0, phases_s=PHASES_S,
+    scale, G, norms, fams, _ = speed_bin(v, channels, SPEED, PRE, POST, 300.0, phases_s=PHASES_S,
                                       post_used=front_post(v, SPEED + 1.25, POST, 0.01), features=feats,
-                                      road_class=road_class)
+                                      road_classes=(road_class,))
     return TemplateBank(channels, np.array([SPEED]), scale[None], G[None], norms[None], tuple(fams), PRE, POST, -5, 10)
 
 

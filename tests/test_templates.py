@@ -92,6 +92,57 @@ def test_bank_storage_round_trip_and_refusals():
     WindowDetector(cfg, None, WindowLayout(channels=("c0", "c1"), templates=len(FAMILIES)), bank=bank)
 
 
+def test_a_bank_of_two_noise_groups_gives_each_groups_family_scores_over_its_own_scale():
+    """Two groups (the same responses whitened against two roads): the combined bank stores group 1's
+    filters over group 0's channel scale, and its 16 scores are those of the two banks apart."""
+    rng = np.random.default_rng(7)
+    a, _ = toy_bank(rng)
+    s1 = np.array([[2.0, 0.5]])                                   # group 1's channel RMS
+    f1 = rng.normal(size=a.filters.shape)
+    b = TemplateBank(a.channels, a.speeds, s1, f1, a.norms * 1.7, a.families, PRE, POST, -2, 2)
+    folded = (f1.reshape(1, 3, PRE + POST, 2) * (a.scale / s1)[:, None, None, :]).reshape(f1.shape)
+    both = TemplateBank(a.channels, a.speeds, a.scale, np.concatenate([a.filters, folded], axis=1),
+                        np.concatenate([a.norms, b.norms], axis=1), a.families * 2, PRE, POST, -2, 2,
+                        (0, 0, 0, 1, 1, 1), ("B", "C"))
+    assert both.n_features == 2 * len(FAMILIES) == 2 * a.n_features
+    K, k = 60, 30
+    t = 100.0 + 0.01 * np.arange(K)
+    ch = rng.normal(size=(K, 2))
+    got = both.features(t, ch, np.array([0], np.intp), k, 10.0)
+    want = np.concatenate([a.features(t, ch, np.array([0], np.intp), k, 10.0),
+                           b.features(t, ch, np.array([0], np.intp), k, 10.0)])
+    np.testing.assert_allclose(got, want, rtol=1e-9)
+    assert got[len(FAMILIES):].max() > 0
+    # stored and read back with its groups; a file without groups (written before them) is one group
+    back = TemplateBank.from_arrays(both.to_arrays())
+    assert back.groups == both.groups and back.noise_classes == ("B", "C") and back.n_features == 16
+    old = {k: v for k, v in a.to_arrays().items() if not k.endswith(("groups", "noise_classes"))}
+    old_bank = TemplateBank.from_arrays(old)
+    assert old_bank.n_features == len(FAMILIES) and old_bank.noise_classes == ("B",)
+    for groups in ((0, 0, 0, 2, 2, 2), (0, 1), (1, 1, 1, 1, 1, 1)):     # a group missing, or too few
+        with pytest.raises(ConfigError, match="template bank"):
+            dataclasses.replace(both, groups=groups)
+    with pytest.raises(ConfigError, match="template bank"):
+        dataclasses.replace(both, noise_classes=("B",))
+
+
+def test_speed_bin_whitens_the_same_responses_against_each_road_class(vehicle):
+    """speed_bin with two road classes: group 1 is what a bin whitened against the second class alone
+    gives, carried over the first class's scale (the same drives: the simulator is seeded)."""
+    from replay.sim.road import Feature
+    from replay.sim.template_bank import speed_bin
+    from replay.sim.train_detector import window_channels
+    channels = window_channels(vehicle)
+    feats = [("small_left", Feature("small_pothole_left", 0.0, 0.3, "left", -0.035, {"edge_m": 0.02}))]
+    C = len(channels)
+    sB, G, N, fams, groups = speed_bin(vehicle, channels, 15.0, 15, 30, 40.0, features=feats, road_classes=("B", "C"))
+    sC, GC, NC, _, _ = speed_bin(vehicle, channels, 15.0, 15, 30, 40.0, features=feats, road_classes=("C",))
+    assert fams == ["small_left"] * 2 and groups == [0, 1] and G.shape == (2, 45 * C)
+    assert not np.allclose(sB, sC)                                 # class C shakes the car more
+    np.testing.assert_allclose(G[1].reshape(45, C) / sB, GC[0].reshape(45, C) / sC, rtol=1e-9)
+    np.testing.assert_allclose(N[1], NC[0], rtol=1e-12)
+
+
 def test_a_candidate_cache_is_not_reused_under_another_bank(tmp_path):
     """The trainer's cache key holds a digest of the bank's arrays: candidates collected with one bank
     are refused (collected afresh) under a bank whose filters differ by one value."""
@@ -120,6 +171,7 @@ def test_built_bank_tells_a_small_pothole_from_a_sunk_manhole(vehicle):
     channels = window_channels(vehicle)
     bank = build_bank(vehicle, channels, speeds=(15.0,), progress=False)
     assert bank.channels == channels and set(bank.families) == set(FAMILIES)
+    assert bank.noise_classes == ("B",) and bank.n_features == len(FAMILIES)
     lay = WindowLayout(channels=channels)
     margin = {}
     for kind, f in (("small", Feature("small_pothole_left", 80.0, 0.3, "left", -0.035, {"edge_m": 0.02})),
@@ -149,7 +201,7 @@ def test_bank_keeps_a_small_pothole_off_its_phase_and_speed_where_one_full_windo
     channels = window_channels(vehicle)
     pothole = Feature("small_pothole_left", 0.0, 0.3, "left", -0.035, {"edge_m": 0.02})
     feats = [("small_left", pothole)]
-    kw = dict(speeds=(12.5, 15.0), progress=False, features=feats, noise_s=120.0)
+    kw = dict(speeds=(12.5, 15.0), progress=False, features=feats, noise_s=120.0, road_classes=("B",))
     shipped = build_bank(vehicle, channels, **kw)
     single = build_bank(vehicle, channels, phases_s=(0.0,), front_only=False, **kw)
     assert shipped.filters.shape[1] == 4 and single.filters.shape[1] == 1
@@ -171,9 +223,10 @@ def test_bank_keeps_a_small_pothole_off_its_phase_and_speed_where_one_full_windo
     assert all(k_single < 0.7 and k_shipped > 0.8 for k_single, k_shipped in kept.values()), kept
 
 
-def test_build_bank_refuses_bad_speeds_and_phases(vehicle):
+def test_build_bank_refuses_bad_speeds_phases_and_road_classes(vehicle):
     from replay.sim.template_bank import build_bank
     for kw in (dict(speeds=()), dict(speeds=(15.0, 12.5)), dict(speeds=(0.0,)), dict(phases_s=()),
-               dict(phases_s=(0.0, 0.01)), dict(phases_s=(-0.001,))):
+               dict(phases_s=(0.0, 0.01)), dict(phases_s=(-0.001,)), dict(road_classes=()),
+               dict(road_classes=("X",)), dict(road_classes=("B", "B"))):
         with pytest.raises(ValueError, match="template bank"):
             build_bank(vehicle, ("SuspDeflFL",), progress=False, **kw)

@@ -22,6 +22,17 @@ stores it in the model file.  :meth:`TemplateBank.features` gives, per
 family, log(1 + max over its templates and over time shifts of
 max(gᵀx, 0)² / hᵀΣ⁻¹h): one number per family, appended to the decision's window.
 
+A bank may hold the same responses whitened against more than one noise (a
+*group* per ISO 8608 road class): class C roads excite the car about four
+times as much as class B, and a filter whitened against the wrong road gives
+away separation at the true arrival (``benchmarks/template_noise_class.py``).
+Each group gives its own eight family scores, for the decision's trees to
+weigh by the ŵ level around the candidate.  A group's filters are stored over
+the first group's channel scale (``scale`` is that of group 0; the ratio is
+folded into the filters), so every template is one column of one product.
+The shipped banks hold one group, class B: a second, class C, gained the
+decision 0.002 out of fold (``benchmarks/template_groups.py``).
+
 Pure: arrays in, arrays out.
 """
 from __future__ import annotations
@@ -59,6 +70,10 @@ class TemplateBank:
     post: int = 30
     lag_lo: int = -5
     lag_hi: int = 10
+    # (T,) the noise group of each template (0 … G-1, each present), () for one group; and the road
+    # class each group was whitened against, for the record
+    groups: tuple[int, ...] = ()
+    noise_classes: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         B, C = len(self.speeds), len(self.channels)
@@ -69,9 +84,15 @@ class TemplateBank:
               and bool(np.all(np.diff(self.speeds) > 0)) and bool(np.all(self.scale > 0))
               and bool(np.all(self.norms > 0)) and set(self.families) <= set(FAMILIES)
               and bool(np.all(np.isfinite(self.filters))))
+        T = self.filters.shape[1] if self.filters.ndim == 3 else 0
+        groups = tuple(int(g) for g in self.groups) if len(self.groups) else (0,) * T
+        n_groups = max(groups) + 1 if groups else 1
+        ok = (ok and len(groups) == T and set(groups) == set(range(n_groups))
+              and (not self.noise_classes or len(self.noise_classes) == n_groups))
         if not ok:
             raise ConfigError("detector template bank: inconsistent arrays")
-        T = self.filters.shape[1]
+        object.__setattr__(self, "groups", groups)
+        object.__setattr__(self, "_n_groups", n_groups)
         # the filters over each channel's scale, as (D, T) per bin, so a window of raw samples is taken
         # as it lies in memory; the mean of each channel is taken out by the filters' sums per channel:
         # ((x - m)/σ)·g = x·(g/σ) - Σ_c m_c Σ_i g_ic/σ_c
@@ -83,8 +104,9 @@ class TemplateBank:
         object.__setattr__(self, "_used", used)
         object.__setattr__(self, "_gT", [np.ascontiguousarray(m[:u]) for m, u in zip(gT, used)])
         object.__setattr__(self, "_gsumT", [np.ascontiguousarray(g[j].sum(axis=1).T) for j in range(B)])
-        # the templates ordered by family, for one reduction per family (a family without templates gives 0)
-        fam_idx = np.array([FAMILIES.index(f) for f in self.families])
+        # the templates ordered by (group, family), for one reduction per family of each group (a family
+        # without templates gives 0)
+        fam_idx = np.array([g * len(FAMILIES) + FAMILIES.index(f) for g, f in zip(groups, self.families)])
         order = np.argsort(fam_idx, kind="stable")
         present, starts = np.unique(fam_idx[order], return_index=True)
         object.__setattr__(self, "_order", order)
@@ -93,7 +115,8 @@ class TemplateBank:
 
     @property
     def n_features(self) -> int:
-        return len(FAMILIES)
+        """Eight family scores per noise group."""
+        return len(FAMILIES) * self._n_groups
 
     @property
     def rows_before(self) -> int:
@@ -141,7 +164,7 @@ class TemplateBank:
         means = (cs[win:] - cs[:-win]) / win        # (shifts, C)
         s = segs[:, :self._used[j]] @ self._gT[j] - means @ self._gsumT[j]      # (shifts, T)
         e = (np.maximum(s, 0.0) ** 2 / self.norms[j][None, :]).max(axis=0)
-        out = np.zeros(len(FAMILIES))
+        out = np.zeros(self.n_features)
         out[self._present] = np.log1p(np.maximum.reduceat(e[self._order], self._starts))
         return out
 
@@ -150,7 +173,9 @@ class TemplateBank:
         return {prefix + "channels": np.array(self.channels, dtype=str), prefix + "speeds": self.speeds,
                 prefix + "scale": self.scale, prefix + "filters": self.filters.astype(np.float32),
                 prefix + "norms": self.norms, prefix + "families": np.array(self.families, dtype=str),
-                prefix + "window": np.array([self.pre, self.post, self.lag_lo, self.lag_hi], np.int64)}
+                prefix + "window": np.array([self.pre, self.post, self.lag_lo, self.lag_hi], np.int64),
+                prefix + "groups": np.array(self.groups, np.int64),
+                prefix + "noise_classes": np.array(self.noise_classes, dtype=str)}
 
     @classmethod
     def from_arrays(cls, arrs: dict[str, np.ndarray], prefix: str = "bank.", where: str = "model") -> "TemplateBank | None":
@@ -162,7 +187,11 @@ class TemplateBank:
             return cls(tuple(arrs[prefix + "channels"].tolist()), np.asarray(arrs[prefix + "speeds"], float),
                        np.asarray(arrs[prefix + "scale"], float), np.asarray(arrs[prefix + "filters"], float),
                        np.asarray(arrs[prefix + "norms"], float), tuple(arrs[prefix + "families"].tolist()),
-                       pre, post, lo, hi)
+                       pre, post, lo, hi,
+                       # files written before groups existed hold one group, whitened against class B
+                       tuple(int(g) for g in arrs.get(prefix + "groups", np.zeros(0, np.int64))),
+                       tuple(arrs[prefix + "noise_classes"].tolist()) if prefix + "noise_classes" in arrs
+                       else ("B",))
         except ConfigError:
             raise
         except (KeyError, ValueError, TypeError) as e:

@@ -8,16 +8,18 @@ drives over it alone on a class A road without sensor noise or bias; its log
 goes through the DBC and the pipeline, and the feature's response is the
 channels the decision is handed, less those of the same drive without it, from
 ``pre`` ticks before the front axle meets it to ``post`` after.  The
-noise is the road: windows of a 300 s featureless class B drive at that
-speed with the suite's sensor noise, their covariance Σ by Ledoit–Wolf
-shrinkage (scikit-learn).  The bank keeps Σ⁻¹h and hᵀΣ⁻¹h per template.
+noise is the road: windows of a 300 s featureless drive at that speed with
+the suite's sensor noise, their covariance Σ by Ledoit–Wolf shrinkage
+(scikit-learn), on a class B road (:data:`NOISE_CLASSES`; more road classes
+give more groups of family scores from the same responses).  The bank keeps
+Σ⁻¹h and hᵀΣ⁻¹h per template and group.
 
 A whitened filter is sharp, so each template is built at four arrival phases
 against the 100 Hz tick grid, and each bin's window ends before the rear axle
 meets the feature at the bin's top speed (:func:`build_bank`;
 ``benchmarks/template_robustness.py`` measures what either costs).
 
-About 11 minutes on two cores.  Used by ``v2c2v sim train-detector``.
+About 11 minutes on two cores (a second road class adds about one).  Used by ``v2c2v sim train-detector``.
 """
 from __future__ import annotations
 
@@ -36,7 +38,7 @@ from onboard.replay_run import make_tracker, replay_frames
 from onboard.vehicle import Vehicle
 from replay.logs import drive_frames
 from replay.sim.drive import DriveSpec, FeatureRanges, simulate_drive
-from replay.sim.road import Feature
+from replay.sim.road import ISO8608_GD0, Feature
 
 log = logging.getLogger(__name__)
 
@@ -150,31 +152,46 @@ def front_post(v: Vehicle, speed_hi: float, post: int, period_s: float) -> int:
 
 def speed_bin(v: Vehicle, channels: tuple[str, ...], speed: float, pre: int, post: int,
               noise_s: float = 300.0, phases_s: tuple[float, ...] = (0.0,), post_used: int | None = None,
-              features: list[tuple[str, Feature]] | None = None, road_class: str = "B"
-              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[str]]:
-    """One bin: (scale (C,), Σ⁻¹h (T, D), hᵀΣ⁻¹h (T,), families), T = templates × phases.
+              features: list[tuple[str, Feature]] | None = None, road_classes: tuple[str, ...] = ("B",)
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[str], list[int]]:
+    """One bin: (scale (C,), Σ⁻¹h (T, D), hᵀΣ⁻¹h (T,), families, groups), T = templates × phases ×
+    noise classes: the same responses whitened against a featureless drive of each of
+    ``road_classes`` in turn (group g against ``road_classes[g]``).  ``scale`` is the first class's
+    channel RMS; the other groups' filters carry the ratio of their scale to it (see
+    :class:`~onboard.detection.templates.TemplateBank`).
 
     With ``post_used`` < ``post`` the templates and Σ cover ``pre + post_used`` samples only and the
     filters are zero beyond, so the scores read nothing after that."""
+    if not road_classes:
+        raise ValueError("template bank: no road class to whiten against")
     n_post = post if post_used is None else post_used
     feats = template_features() if features is None else features
     H = responses(v, channels, speed, [f for _, f in feats], pre, n_post, phases_s)
-    fams = [fam for fam, _ in feats for _ in phases_s]
-    scale, P = road_noise(v, channels, speed, road_class, pre + n_post, noise_s)
-    Hs = np.stack([(h / scale).ravel() for h in H])
-    G = Hs @ P
-    norms = np.einsum("td,td->t", G, Hs)
+    fams0 = [fam for fam, _ in feats for _ in phases_s]
     C = len(channels)
+    scale0, Gs, Ns, fams, groups = None, [], [], [], []
+    for g, cls in enumerate(road_classes):
+        scale, P = road_noise(v, channels, speed, cls, pre + n_post, noise_s)
+        Hs = np.stack([(h / scale).ravel() for h in H])
+        G = Hs @ P
+        Ns.append(np.einsum("td,td->t", G, Hs))
+        if scale0 is None:
+            scale0 = scale
+        # over scale0 at run time: (x/scale0)·(G·scale0/scale) = (x/scale)·G
+        Gs.append((G.reshape(len(G), pre + n_post, C) * (scale0 / scale)).reshape(len(G), -1))
+        fams += fams0
+        groups += [g] * len(fams0)
+    G = np.concatenate(Gs)
     Gp = np.zeros((len(G), (pre + post) * C))
     Gp[:, :(pre + n_post) * C] = G          # sample-major: the samples kept come first
-    return scale, Gp, norms, fams
+    return scale0, Gp, np.concatenate(Ns), fams, groups
 
 
 def _bin_job(args):
-    v, channels, speed, pre, post, phases_s, post_used, features, noise_s, road_class = args
+    v, channels, speed, pre, post, phases_s, post_used, features, noise_s, road_classes = args
     logging.getLogger("onboard").setLevel(logging.ERROR)
     return speed_bin(v, channels, speed, pre, post, noise_s, phases_s=phases_s, post_used=post_used, features=features,
-                     road_class=road_class)
+                     road_classes=road_classes)
 
 
 #: arrival phases of the templates against the 100 Hz tick grid: a whitened filter built at one phase
@@ -182,12 +199,20 @@ def _bin_job(args):
 #: (``benchmarks/template_robustness.py``, 12.5 and 20 m/s)
 PHASES_S = (0.0, 0.0025, 0.005, 0.0075)
 
+#: the road classes the shipped banks whiten against, one group of family scores each.  A second group
+#: whitened against class C (``road_classes=("B", "C")``) separates a small pothole from a sunk manhole
+#: better on class C roads (AUC 0.980 / 0.942 against 0.957 / 0.909, plant nominal / off,
+#: ``benchmarks/template_noise_class.py``), but the decision trained with both found 0.8015 out of fold
+#: against 0.7994 with class B alone (the default car's 200-drive recipe; docs/estimation.md): not worth
+#: twice the templates, so the default is one
+NOISE_CLASSES = ("B",)
+
 
 def build_bank(vehicle: Vehicle, channels: tuple[str, ...], speeds: tuple[float, ...] = SPEEDS,
                pre: int = 15, post: int = 30, lag_lo: int = -5, lag_hi: int = 10, jobs: int = 1,
                progress: bool = True, phases_s: tuple[float, ...] = PHASES_S, front_only: bool = True,
                period_s: float = 0.01, features: list[tuple[str, Feature]] | None = None,
-               noise_s: float = 300.0, road_class: str = "B") -> TemplateBank:
+               noise_s: float = 300.0, road_classes: tuple[str, ...] = NOISE_CLASSES) -> TemplateBank:
     """The bank of ``vehicle`` (nominal plant) on the decision's ``channels``.
 
     ``phases_s``: each template at these arrival phases against the tick grid.  ``front_only``: each
@@ -197,20 +222,24 @@ def build_bank(vehicle: Vehicle, channels: tuple[str, ...], speeds: tuple[float,
     against the road's own front-to-rear echo keeps 0.22–0.64 of a small pothole's explained energy
     0.6–1 m/s off its bin; with both changes 0.87 or more (``benchmarks/template_robustness.py``).  ``features``: (family, feature)
     pairs instead of :func:`template_features`; ``noise_s``: length of each bin's featureless drive, of
-    ISO 8608 class ``road_class`` (the noise the filters are whitened against)."""
+    ISO 8608 class ``road_classes`` (the noises the filters are whitened against, one group of family
+    scores each)."""
     from tqdm import tqdm
     sp = np.asarray(speeds, float)
     if len(sp) == 0 or not np.all(np.isfinite(sp)) or np.any(sp <= 0) or np.any(np.diff(sp) <= 0):
         raise ValueError(f"template bank: speeds must be positive and increasing, got {tuple(speeds)}")
     if not phases_s or any(not (0.0 <= p < period_s) for p in phases_s):
         raise ValueError(f"template bank: phases must lie in [0, {period_s}) s, got {tuple(phases_s)}")
+    if not road_classes or any(c not in ISO8608_GD0 for c in road_classes) or len(set(road_classes)) < len(road_classes):
+        raise ValueError(f"template bank: road classes must be distinct ones of {', '.join(ISO8608_GD0)}, "
+                         f"got {tuple(road_classes)}")
     edges = np.append((sp[:-1] + sp[1:]) / 2, sp[-1] + (sp[-1] - sp[-2]) / 2 if len(sp) > 1 else sp[-1])
     args = [(vehicle, tuple(channels), float(s), pre, post, tuple(phases_s),
-             front_post(vehicle, float(e), post, period_s) if front_only else None, features, noise_s, road_class)
+             front_post(vehicle, float(e), post, period_s) if front_only else None, features, noise_s, tuple(road_classes))
             for s, e in zip(sp, edges)]
     with ProcessPoolExecutor(max_workers=jobs) as ex:
         bins = list(tqdm(ex.map(_bin_job, args), total=len(args), desc="template bank", disable=not progress))
     fams = bins[0][3]
     return TemplateBank(tuple(channels), np.array(speeds, float), np.stack([b[0] for b in bins]),
                         np.stack([b[1] for b in bins]), np.stack([b[2] for b in bins]), tuple(fams),
-                        pre, post, lag_lo, lag_hi)
+                        pre, post, lag_lo, lag_hi, tuple(bins[0][4]), tuple(road_classes))
