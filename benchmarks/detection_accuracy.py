@@ -52,12 +52,13 @@ from calibrate_detector import detector_trace, evaluate_detail, sample_config  #
 log = logging.getLogger("bench.detection")
 
 
-def suite(n: int, duration: float, pothole_model: str = "envelope", noise: float = 1.0):
-    """The fixed suite (seeds 100…); ``pothole_model`` and ``noise`` (× the sensor noise) vary it away
-    from what the detector was calibrated and trained on, to see how each decision holds up."""
+def suite(n: int, duration: float, pothole_model: str = "envelope", noise: float = 1.0, seed0: int = 100):
+    """The fixed suite (seeds 100…; ``seed0`` another set, e.g. 200… to confirm an operating point
+    chosen on it); ``pothole_model`` and ``noise`` (× the sensor noise) vary it away from what the
+    detector was calibrated and trained on, to see how each decision holds up."""
     base = DriveSpec()
     for seed in range(n):
-        yield DriveSpec(duration_s=duration, seed=100 + seed, speed_range_mps=(5, 25),
+        yield DriveSpec(duration_s=duration, seed=seed0 + seed, speed_range_mps=(5, 25),
                         road_class=["A", "B", "C"][seed % 3], pothole_model=pothole_model,
                         accel_noise=base.accel_noise * noise, roll_noise=base.roll_noise * noise,
                         defl_noise=base.defl_noise * noise)
@@ -174,6 +175,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--drives", type=int, default=8)
     ap.add_argument("--duration", type=float, default=120.0)
+    ap.add_argument("--seed0", type=int, default=100,
+                    help="first drive's seed (default 100, the suite; 200… is a second set, disjoint from the "
+                         "training (1000–1799), calibration (500–) and test seeds; road classes A, B, C in turn either way)")
     ap.add_argument("--off", type=float, default=0.2, help="plant off the file by about this fraction")
     ap.add_argument("--estimators", default="jdp,jdp-thresholds,kf",
                     help="pipelines to score: jdp (default decision: learned where it applies), "
@@ -218,7 +222,7 @@ def main() -> None:
         base: dict[float, dict] = {}
         traces: list[dict] = []
         label = "nominal plant" if not off else f"plant ~{off:.0%} off"
-        for spec in tqdm(list(suite(args.drives, args.duration, args.pothole_model, args.noise)), desc=f"drives, {label}", file=sys.stderr):
+        for spec in tqdm(list(suite(args.drives, args.duration, args.pothole_model, args.noise, args.seed0)), desc=f"drives, {label}", file=sys.stderr):
             plant = plant_for(car, off, spec.seed)
             r = simulate_drive(spec, plant, v)
             frames = drive_frames(r)

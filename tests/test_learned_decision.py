@@ -256,6 +256,33 @@ def test_benchmarks_read_a_trainer_cache_and_refuse_anything_else(tmp_path):
         load_cache(tmp_path / "missing.pkl")
 
 
+def test_candidate_coverage_counts_the_anomalies_a_candidate_would_be_positive_for(tmp_path, capsys, monkeypatch):
+    """benchmarks/candidate_coverage.py: an anomaly is covered when a candidate lies where the trainer
+    calls it positive (its odometer 2.5 m before to 1 m after the candidate), counted by kind and by the
+    drive's road class and plant; template_groups.py refuses a cache of one group of template scores."""
+    import pickle
+    from pathlib import Path
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1]))
+    from benchmarks import candidate_coverage, template_groups
+    from replay.sim.train_detector import DriveCandidates
+    lay = WindowLayout()
+    drives = [DriveCandidates(k, s=np.array([10.0, 50.0]), X=np.zeros((2, lay.n_features)),
+                              truth_s=np.array([10.5, 12.6, 30.0]), truth_kind=["speed_bump", "road_joint", "speed_bump"])
+              for k in range(2)]          # 10.5: 0.5 m past a candidate (covered); 12.6: 2.6 m past (not); 30: none
+    cov = candidate_coverage.coverage(lay, drives)
+    assert cov["all"] == (2, 6) and cov["speed_bump"] == (2, 4) and cov["road_joint"] == (0, 2)
+    assert cov["class A, plant nominal"] == (1, 3) and cov["class B, plant off"] == (1, 3)
+    path = tmp_path / "c.pkl"
+    path.write_bytes(pickle.dumps(((2, 1000, 120.0, 0.2, None, lay), drives)))
+    assert candidate_coverage.main([str(path)]) == 0
+    assert "0.333  (2/6)" in capsys.readouterr().out
+    with pytest.raises(SystemExit) as e:
+        template_groups.main([str(path)])
+    assert e.value.code == 2 and "not two groups" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        candidate_coverage.main([str(tmp_path / "missing.pkl")])
+
+
 def test_trainer_can_give_the_runtime_each_drives_true_plant():
     """--runtime-knows-plant (a diagnostic): the runtime of a plant-off drive runs on its true plant,
     so its features change and its truth does not; a nominal drive is the same either way."""
@@ -280,7 +307,14 @@ def test_trainer_refuses_bad_arguments_and_a_broken_cache(tmp_path):
     assert main(["sim", "train-detector", "--plant-bands", "0.5,x", "--out", str(tmp_path / "m.npz")]) == 2
     assert main(["sim", "train-detector", "--plant-bands", "1.2,0.5,2", "--out", str(tmp_path / "m.npz")]) == 2
     assert main(["sim", "train-detector", "--plant-bands", "0.5,1", "--out", str(tmp_path / "m.npz")]) == 2
+    for c0 in ("0", "-1", "nan"):
+        assert main(["sim", "train-detector", "--c0", c0, "--out", str(tmp_path / "m.npz")]) == 2
+    for classes in ("X", "B,B", ",", "B;C"):
+        assert main(["sim", "train-detector", "--noise-classes", classes, "--out", str(tmp_path / "m.npz")]) == 2
     fl_model = str(MODELS_DIR / "window_jdp_fl.npz")           # another sensor set's bank: refused
+    own_model = str(MODELS_DIR / "window_jdp.npz")             # the car's bank, but not whitened against C alone
+    assert main(["sim", "train-detector", "--bank-from", own_model, "--noise-classes", "C",
+                 "--out", str(tmp_path / "m.npz")]) == 2
     assert main(["sim", "train-detector", "--bank-from", fl_model, "--out", str(tmp_path / "m.npz")]) == 2
     assert main(["sim", "train-detector", "--bank-from", str(tmp_path / "none.npz"), "--out", str(tmp_path / "m.npz")]) == 2
     (tmp_path / "car.toml").write_text("name = 'x'\n")
@@ -442,3 +476,30 @@ def test_a_candidate_cache_of_fewer_drives_is_grown_to_the_drives_a_fresh_run_co
     other = collect_cached(path, (4, "another recipe"), 1, **kw)     # refused, collected afresh
     assert [d.seed for d in other] == [4300]
     assert not (tmp_path / "c.pkl.part").exists()                  # written beside, moved into place
+
+
+def test_candidates_are_the_first_largest_samples_above_c0_within_peak_m():
+    """The streaming peak test (with its quick refusal by the neighbours) picks exactly the samples
+    above c0·th₂ that are the first largest within ± peak_m: against the rule written out, on a rough
+    ŵ with ties (rounded values) and a pause in speed."""
+    lay = WindowLayout(channels=("BodyAccelZ",))
+    det = WindowDetector(DetectorConfig(), None, lay)
+    rng = np.random.default_rng(11)
+    n = 3000
+    v = np.where((np.arange(n) > 1000) & (np.arange(n) < 1200), 1.0, 12.0)     # a slow stretch (below min speed)
+    s = np.cumsum(v * 0.01)
+    w = np.round(np.abs(rng.normal(size=(n, 2))) * rng.uniform(0.1, 1.0, size=(n, 1)), 1) * lay.th2(12.0)
+    for i in range(n):
+        det.step(100.0 + 0.01 * i, float(s[i]), float(v[i]), float(w[i, 0]), float(w[i, 1]), (0.0,))
+    det.flush()
+    cfg = DetectorConfig()
+    a = np.array([max(abs(w[i, 0]), abs(w[i, 1])) / lay.th2(v[i]) if v[i] >= cfg.min_speed_mps else 0.0
+                  for i in range(n)])
+    want = 0
+    for k in range(n):
+        if a[k] <= lay.c0:
+            continue
+        lo = int(np.searchsorted(s, s[k] - lay.peak_m, "left"))
+        hi = int(np.searchsorted(s, s[k] + lay.peak_m, "right"))
+        want += lo + int(np.argmax(a[lo:hi])) == k
+    assert want > 50 and det.stats.candidates == want

@@ -67,7 +67,10 @@ class WindowLayout:
     """Where candidates come from and what window of signals the model sees (metres of odometer)."""
 
     channels: tuple[str, ...] = DEFAULT_CHANNELS
-    c0: float = 0.45                  # candidate: max(|v̂₁|, |v̂₂|) ≥ c0 · th₂(v)
+    # candidate: max(|v̂₁|, |v̂₂|) ≥ c0 · th₂(v).  0.3 for new models (the default car's): at 0.45 a
+    # sixth of the small potholes on class A roads made no candidate at all (benchmarks/candidate_coverage.py);
+    # the older shipped models keep the 0.45 their layouts record
+    c0: float = 0.3
     peak_m: float = 1.5               # ... and the largest within ± peak_m
     grid_from_m: float = -3.6         # the window, relative to the candidate
     grid_to_m: float = 4.0            # (reaches the rear axle's echo, one wheelbase on)
@@ -381,6 +384,13 @@ class WindowDetector:
         buf = self._buf
         a = buf[k, 5]
         if a <= self.layout.c0:
+            return
+        # the quick refusal: a neighbour within ± peak_m that is larger (or, before it, as large) means
+        # this is not the first largest (most samples above c0 on a rough road are on a slope)
+        pk = self.layout.peak_m
+        if k + 1 < self._n and buf[k + 1, 5] > a and buf[k + 1, 1] <= buf[k, 1] + pk:
+            return
+        if k >= 1 and buf[k - 1, 5] >= a and buf[k - 1, 1] >= buf[k, 1] - pk:
             return
         s = buf[:self._n, 1]
         lo = int(np.searchsorted(s, s[k] - self.layout.peak_m, "left"))

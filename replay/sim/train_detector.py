@@ -45,6 +45,7 @@ from onboard.detection.select import estimator_outputs, plant_bands
 from onboard.detection.templates import TemplateBank
 from onboard.detection.trees import TreeEnsemble, save_models
 from onboard.detection.window import WindowDetector, WindowLayout, chain_best
+from onboard.errors import ConfigError
 from onboard.pipeline import OnboardPipeline
 from onboard.replay_run import make_tracker, replay_frames
 from onboard.vehicle import Vehicle, load_vehicle
@@ -293,6 +294,10 @@ def add_parser(sub) -> None:
     t.add_argument("--no-templates", action="store_true",
                    help="leave out the whitened matched filters' family scores (onboard/detection/templates.py; "
                         "their bank, built by simulating the car, about 11 min on two cores, is stored in the model file)")
+    t.add_argument("--noise-classes", metavar="C[,C...]",
+                   help="the ISO 8608 road classes the template bank is whitened against, one group of eight "
+                        "family scores each (default B, as the shipped models; B,C gained 0.002 out of fold on "
+                        "the default car, docs/estimation.md; with --bank-from, the bank's own)")
     t.add_argument("--bank-from", metavar="MODEL",
                    help="take the template bank from this model file instead of building it (about 11 min or "
                         "more): only a model trained on a car of the same name and channels, and the same "
@@ -306,6 +311,9 @@ def add_parser(sub) -> None:
                    help="a diagnostic: the runtime of each training drive is given its true plant as the vehicle "
                         "file (an identification that is never wrong; score the model with detection_accuracy.py "
                         "--runtime-knows-plant); the model file records it (training.runtime_knows_plant)")
+    t.add_argument("--c0", type=float, default=WindowLayout.c0,
+                   help="candidate threshold: a peak of max(|v̂₁|, |v̂₂|) at or above this fraction of th₂(v) "
+                        f"is judged (default {WindowLayout.c0}); stored in the model's layout")
     t.add_argument("--jobs", type=int, default=2)
     t.add_argument("--out", required=True, help="model file (.npz)")
     t.add_argument("--cache", help="keep the collected candidates in this file and reuse them when it exists "
@@ -318,7 +326,6 @@ def bank_from(path: str | Path, vehicle: Vehicle, channels: tuple[str, ...]) -> 
     """The template bank stored in model file ``path``, refused unless it was built for a car of
     ``vehicle``'s name on ``channels`` (the bank is the car's response: another car's would be wrong)."""
     from onboard.detection.trees import read_arrays, read_meta
-    from onboard.errors import ConfigError
     meta, arrs = read_meta(path), read_arrays(path)        # a missing or broken file: ConfigError
     bank = TemplateBank.from_arrays(arrs, where=f"--bank-from {path}")
     if bank is None:
@@ -389,6 +396,8 @@ def cmd_train_detector(args: argparse.Namespace) -> int:
         raise ValueError(f"--precision: must be in [0.5, 1), got {args.precision}")
     if not (args.duration >= 30.0 and 0.0 <= args.off < 1.0 and args.jobs >= 1):
         raise ValueError("--duration must be >= 30 s, --off in [0, 1), --jobs >= 1")
+    if not (math.isfinite(args.c0) and 0.0 < args.c0 < 10.0):
+        raise ValueError(f"--c0: a fraction of th2 in (0, 10), got {args.c0}")
     renderings = tuple(r.strip() for r in args.renderings.split(",") if r.strip())
     if not renderings or set(renderings) - set(RENDERINGS):
         raise ValueError(f"--renderings: a comma list of {', '.join(RENDERINGS)}, got {args.renderings!r}")
@@ -409,14 +418,23 @@ def cmd_train_detector(args: argparse.Namespace) -> int:
     # bad band edges too, before the bank is built
     plant_bands(WindowLayout(plant_bands=bands), vehicle, PipelineConfig().runtime.period_s)
     channels = window_channels(vehicle)
+    from replay.sim.road import ISO8608_GD0
+    from replay.sim.template_bank import NOISE_CLASSES
+    classes = NOISE_CLASSES if args.noise_classes is None else tuple(
+        c.strip().upper() for c in args.noise_classes.split(",") if c.strip())
+    if not classes or set(classes) - set(ISO8608_GD0) or len(set(classes)) < len(classes):
+        raise ValueError(f"--noise-classes: distinct road classes of {', '.join(ISO8608_GD0)}, got {args.noise_classes!r}")
     bank = None
     if args.bank_from and not args.no_templates:
         bank = bank_from(args.bank_from, vehicle, channels)
+        if args.noise_classes is not None and bank.noise_classes != classes:
+            raise ConfigError(f"--bank-from {args.bank_from}: its bank is whitened against "
+                              f"{','.join(bank.noise_classes) or '(not recorded)'}, not {','.join(classes)}")
     elif not args.no_templates:
         from replay.sim.template_bank import build_bank
-        bank = build_bank(vehicle, channels, jobs=args.jobs)
+        bank = build_bank(vehicle, channels, jobs=args.jobs, road_classes=classes)
     layout = WindowLayout(channels=channels, templates=bank.n_features if bank is not None else 0,
-                          plant_bands=bands)
+                          plant_bands=bands, c0=args.c0)
     key = (args.drives, args.seed0, args.duration, args.off, args.vehicle, layout, renderings, noise,
            bank_digest(bank)) + (("runtime knows the plant",) if args.runtime_knows_plant else ())
     drives = collect_cached(args.cache, key, args.drives, args.seed0, args.duration, args.off, args.vehicle,
