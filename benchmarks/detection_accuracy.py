@@ -205,6 +205,11 @@ def main() -> None:
                     help="random-search samples for the ceiling rows (0: skip them)")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
+    if args.seed0 < 0:
+        ap.error(f"--seed0: a seed >= 0, got {args.seed0}")
+    if args.seed0 < 1800 and args.seed0 + args.drives > 1000:
+        log.warning("--seed0 %d: drives %d-%d overlap the training drives' seeds (1000-1799)", args.seed0,
+                    args.seed0, args.seed0 + args.drives - 1)
     pipelines = args.estimators.split(",") + [f"jdp-learned@{p:g}" for p in args.operating_points]
     try:
         v = load_vehicle(args.vehicle)

@@ -153,6 +153,19 @@ def test_a_candidate_cache_is_not_reused_under_another_bank(tmp_path):
     b_filters[0, 0, 0] += 1e-3
     b = TemplateBank(a.channels, a.speeds, a.scale, b_filters, a.norms, a.families, a.pre, a.post, a.lag_lo, a.lag_hi)
     assert bank_digest(a) == bank_digest(toy_bank(np.random.default_rng(5))[0]) != bank_digest(b) and bank_digest(None) == ""
+    # a one-group class B bank keeps the digest of the days before groups (their caches stay valid); a
+    # second group is another bank
+    import hashlib
+    h = hashlib.sha256()
+    for k, arr in sorted(a.to_arrays().items()):
+        if not k.endswith(("groups", "noise_classes")):
+            h.update(k.encode())
+            h.update(np.ascontiguousarray(arr).tobytes())
+    assert bank_digest(a) == bank_digest(dataclasses.replace(a, noise_classes=("B",))) == h.hexdigest()[:16]
+    two = TemplateBank(a.channels, a.speeds, a.scale, np.concatenate([a.filters, a.filters], axis=1),
+                       np.concatenate([a.norms, a.norms], axis=1), a.families * 2, a.pre, a.post, a.lag_lo,
+                       a.lag_hi, (0,) * 3 + (1,) * 3, ("B", "C"))
+    assert bank_digest(two) != bank_digest(a)
     path = tmp_path / "c.pkl"
     with open(path, "wb") as f:
         pickle.dump((("drives", bank_digest(a)), ["candidates"]), f)

@@ -42,7 +42,7 @@ import numpy as np
 
 from onboard.config import PipelineConfig
 from onboard.detection.select import estimator_outputs, plant_bands
-from onboard.detection.templates import TemplateBank
+from onboard.detection.templates import FAMILIES, TemplateBank
 from onboard.detection.trees import TreeEnsemble, save_models
 from onboard.detection.window import WindowDetector, WindowLayout, chain_best
 from onboard.errors import ConfigError
@@ -342,7 +342,12 @@ def bank_digest(bank: TemplateBank | None) -> str:
         return ""
     import hashlib
     h = hashlib.sha256()
-    for k, a in sorted(bank.to_arrays().items()):
+    arrays = bank.to_arrays()
+    if bank.n_features == len(FAMILIES) and bank.noise_classes in ((), ("B",)):
+        # one class B group, as every bank before groups existed: the digest of those days, so their
+        # caches stay valid
+        arrays = {k: a for k, a in arrays.items() if not k.endswith(("groups", "noise_classes"))}
+    for k, a in sorted(arrays.items()):
         h.update(k.encode())
         h.update(np.ascontiguousarray(a).tobytes())
     return h.hexdigest()[:16]
