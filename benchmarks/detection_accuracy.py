@@ -52,16 +52,30 @@ from calibrate_detector import detector_trace, evaluate_detail, sample_config  #
 log = logging.getLogger("bench.detection")
 
 
-def suite(n: int, duration: float, pothole_model: str = "envelope", noise: float = 1.0, seed0: int = 100):
+def suite(n: int, duration: float, pothole_model: str = "envelope", noise: float = 1.0,
+          seed0: int | tuple[int, ...] = 100):
     """The fixed suite (seeds 100…; ``seed0`` another set, e.g. 200… to confirm an operating point
-    chosen on it); ``pothole_model`` and ``noise`` (× the sensor noise) vary it away from what the
-    detector was calibrated and trained on, to see how each decision holds up."""
+    chosen on it, or several sets of ``n`` drives each, e.g. (100, 200): 48 drives for ``n`` 24);
+    ``pothole_model`` and ``noise`` (× the sensor noise) vary it away from what the detector was
+    calibrated and trained on, to see how each decision holds up."""
     base = DriveSpec()
-    for seed in range(n):
-        yield DriveSpec(duration_s=duration, seed=seed0 + seed, speed_range_mps=(5, 25),
-                        road_class=["A", "B", "C"][seed % 3], pothole_model=pothole_model,
-                        accel_noise=base.accel_noise * noise, roll_noise=base.roll_noise * noise,
-                        defl_noise=base.defl_noise * noise)
+    for s0 in ((seed0,) if isinstance(seed0, int) else seed0):
+        for seed in range(n):
+            yield DriveSpec(duration_s=duration, seed=s0 + seed, speed_range_mps=(5, 25),
+                            road_class=["A", "B", "C"][seed % 3], pothole_model=pothole_model,
+                            accel_noise=base.accel_noise * noise, roll_noise=base.roll_noise * noise,
+                            defl_noise=base.defl_noise * noise)
+
+
+def seed_sets(text: str) -> tuple[int, ...]:
+    """``--seed0``: one first seed or a comma list of them (each a set of ``--drives`` drives)."""
+    try:
+        out = tuple(int(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"a seed or a comma list of seeds, got {text!r}") from None
+    if not out or min(out) < 0:
+        raise argparse.ArgumentTypeError(f"seeds >= 0, got {text!r}")
+    return out
 
 
 def plant_for(v, off: float, seed: int):
@@ -175,9 +189,10 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--drives", type=int, default=8)
     ap.add_argument("--duration", type=float, default=120.0)
-    ap.add_argument("--seed0", type=int, default=100,
+    ap.add_argument("--seed0", type=seed_sets, default=(100,), metavar="S[,S...]",
                     help="first drive's seed (default 100, the suite; 200… is a second set, disjoint from the "
-                         "training (1000–1799), calibration (500–) and test seeds; road classes A, B, C in turn either way)")
+                         "training (1000–1799), calibration (500–) and test seeds; road classes A, B, C in turn either "
+                         "way); a comma list scores several sets of --drives drives together, e.g. 100,200")
     ap.add_argument("--off", type=float, default=0.2, help="plant off the file by about this fraction")
     ap.add_argument("--estimators", default="jdp,jdp-thresholds,kf",
                     help="pipelines to score: jdp (default decision: learned where it applies), "
@@ -205,11 +220,13 @@ def main() -> None:
                     help="random-search samples for the ceiling rows (0: skip them)")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
-    if args.seed0 < 0:
-        ap.error(f"--seed0: a seed >= 0, got {args.seed0}")
-    if args.seed0 < 1800 and args.seed0 + args.drives > 1000:
-        log.warning("--seed0 %d: drives %d-%d overlap the training drives' seeds (1000-1799)", args.seed0,
-                    args.seed0, args.seed0 + args.drives - 1)
+    seeds = [s0 + k for s0 in args.seed0 for k in range(args.drives)]
+    if len(set(seeds)) < len(seeds):
+        ap.error(f"--seed0 {','.join(map(str, args.seed0))}: the sets of {args.drives} drives overlap")
+    for s0 in args.seed0:
+        if s0 < 1800 and s0 + args.drives > 1000:
+            log.warning("--seed0 %d: drives %d-%d overlap the training drives' seeds (1000-1799)", s0,
+                        s0, s0 + args.drives - 1)
     pipelines = args.estimators.split(",") + [f"jdp-learned@{p:g}" for p in args.operating_points]
     try:
         v = load_vehicle(args.vehicle)
@@ -255,13 +272,15 @@ def main() -> None:
         totals[f"baseline |dq/dt| > {th:g} m/s"] = sc
         th, sc = precise_baseline(base)
         totals[f"baseline |dq/dt| > {th:g}, prec>=0.95"] = sc
-        print(f"--- plant {'nominal' if not off else f'~{off:.0%} off the vehicle file'}, {args.drives} drives x {args.duration:.0f} s")
+        sets = "" if args.seed0 == (100,) else f" (seeds from {', '.join(map(str, args.seed0))})"
+        print(f"--- plant {'nominal' if not off else f'~{off:.0%} off the vehicle file'}, "
+              f"{len(seeds)} drives x {args.duration:.0f} s{sets}")
         for name, s in {**totals, **dict(sorted(by_class.items()))}.items():
             print(fmt(name, s))
         if args.plot and not off and "jdp" in totals:
             from onboard.plotting import plot_recall_by_speed
             plot_recall_by_speed(args.plot, totals["jdp"]["matched"],
-                                 title=f"JDP + Algorithm 3.1, {args.drives} simulated drives, sensors {','.join(v.sensors.susp_defl)}")
+                                 title=f"JDP + Algorithm 3.1, {len(seeds)} simulated drives, sensors {','.join(v.sensors.susp_defl)}")
             log.warning("wrote %s", args.plot)
         if traces:
             print_ceiling(traces, v, args.ceiling)
