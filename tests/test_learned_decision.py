@@ -214,6 +214,7 @@ def test_a_model_trained_by_the_trainer_runs_in_the_pipeline(tmp_path, vehicle, 
     cfg = PipelineConfig()
     drives = [collect_drive(training_spec(k, 7000, 60.0), vehicle, vehicle, cfg, lay) for k in range(2)]
     assert all(len(d.s) > 10 and len(d.truth_s) > 5 for d in drives)
+    assert [d.road_class for d in drives] == ["A", "B"] == [d.road_class_of(k) for k, d in enumerate(drives)]
     from onboard.detection.select import estimator_outputs
     models, figures = train(drives, lay, target_precision=0.8, folds=2, training={"renderings": "envelope"},
                             estimator_outputs=estimator_outputs(vehicle))
@@ -311,6 +312,8 @@ def test_trainer_refuses_bad_arguments_and_a_broken_cache(tmp_path):
         assert main(["sim", "train-detector", "--c0", c0, "--out", str(tmp_path / "m.npz")]) == 2
     for classes in ("X", "B,B", ",", "B;C"):
         assert main(["sim", "train-detector", "--noise-classes", classes, "--out", str(tmp_path / "m.npz")]) == 2
+    for classes in ("AB", "X", "ABX", " "):      # an even number would tie a class to one plant
+        assert main(["sim", "train-detector", "--road-classes", classes, "--out", str(tmp_path / "m.npz")]) == 2
     fl_model = str(MODELS_DIR / "window_jdp_fl.npz")           # another sensor set's bank: refused
     own_model = str(MODELS_DIR / "window_jdp.npz")             # the car's bank, but not whitened against C alone
     assert main(["sim", "train-detector", "--bank-from", own_model, "--noise-classes", "C",
@@ -392,6 +395,13 @@ def test_training_drives_take_the_renderings_in_turn_with_both_plants_and_noise_
     assert np.allclose([s.accel_noise / DriveSpec().accel_noise for s in specs], scale)
     assert training_spec(3, 1000, 60.0) == training_spec(3, 1000, 60.0)      # deterministic by seed
     assert {training_spec(k, 1000, 60.0).pothole_model for k in range(6)} == {"envelope"}
+    # extra drives of one road class (--road-classes C): all class C, the plants and renderings as before
+    rough = [training_spec(k, 3000, 60.0, RENDERINGS, (0.75, 1.5), road_classes="C") for k in range(8)]
+    assert {s.road_class for s in rough} == {"C"} and [s.seed for s in rough] == list(range(3000, 3008))
+    assert len({(s.pothole_model, k % 2) for k, s in enumerate(rough)}) == 4
+    assert [s.road_class for s in (training_spec(k, 1000, 60.0, road_classes="ABCCC") for k in range(5))] == list("ABCCC")
+    with pytest.raises(ValueError, match="odd number"):
+        training_spec(0, 1000, 60.0, road_classes="AC")
 
 
 def test_auto_picks_the_shipped_model_of_the_cars_sensor_set(vehicle, caplog):

@@ -64,6 +64,11 @@ class DriveCandidates:
     X: np.ndarray          # (n, F)
     truth_s: np.ndarray    # (m,)
     truth_kind: list[str]
+    road_class: str = ""   # the drive's ISO 8608 class ("" in caches written before it was kept)
+
+    def road_class_of(self, k: int) -> str:
+        """This drive's road class; for caches that did not keep it, the shipped recipe's for drive ``k``."""
+        return self.road_class or ROAD_CLASSES[k % len(ROAD_CLASSES)]
 
 
 def window_channels(vehicle: Vehicle) -> tuple[str, ...]:
@@ -84,13 +89,20 @@ def plant_off(v: Vehicle, off: float, rng: np.random.Generator) -> Vehicle:
 RENDERINGS = ("envelope", "multiphase")
 
 
+ROAD_CLASSES = "ABC"
+
+
 def training_spec(k: int, seed0: int, duration_s: float, renderings: tuple[str, ...] = ("envelope",),
-                  noise: tuple[float, float] = (1.0, 1.0)) -> DriveSpec:
-    """Drive ``k``: road class A, B, C in turn; pothole rendering ``renderings[(k // 2) % n]`` (so each
-    comes with the plant nominal and off); sensor noise scaled by a factor drawn in ``noise``."""
+                  noise: tuple[float, float] = (1.0, 1.0), road_classes: str = ROAD_CLASSES) -> DriveSpec:
+    """Drive ``k``: road class ``road_classes[k % n]`` (A, B, C in turn by default; an odd number of
+    them, so each meets the plant nominal and off); pothole rendering ``renderings[(k // 2) % n]`` (so
+    each comes with the plant nominal and off); sensor noise scaled by a factor drawn in ``noise``."""
+    if not road_classes or len(road_classes) % 2 == 0:
+        raise ValueError(f"road classes: an odd number of them (drive k's plant is off for odd k), got {road_classes!r}")
     scale = float(np.random.default_rng(seed0 + k + 555).uniform(*noise)) if noise[1] > noise[0] else noise[0]
     base = DriveSpec()
-    return DriveSpec(duration_s=duration_s, seed=seed0 + k, speed_range_mps=(5, 25), road_class="ABC"[k % 3],
+    return DriveSpec(duration_s=duration_s, seed=seed0 + k, speed_range_mps=(5, 25),
+                     road_class=road_classes[k % len(road_classes)],
                      pothole_model=renderings[(k // 2) % len(renderings)], accel_noise=base.accel_noise * scale,
                      roll_noise=base.roll_noise * scale, defl_noise=base.defl_noise * scale)
 
@@ -108,15 +120,15 @@ def collect_drive(spec: DriveSpec, plant: Vehicle, vehicle: Vehicle, cfg: Pipeli
              if f["anomaly"] and f["time"] is not None]
     X = np.array([c.features for c in cands]).reshape(len(cands), layout.n_features)
     return DriveCandidates(spec.seed, np.array([c.s for c in cands]), X,
-                           np.array([s for s, _ in truth]), [k for _, k in truth])
+                           np.array([s for s, _ in truth]), [k for _, k in truth], spec.road_class)
 
 
 def _collect_job(args) -> DriveCandidates:
-    k, seed0, duration, off, vehicle_path, layout, renderings, noise, bank, knows_plant = args
+    k, seed0, duration, off, vehicle_path, layout, renderings, noise, bank, knows_plant, classes = args
     logging.getLogger("onboard").setLevel(logging.ERROR)
     vehicle = load_vehicle(vehicle_path)
     plant = plant_off(vehicle, off, np.random.default_rng(seed0 + k + 7777)) if (off and k % 2) else vehicle
-    spec = training_spec(k, seed0, duration, renderings, noise)
+    spec = training_spec(k, seed0, duration, renderings, noise, classes)
     # knows_plant: the runtime is given the drive's true plant as its vehicle file (the estimator's
     # gains, observer and c_s fit the car; the bank stays the file's), as detection_accuracy.py's
     # --runtime-knows-plant: the decision an ideal plant identification would be trained for
@@ -251,9 +263,11 @@ def train(drives: list[DriveCandidates], layout: WindowLayout, target_precision:
 def collect(n: int, seed0: int, duration: float, off: float, vehicle_path: str | None, layout: WindowLayout,
             jobs: int = 1, progress: bool = True, renderings: tuple[str, ...] = ("envelope",),
             noise: tuple[float, float] = (1.0, 1.0), bank: TemplateBank | None = None,
-            runtime_knows_plant: bool = False, start: int = 0) -> list[DriveCandidates]:
+            runtime_knows_plant: bool = False, start: int = 0,
+            road_classes: str = ROAD_CLASSES) -> list[DriveCandidates]:
     """Candidates of drives ``start`` … ``n - 1`` of the recipe."""
-    args = [(k, seed0, duration, off, vehicle_path, layout, renderings, noise, bank, runtime_knows_plant)
+    args = [(k, seed0, duration, off, vehicle_path, layout, renderings, noise, bank, runtime_knows_plant,
+             road_classes)
             for k in range(start, n)]
     from tqdm import tqdm
     with ProcessPoolExecutor(max_workers=jobs) as ex:
@@ -311,6 +325,10 @@ def add_parser(sub) -> None:
                    help="a diagnostic: the runtime of each training drive is given its true plant as the vehicle "
                         "file (an identification that is never wrong; score the model with detection_accuracy.py "
                         "--runtime-knows-plant); the model file records it (training.runtime_knows_plant)")
+    t.add_argument("--road-classes", default=ROAD_CLASSES, metavar="LETTERS",
+                   help="the ISO 8608 classes drive k takes in turn, LETTERS[k mod n] (default ABC, the shipped "
+                        "models'; an odd number, so each class meets both plants; e.g. C for extra rough-road "
+                        "drives: benchmarks/extra_drives.py)")
     t.add_argument("--c0", type=float, default=WindowLayout.c0,
                    help="candidate threshold: a peak of max(|v̂₁|, |v̂₂|) at or above this fraction of th₂(v) "
                         f"is judged (default {WindowLayout.c0}); stored in the model's layout")
@@ -403,6 +421,11 @@ def cmd_train_detector(args: argparse.Namespace) -> int:
         raise ValueError("--duration must be >= 30 s, --off in [0, 1), --jobs >= 1")
     if not (math.isfinite(args.c0) and 0.0 < args.c0 < 10.0):
         raise ValueError(f"--c0: a fraction of th2 in (0, 10), got {args.c0}")
+    from replay.sim.road import ISO8608_GD0
+    road_classes = args.road_classes.strip().upper()
+    if not road_classes or set(road_classes) - set(ISO8608_GD0) or len(road_classes) % 2 == 0:
+        raise ValueError(f"--road-classes: an odd number of the letters {''.join(ISO8608_GD0)} (drive k's plant "
+                         f"is off for odd k, so each class meets both), got {args.road_classes!r}")
     renderings = tuple(r.strip() for r in args.renderings.split(",") if r.strip())
     if not renderings or set(renderings) - set(RENDERINGS):
         raise ValueError(f"--renderings: a comma list of {', '.join(RENDERINGS)}, got {args.renderings!r}")
@@ -423,7 +446,6 @@ def cmd_train_detector(args: argparse.Namespace) -> int:
     # bad band edges too, before the bank is built
     plant_bands(WindowLayout(plant_bands=bands), vehicle, PipelineConfig().runtime.period_s)
     channels = window_channels(vehicle)
-    from replay.sim.road import ISO8608_GD0
     from replay.sim.template_bank import NOISE_CLASSES
     classes = NOISE_CLASSES if args.noise_classes is None else tuple(
         c.strip().upper() for c in args.noise_classes.split(",") if c.strip())
@@ -441,14 +463,16 @@ def cmd_train_detector(args: argparse.Namespace) -> int:
     layout = WindowLayout(channels=channels, templates=bank.n_features if bank is not None else 0,
                           plant_bands=bands, c0=args.c0)
     key = (args.drives, args.seed0, args.duration, args.off, args.vehicle, layout, renderings, noise,
-           bank_digest(bank)) + (("runtime knows the plant",) if args.runtime_knows_plant else ())
+           bank_digest(bank)) + (("runtime knows the plant",) if args.runtime_knows_plant else ()) + (
+           (f"road classes {road_classes}",) if road_classes != ROAD_CLASSES else ())
     drives = collect_cached(args.cache, key, args.drives, args.seed0, args.duration, args.off, args.vehicle,
                             layout, args.jobs, renderings=renderings, noise=noise, bank=bank,
-                            runtime_knows_plant=args.runtime_knows_plant)
+                            runtime_knows_plant=args.runtime_knows_plant, road_classes=road_classes)
     models, figures = train(drives, layout, args.precision,
                             training={"renderings": ",".join(renderings), "noise": args.noise,
                                       "seed0": str(args.seed0), "plant_off": str(args.off),
                                       "vehicle": vehicle.name}
+                            | ({"road_classes": road_classes} if road_classes != ROAD_CLASSES else {})
                             | ({"runtime_knows_plant": "true"} if args.runtime_knows_plant else {}),
                             estimator_outputs=estimator_outputs(vehicle))
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
