@@ -513,3 +513,61 @@ def test_candidates_are_the_first_largest_samples_above_c0_within_peak_m():
         hi = int(np.searchsorted(s, s[k] + lay.peak_m, "right"))
         want += lo + int(np.argmax(a[lo:hi])) == k
     assert want > 50 and det.stats.candidates == want
+
+
+def test_benchmark_helpers_bin_uncovered_anomalies_take_seed_sets_and_score_extra_drives_out_of_fold(
+        tmp_path, capsys, monkeypatch):
+    """candidate_coverage.uncovered_offsets bins where the nearest candidate of an anomaly without one
+    lies, by the drive's road class; detection_accuracy's --seed0 takes a comma list and refuses bad
+    seeds; extra_drives scores only the base drives, with the extra ones in every fold's fit, and
+    refuses a cache of another layout."""
+    import argparse
+    import pickle
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[1]
+    monkeypatch.syspath_prepend(str(root))
+    monkeypatch.syspath_prepend(str(root / "benchmarks"))
+    from benchmarks import candidate_coverage, detection_accuracy, extra_drives
+    from replay.sim.train_detector import DriveCandidates
+    lay = WindowLayout()
+    # anomalies at 20 (candidate 1.8 m before it: not in the positive span), 40 (candidate 3 m on),
+    # 60 (candidate 0.5 m before: covered)
+    d = DriveCandidates(1, s=np.array([18.2, 43.0, 59.5]), X=np.zeros((3, lay.n_features)),
+                        truth_s=np.array([20.0, 40.0, 60.0]), truth_kind=["road_joint"] * 3, road_class="C")
+    off = candidate_coverage.uncovered_offsets(lay, [d])
+    assert off == {"class C": {"before by 1-2.5 m": 1, "after by 2.5-3.5 m": 1}}
+    assert candidate_coverage.uncovered_offsets(lay, [DriveCandidates(0, np.zeros(0), np.zeros((0, lay.n_features)),
+                                                                      np.array([5.0]), ["road_joint"])]) == {}
+    assert detection_accuracy.seed_sets("100,200") == (100, 200) and detection_accuracy.seed_sets("7") == (7,)
+    for bad in ("100,x", "-1", "", "100,,200"):
+        with pytest.raises(argparse.ArgumentTypeError):
+            detection_accuracy.seed_sets(bad)
+    specs = list(detection_accuracy.suite(3, 30.0, seed0=(100, 200)))
+    assert [s.seed for s in specs] == [100, 101, 102, 200, 201, 202]
+    assert [s.road_class for s in specs] == list("ABCABC")
+
+    # separable drives: a candidate is an anomaly when its first feature is 1
+    rng = np.random.default_rng(0)
+    def drive(k, cls):
+        s = np.arange(10.0, 410.0, 20.0)
+        hit = rng.random(len(s)) < 0.3
+        X = np.zeros((len(s), lay.n_features))
+        X[:, 0] = hit
+        X[:, 1] = rng.normal(size=len(s))
+        return DriveCandidates(k, s, X, s[hit] + 0.5, ["speed_bump"] * int(hit.sum()), cls)
+    base = [drive(k, "ABC"[k % 3]) for k in range(10)]
+    probs = extra_drives.oof_on_base(base, [drive(100 + k, "C") for k in range(4)], lay)
+    assert [len(p) for p in probs] == [len(b.s) for b in base]
+    assert all(np.all((p > 0.5) == (b.X[:, 0] == 1)) for p, b in zip(probs, base))
+    path, other = tmp_path / "base.pkl", tmp_path / "other.pkl"
+    path.write_bytes(pickle.dumps(((12, 1000, 120.0, 0.2, None, lay), base + [drive(10, "B"), drive(11, "C")])))
+    other.write_bytes(pickle.dumps(((2, 3000, 120.0, 0.2, None, WindowLayout(c0=0.45)), [drive(200, "C")])))
+    assert extra_drives.main([str(path), "--base", "10"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("10 base drives, 2 extra: recall 1.0000 at precision 1.0000")
+    assert "class C, plant off" in out
+    for argv, why in (([str(path), str(other)], "another layout"), ([str(path), "--base", "13"], "--base"),
+                      ([str(path), "--thresholds", "x"], "--thresholds")):
+        with pytest.raises(SystemExit) as e:
+            extra_drives.main(argv)
+        assert e.value.code == 2 and why in capsys.readouterr().err
