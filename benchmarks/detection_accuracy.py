@@ -41,6 +41,8 @@ from tqdm import tqdm
 from onboard.config import PipelineConfig
 from onboard.replay_run import make_tracker, replay_frames
 from onboard.errors import ConfigError
+from onboard.detection.select import shipped_models
+from onboard.detection.trees import read_meta
 from onboard.vehicle import load_vehicle
 from replay.logs import drive_frames
 from replay.sim.drive import DriveSpec, simulate_drive
@@ -185,13 +187,27 @@ def probabilities(text: str) -> list[float]:
     return ps
 
 
+def training_seeds(models: list[Path]) -> list[tuple[str, int, int]]:
+    """Each model file's training drives as (name, first seed, last seed), from its metadata
+    (``training.seed0`` and ``drives``); a file without them is left out."""
+    out = []
+    for path in models:
+        try:
+            meta = read_meta(path)
+            lo = int(meta["training.seed0"])
+            out.append((path.name, lo, lo + int(meta["drives"]) - 1))
+        except (ConfigError, KeyError, ValueError):
+            continue
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--drives", type=int, default=8)
     ap.add_argument("--duration", type=float, default=120.0)
     ap.add_argument("--seed0", type=seed_sets, default=(100,), metavar="S[,S...]",
                     help="first drive's seed (default 100, the suite; 200… is a second set, disjoint from the "
-                         "training (1000–1799), calibration (500–) and test seeds; road classes A, B, C in turn either "
+                         "training (1000–2199: each model file records its own), calibration (500–) and test seeds; road classes A, B, C in turn either "
                          "way); a comma list scores several sets of --drives drives together, e.g. 100,200")
     ap.add_argument("--off", type=float, default=0.2, help="plant off the file by about this fraction")
     ap.add_argument("--estimators", default="jdp,jdp-thresholds,kf",
@@ -224,9 +240,10 @@ def main() -> None:
     if len(set(seeds)) < len(seeds):
         ap.error(f"--seed0 {','.join(map(str, args.seed0))}: the sets of {args.drives} drives overlap")
     for s0 in args.seed0:
-        if s0 < 1800 and s0 + args.drives > 1000:
-            log.warning("--seed0 %d: drives %d-%d overlap the training drives' seeds (1000-1799)", s0,
-                        s0, s0 + args.drives - 1)
+        for name, lo, hi in training_seeds([Path(args.model)] if args.model else shipped_models()):
+            if s0 <= hi and s0 + args.drives > lo:
+                log.warning("--seed0 %d: drives %d-%d overlap %s's training drives (seeds %d-%d)", s0,
+                            s0, s0 + args.drives - 1, name, lo, hi)
     pipelines = args.estimators.split(",") + [f"jdp-learned@{p:g}" for p in args.operating_points]
     try:
         v = load_vehicle(args.vehicle)

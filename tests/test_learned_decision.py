@@ -571,3 +571,25 @@ def test_benchmark_helpers_bin_uncovered_anomalies_take_seed_sets_and_score_extr
         with pytest.raises(SystemExit) as e:
             extra_drives.main(argv)
         assert e.value.code == 2 and why in capsys.readouterr().err
+
+
+def test_detection_accuracy_reads_each_models_training_seeds_from_its_file(tmp_path, monkeypatch):
+    """detection_accuracy warns of suite seeds that overlap a model's training drives; the range comes
+    from each model file's metadata (training.seed0, drives), so a retrained model moves it, and a
+    file without them or a damaged one is left out instead of stopping the run."""
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[1]
+    monkeypatch.syspath_prepend(str(root))
+    monkeypatch.syspath_prepend(str(root / "benchmarks"))
+    from benchmarks import detection_accuracy
+    from onboard.detection.select import shipped_models
+    from onboard.detection.trees import read_meta
+    broken = tmp_path / "broken.npz"
+    broken.write_bytes(b"not a zip")
+    shipped = shipped_models()
+    got = detection_accuracy.training_seeds(shipped + [broken])
+    assert [g[0] for g in got] == [p.name for p in shipped]
+    for (name, lo, hi), p in zip(got, shipped):
+        meta = read_meta(p)
+        assert lo == int(meta["training.seed0"]) and hi - lo + 1 == int(meta["drives"])
+        assert hi < 100 or lo > 223          # the suite and the second set stay held out
