@@ -586,8 +586,11 @@ def test_detection_accuracy_reads_each_models_training_seeds_from_its_file(tmp_p
     from onboard.detection.trees import read_meta
     broken = tmp_path / "broken.npz"
     broken.write_bytes(b"not a zip")
+    bare = tmp_path / "bare.npz"          # an ensemble whose metadata has no training keys
+    np.savez(bare, names=np.array(["decide"]), **{"decide.meta_keys": np.array(["threshold"]),
+                                                  "decide.meta_values": np.array(["0.5"])})
     shipped = shipped_models()
-    got = detection_accuracy.training_seeds(shipped + [broken])
+    got = detection_accuracy.training_seeds(shipped + [broken, bare, tmp_path / "missing.npz"])
     assert [g[0] for g in got] == [p.name for p in shipped]
     for (name, lo, hi), p in zip(got, shipped):
         meta = read_meta(p)
