@@ -25,6 +25,16 @@ class RuntimeConfig:
     warmup_s: float = 2.0                # detection waits this long after a (re)start of the estimator
     gps_wait_s: float = 15.0             # a report waits this long for a later GPS fix before dead reckoning
 
+    def __post_init__(self) -> None:
+        for name in ("period_s", "stale_periods"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        for name in ("warmup_s", "gps_wait_s"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if not self.vehicle_id:
+            raise ValueError("vehicle_id must not be empty")
+
 
 @dataclass(frozen=True)
 class ObserverConfig:

@@ -79,6 +79,19 @@ def test_config_defaults_and_bad_keys(tmp_path):
         parse_config({"detector": {"roughness_quantile": 1.0}})
 
 
+@pytest.mark.parametrize("key,value,needle", [
+    ("period_s", 0.0, "period_s must be > 0"),
+    ("period_s", -0.01, "period_s must be > 0"),
+    ("stale_periods", 0.0, "stale_periods must be > 0"),
+    ("warmup_s", -1.0, "warmup_s must be >= 0"),
+    ("gps_wait_s", float("nan"), "gps_wait_s must be >= 0"),
+    ("vehicle_id", "", "vehicle_id must not be empty"),
+])
+def test_runtime_values_out_of_range_are_refused_naming_the_key(key, value, needle):
+    with pytest.raises(ConfigError, match=needle):
+        parse_config({"runtime": {key: value}}, "my.toml")
+
+
 def test_shipped_default_config_is_valid():
     from pathlib import Path
     p = Path(__file__).resolve().parent.parent / "onboard" / "defaults" / "pipeline.toml"
