@@ -43,6 +43,7 @@ class ReplayResult:
         return {"frames": self.frames, "log_duration_s": round(self.duration_s, 3),
                 "decode_errors": self.signals.decode_errors, "unknown_id_frames": self.signals.unknown_id,
                 "counter_jumps": self.signals.counter_jump, "stale_periods": self.signals.stale_periods,
+                "tick_aliasing": self.signals.tick_aliasing,
                 "paused_ticks": self.pipeline.paused_ticks, "reports": len(self.reports),
                 "unlocated_detections": self.pipeline.unlocated,
                 "reports_by_label": dict(sorted(self.pipeline.by_label.items())),

@@ -50,6 +50,8 @@ class MessageState:
     frames: int = 0
     errors: Counter = field(default_factory=Counter)
     stale_since: float | None = None
+    since_tick: int = 0             # frames applied since the last snapshot
+    aliased: int = 0                # ticks of its own cycle that saw it twice or not at all
 
 
 class SignalValue(NamedTuple):
@@ -102,6 +104,8 @@ class TrackerStats:
     out_of_order: int = 0
     stale_periods: int = 0
     remote_or_error_frames: int = 0
+    tick_aliasing: int = 0          # ticks at which a message of the tick's cycle gave two frames or none
+
 
     @property
     def decode_errors(self) -> int:
@@ -162,6 +166,7 @@ class SignalTracker:
         self._snap_plan = tuple((st, self.stale_periods * st.cycle_s + 1e-9, tuple(n for n, _ in outs))
                                 for st, outs, _ in self._by_id.values())
         self._latest: dict[str, tuple[float, float]] = {}    # name -> (value, t)
+        self._last_snap_t = -math.inf
         self._unknown_logged: set[int] = set()
         self._warn_budget = 50
 
@@ -254,16 +259,27 @@ class SignalTracker:
             latest[out] = (val, t)
         st.last_t = t
         st.frames += 1
+        st.since_tick += 1
         if st.stale_since is not None:
             log.info("%s back after %.2f s", st.name, t - st.stale_since)
             st.stale_since = None
 
+    def fast_ids(self, max_cycle_s: float) -> set[int]:
+        """IDs of the tracked messages sent at least every ``max_cycle_s`` (those a tick must not alias)."""
+        return {st.frame_id for st in self.message_states if st.cycle_s <= max_cycle_s}
+
     # ----------------------------------------------------------------- output
     def snapshot(self, t: float) -> Snapshot:
-        """Latest value, age and validity of each signal at tick time ``t``."""
+        """Latest value, age and validity of each signal at tick time ``t``.
+
+        A message whose cycle is the time since the last snapshot should have given one frame
+        since; a tick that got two or none of a message not stale counts in ``tick_aliasing``:
+        its frames straddle the tick phase (:mod:`onboard.runtime.tickphase`)."""
         out: dict[str, SignalValue] = {}
         latest = self._latest
         make = tuple.__new__               # SignalValue(...) without the NamedTuple call overhead
+        dt, self._last_snap_t = t - self._last_snap_t, t
+        aliased = False
         for st, limit, names in self._snap_plan:
             last = st.last_t
             if last is None:
@@ -271,6 +287,13 @@ class SignalTracker:
                     out[name] = _NEVER_SEEN
                 continue
             ok = t - last <= limit
+            n, st.since_tick = st.since_tick, 0
+            if n != 1 and ok and abs(dt - st.cycle_s) < 0.25 * st.cycle_s:
+                aliased = True
+                st.aliased += 1
+                if st.aliased in (100, 10_000):
+                    log.warning("%s (0x%X): %d ticks saw it twice or not at all: its frames come at the tick's "
+                                "phase", st.name, st.frame_id, st.aliased)
             if not ok and st.stale_since is None:
                 st.stale_since = last
                 self.stats.stale_periods += 1
@@ -278,6 +301,8 @@ class SignalTracker:
             for name in names:
                 v = latest.get(name)
                 out[name] = _NEVER_SEEN if v is None else make(SignalValue, (v[0], t - v[1], ok))
+        if aliased:
+            self.stats.tick_aliasing += 1
         return Snapshot(t, out)
 
 

@@ -1,0 +1,122 @@
+"""Detection when the messages of a log are sent at other phases of the 10 ms slot.
+
+The simulator sends its periodic messages within the first millisecond of each
+10 ms slot (``replay.logs.PHASE``), one after the other.  Another producer, or a
+real car whose ECUs keep their own clocks, may spread them over the slot.  A
+replay ticks on a fixed grid and each tick takes the latest frame of every
+message; when a message's frames fall on the tick phase, their timing jitter puts
+them now before a tick, now after it, and the tick sees a sample twice, then
+skips one (the tracker counts such ticks: ``tick_aliasing``).  This benchmark
+replays the same drives with the message phases moved (the frames and their
+content unchanged, only the timestamps shifted) and prints recall, precision and
+the ticks that saw a message twice or not at all, for each variant:
+
+* as simulated;
+* ``SuspensionDeflection`` 4.6 ms later;
+* ``BodyMotion`` 5.2 ms later (onto the half-period after the first frame, where
+  a grid anchored on the first frame ticks);
+* the four 100 Hz messages spread over the slot (0, 2.5, 5, 7.5 ms);
+* every 100 Hz message but the first 4.4–4.8 ms later;
+* timestamps rounded to 3 and to 2 decimals (real candump files vary).
+
+Run: python benchmarks/message_phase.py [--drives 6] [--off 0.2]
+"""
+from __future__ import annotations
+
+import argparse
+import copy
+import logging
+import sys
+from pathlib import Path
+from typing import Callable
+
+import can
+import cantools
+from tqdm import tqdm
+
+from dbc import DBC_PATH
+from onboard.config import PipelineConfig
+from onboard.replay_run import make_tracker, replay_frames
+from onboard.runtime.realtime import one_core
+from onboard.vehicle import load_vehicle
+from replay.logs import drive_frames
+from replay.sim.drive import simulate_drive
+from replay.sim.scoring import fmt, merge, score
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from detection_accuracy import plant_for, suite  # noqa: E402
+
+
+def shifted(frames: list[can.Message], ids: dict[int, str], shifts: dict[str, float]) -> list[can.Message]:
+    """The frames with those of the named messages sent ``shifts[name]`` seconds later, in time order."""
+    out = []
+    for m in frames:
+        dt = shifts.get(ids.get(m.arbitration_id, ""), 0.0)
+        if dt:
+            m = copy.copy(m)
+            m.timestamp += dt
+        out.append(m)
+    out.sort(key=lambda m: m.timestamp)
+    return out
+
+
+def rounded(frames: list[can.Message], decimals: int) -> list[can.Message]:
+    """The frames with their timestamps rounded to ``decimals`` (as a candump file with fewer decimals)."""
+    out = []
+    for m in frames:
+        m = copy.copy(m)
+        m.timestamp = round(m.timestamp, decimals)
+        out.append(m)
+    return out
+
+
+def variants(ids: dict[int, str]) -> dict[str, Callable[[list[can.Message]], list[can.Message]]]:
+    """Name → how the variant makes its frames from the simulated ones (see the module's docstring)."""
+    return {
+        "as simulated": lambda f: f,
+        "SuspensionDeflection +4.6 ms": lambda f: shifted(f, ids, {"SuspensionDeflection": 0.0046}),
+        "BodyMotion +5.2 ms": lambda f: shifted(f, ids, {"BodyMotion": 0.0052}),
+        "spread 0 / 2.5 / 5 / 7.5 ms": lambda f: shifted(f, ids, {"VehicleMotion": 0.0023, "SuspensionDeflection": 0.0046,
+                                                                  "WheelSpeeds": 0.0069}),
+        "all but the first +4.4-4.8 ms": lambda f: shifted(f, ids, {"VehicleMotion": 0.0048, "SuspensionDeflection": 0.0046,
+                                                                    "WheelSpeeds": 0.0044}),
+        "3 decimals": lambda f: rounded(f, 3),
+        "2 decimals": lambda f: rounded(f, 2),
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--drives", type=int, default=6, help="drives of the suite (seeds 100…; default 6)")
+    ap.add_argument("--duration", type=float, default=120.0, help="seconds per drive (default 120)")
+    ap.add_argument("--off", type=float, default=0.0, help="the plant this far off the vehicle file (e.g. 0.2)")
+    args = ap.parse_args()
+    if args.drives < 1 or args.duration <= 0:
+        ap.error("--drives and --duration must be positive")
+    logging.basicConfig(level=logging.ERROR)
+    v, cfg = load_vehicle(), PipelineConfig()
+    db = cantools.database.load_file(str(DBC_PATH))
+    ids = {m.frame_id: m.name for m in db.messages}
+    todo = variants(ids)
+    totals: dict[str, dict] = {}
+    aliasing: dict[str, list[int]] = {name: [0, 0] for name in todo}
+    with one_core():
+        for spec in tqdm(list(suite(args.drives, args.duration)), desc="drives", file=sys.stderr):
+            r = simulate_drive(spec, plant_for(v, args.off, spec.seed), v)
+            frames = drive_frames(r)
+            for name, make in todo.items():
+                tracker = make_tracker(v, cfg)
+                res = replay_frames(make(frames), v, cfg, tracker)
+                totals[name] = merge(totals.get(name, {}), score(r.truth_features, [x.to_dict() for x in res.reports]))
+                aliasing[name][0] += getattr(res.signals, "tick_aliasing", 0)
+                aliasing[name][1] += res.pipeline.ticks
+    plant = "nominal" if not args.off else f"~{args.off:.0%} off the vehicle file"
+    print(f"--- {args.drives} drives of {args.duration:g} s, plant {plant}; default car and model")
+    for name, s in totals.items():
+        a, n = aliasing[name]
+        print(fmt(name, s, width=32) + f"\n{'':32s} ticks that saw a 100 Hz message twice or not at all: "
+              f"{a} of {n} ({a / max(n, 1):.1%})")
+
+
+if __name__ == "__main__":
+    main()
