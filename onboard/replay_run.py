@@ -1,12 +1,16 @@
 """Offline replay of a CAN log through the onboard pipeline.
 
-Frames are applied in log order; ticks fall on a fixed grid ``t₀ + k·T`` from
-the first frame's timestamp, and every frame stamped at or before a tick is
-applied before it — the live runtime's order, with time from the log, so a
-replay is deterministic.
+Frames are applied in log order; ticks fall on a fixed grid ``t₀ + φ + k·T``
+from the first frame's timestamp ``t₀``, and every frame stamped at or before a
+tick is applied before it — the live runtime's order, with time from the log, so
+a replay is deterministic.  The phase φ is chosen from the log's first
+``phase_probe_s`` seconds: in the middle of the widest gap between the phases of
+the fast messages' frames (:func:`~onboard.runtime.tickphase.quiet_phase`), so
+that no tick sees a message twice and the next none.
 """
 from __future__ import annotations
 
+import itertools
 import logging
 import math
 from dataclasses import dataclass, field
@@ -22,6 +26,7 @@ from onboard.config import PipelineConfig
 from onboard.detection.roughness import RoughnessSegment
 from onboard.pipeline import OnboardPipeline, PipelineStats
 from onboard.reports import Report
+from onboard.runtime.tickphase import TickPhase, quiet_phase
 from onboard.signalmap import SignalMap
 from onboard.signals import SignalTracker, TrackerStats, load_dbc
 from onboard.vehicle import Vehicle
@@ -105,6 +110,8 @@ def replay_frames(frames: Iterable[can.Message], vehicle: Vehicle, cfg: Pipeline
         if out.reports or out.segments or recorder is not None or traces_to is not None:
             _collect(out, t, recorder, reports, segments, traces_to)
 
+    frames, phase = probe_phase(frames, T, cfg.runtime.phase_probe_s, tracker.fast_ids(1.5 * T))
+    off = phase.offset_s
     for msg in frames:
         n += 1
         ts = msg.timestamp
@@ -112,20 +119,20 @@ def replay_frames(frames: Iterable[can.Message], vehicle: Vehicle, cfg: Pipeline
             tracker.stats.decode_error += 1
             continue
         if next_tick is None:
-            # the tick grid: half a period after the first frame, then every period, each tick
+            # the tick grid: at the quiet phase after the first frame, then every period, each tick
             # computed from the first (drift-free: summing periods onto an epoch timestamp drifts by
-            # ~0.1 µs a tick).  A message sent at the first frame's phase then lands mid-way between
-            # two ticks, not on one, where the timing jitter would make the tick hold it now once,
-            # now twice (a sample repeated, the next one skipped).
+            # ~0.1 µs a tick).  Every fast message then lands between two ticks, not on one, where
+            # the timing jitter would make the tick hold it now once, now twice (a sample repeated,
+            # the next one skipped).
             t_first = ts
             m = 1
-            next_tick = ts + T / 2
+            next_tick = ts + off
         elif ts < t_last - 1.0:
             tracker.stats.out_of_order += 1
             continue
         while ts > next_tick + 1e-9:
             tick(next_tick)
-            next_tick = t_first + T / 2 + m * T
+            next_tick = t_first + off + m * T
             m += 1
             if progress is not None and m % 500 == 0:
                 progress(next_tick - t_first)
@@ -142,6 +149,40 @@ def replay_frames(frames: Iterable[can.Message], vehicle: Vehicle, cfg: Pipeline
     traces = {k: np.asarray(v) for k, v in tr.items()} if keep_traces else {}
     return ReplayResult(reports, segments, pipe.stats, tracker.stats, n,
                         (t_last - t_first) if t_first is not None else 0.0, traces)
+
+
+def probe_phase(frames: Iterable[can.Message], period_s: float, probe_s: float,
+                fast_ids: set[int]) -> tuple[Iterable[can.Message], TickPhase]:
+    """Read the log's first ``probe_s`` seconds ahead and choose the tick phase from them.
+
+    Returns the frames (those read ahead, then the rest) and the phase relative to the first
+    frame with a finite timestamp: from the frames of ``fast_ids`` (the tracked messages of the
+    loop's cycle or faster; all frames where none of them comes), half a period with
+    ``probe_s`` 0 or no frames.
+    """
+    it = iter(frames)
+    if probe_s <= 0:
+        return it, TickPhase(period_s / 2, period_s / 2, 0)
+    head: list[can.Message] = []
+    t0 = None
+    for msg in it:
+        head.append(msg)
+        ts = msg.timestamp
+        if math.isfinite(ts):
+            if t0 is None:
+                t0 = ts
+            elif ts > t0 + probe_s:
+                break
+    if t0 is None:
+        return iter(head), TickPhase(period_s / 2, period_s / 2, 0)
+    stamps = [m.timestamp for m in head if m.arbitration_id in fast_ids and not m.is_extended_id]
+    if not stamps:
+        stamps = [m.timestamp for m in head]
+    phase = quiet_phase(np.asarray(stamps, float), t0, period_s)
+    level = logging.WARNING if phase.margin_s < 0.1 * period_s else logging.DEBUG
+    log.log(level, "ticks %.2f ms into the first frame's period, %.2f ms from the nearest phase of %d frames",
+            phase.offset_s * 1e3, phase.margin_s * 1e3, phase.frames)
+    return itertools.chain(head, it), phase
 
 
 def _collect(out, t: float, recorder, reports: list, segments: list, tr: dict | None) -> None:

@@ -63,6 +63,60 @@ def test_ratekeeper_is_drift_free_and_counts_overruns():
     assert (d - first) / 0.01 == pytest.approx(round((d - first) / 0.01), abs=1e-6)
 
 
+def test_ratekeeper_rephase_moves_the_grid_once_and_keeps_it():
+    c = FakeClock()
+    rk = Ratekeeper(100.0, clock=c, sleep=c.sleep)
+    first = rk.wait()
+    for _ in range(5):
+        rk.wait()
+    rk.rephase(0.0042)
+    d = rk.wait()
+    assert d == pytest.approx(first + 6 * 0.01 + 0.0042)
+    for _ in range(10):
+        d = rk.wait()
+    assert d == pytest.approx(first + 16 * 0.01 + 0.0042)
+    assert rk.stats.overruns == 0 and max(abs(j) for j in rk.stats.jitter) < 1e-9
+    with pytest.raises(ValueError):
+        rk.rephase(0.01)
+
+
+def test_live_loop_moves_its_ticks_off_the_frames_phase(vehicle):
+    """Frames that come at the loop's own tick phase (BodyMotion 0.05 ms before each deadline, with
+    0-0.1 ms of jitter) alias: a tick sees one twice, the next none.  After its first second the loop
+    moves its grid to the middle of the frames' widest gap; from then on no tick aliases.  The rate
+    keeper runs on a simulated clock; frames go through the port's own queue as the Notifier puts them."""
+    from replay.logs import drive_frames
+    from replay.sim.drive import simulate_drive
+    sim = simulate_drive(DriveSpec(duration_s=3.0, speed_mps=10.0, road_class="A", seed=3), vehicle)
+    c = FakeClock()
+    port = CanPort("virtual", channel())
+    try:
+        rt = OnboardRuntime(vehicle, PipelineConfig(), port)
+        rt.rk = Ratekeeper(100.0, clock=c, sleep=c.sleep)
+        rt.clock_offset = 1000.0                                   # the bus clock: the rate keeper's + 1000 s
+        shift = 1000.0 + c.t + 0.01 - 0.00005 - float(sim.t[0]) - 0.0002  # BodyMotion (0.2 ms into a slot) at the deadlines
+        frames = drive_frames(sim)
+        for m in frames:
+            m.timestamp += shift
+        i, aliased_at = 0, []
+        for _ in range(250):
+            t = rt.rk.wait() + rt.clock_offset
+            while i < len(frames) and frames[i].timestamp <= t:
+                port.q.put(frames[i])
+                i += 1
+            rt.tick(t)
+            aliased_at.append(rt.tracker.stats.tick_aliasing)
+        assert rt.tick_phase is not None and rt.tick_phase.margin_s > 0.004
+        assert aliased_at[99] > 30                                 # before the move: about half the ticks
+        assert aliased_at[-1] - aliased_at[110] == 0               # after it: none
+        body = rt.db.get_message_by_name("BodyMotion").frame_id
+        stamps = [m.timestamp for m in frames if m.arbitration_id == body]
+        t_last = rt.rk.deadline() + rt.clock_offset
+        assert min(abs(t_last - s) for s in stamps) > 0.004
+    finally:
+        port.close()
+
+
 def test_realtime_loop_undoes_its_scheduling_policy_so_later_threads_do_not_inherit_it():
     import os
     from onboard.runtime.realtime import realtime_loop

@@ -156,20 +156,74 @@ def test_wanted_signals_follow_vehicle_sensors(vehicle):
 
 
 def test_replay_ticks_hold_every_sample_once_on_a_drift_free_grid(vehicle):
-    """The message sent first in each slot (BodyMotion, with 0–0.1 ms jitter) must not straddle the
-    ticks: every tick holds the next sample of every channel, none repeated or skipped, and the tick
-    times lie on first frame + T/2 + k·T without drift over the drive."""
+    """The messages (all sent in the first millisecond of each slot, with 0–0.1 ms jitter) must not
+    straddle the ticks: every tick holds the next sample of every channel, none repeated or skipped,
+    the tick times lie on first frame + φ + k·T without drift over the drive, and φ, chosen from
+    the first second, is more than 4 ms from every fast frame's phase."""
     from replay.sim.drive import DriveSpec, simulate_drive
     from replay.sim.template_bank import pipeline_rows
     channels = ("SuspDeflFL", "BodyAccelZ", "RollRate")
     sim = simulate_drive(DriveSpec(duration_s=60.0, seed=31, road_class="B"), vehicle, vehicle)
     t, x = pipeline_rows(sim, vehicle, channels)
-    first = min(m.timestamp for m in drive_frames(sim))
-    k = np.round((t - first - 0.005) / 0.01)
-    assert np.max(np.abs(t - (first + 0.005 + 0.01 * k))) < 1e-6
+    frames = drive_frames(sim)
+    first = frames[0].timestamp
+    phi = (t[0] - first) % 0.01
+    k = np.round((t - first - phi) / 0.01)
+    assert np.max(np.abs(t - (first + phi + 0.01 * k))) < 1e-6
     assert np.all(np.diff(k) == 1)
+    fast = make_tracker(vehicle, PipelineConfig()).fast_ids(0.015)
+    ph = np.array([(m.timestamp - first - phi) % 0.01 for m in frames if m.arbitration_id in fast])
+    assert np.min(np.minimum(ph, 0.01 - ph)) > 0.004
     # each tick holds the sample sent just before it: the simulator's own values, up to the DBC resolution
     idx = np.searchsorted(sim.t, t) - 1
     for j, (c, res) in enumerate(zip(channels, (5e-5, 0.002, 0.0002))):
         err = np.abs(x[:, j] - sim.signals[c][idx])
         assert np.max(err) <= res / 2 + 1e-9, c
+
+
+def test_quiet_phase_ticks_in_the_middle_of_the_widest_gap():
+    from onboard.runtime.tickphase import quiet_phase
+    T = 0.01
+    clustered = 100.0 + np.concatenate([k * T + np.array([0.0002, 0.0004, 0.0006]) for k in range(50)])
+    p = quiet_phase(clustered, 100.0002, T)                  # phases 0, 0.2, 0.4 ms: the gap 0.4 … 10 ms
+    assert p.offset_s == pytest.approx(0.0052) and p.margin_s == pytest.approx(0.0048) and p.frames == 150
+    wrap = np.array([0.0095, 0.0195, 0.0005, 0.0105])        # across the period's end: gap 0.5 … 9.5 ms
+    assert quiet_phase(wrap, 0.0, T).offset_s == pytest.approx(0.005)
+    spread = np.array([0.0, 0.0025, 0.005, 0.0072])           # the widest gap: 7.2 … 10 ms
+    assert quiet_phase(spread, 0.0, T).offset_s == pytest.approx(0.0086)
+    two = np.array([0.0, 0.005, 0.0101, 0.0151])            # two gaps of ~5 ms: the one closing the first slot
+    assert quiet_phase(two, 0.0, T).offset_s == pytest.approx(0.0075, abs=1e-4)
+    same = np.full(20, 3.0)                                   # two-decimal timestamps: all one phase
+    assert quiet_phase(same, 3.0, T).offset_s == pytest.approx(0.005)
+    assert quiet_phase(np.array([np.nan, np.inf]), 0.0, T).offset_s == pytest.approx(0.005)
+    at_origin = quiet_phase(np.array([0.005, 0.015]), 0.0, T)  # the middle falls on the origin's phase
+    assert at_origin.offset_s == pytest.approx(T)
+    with pytest.raises(ValueError):
+        quiet_phase(clustered, 0.0, 0.0)
+
+
+def test_a_message_on_the_first_frames_half_period_is_not_aliased(vehicle, short_drive):
+    """BodyMotion sent 5.2 ms into the slot lies where a grid anchored half a period after the first
+    frame would tick: with its 0–0.1 ms jitter that tick would see it now twice, now not at all (the
+    old rule, ``phase_probe_s = 0``). The tick phase chosen from the frames keeps every sample
+    once, and the replay reports what the unshifted log gives."""
+    import copy
+    import dataclasses
+    db = make_tracker(vehicle, PipelineConfig()).db
+    body = db.get_message_by_name("BodyMotion").frame_id
+    frames = drive_frames(short_drive)
+    shifted = []
+    for m in frames:
+        if m.arbitration_id == body:
+            m = copy.copy(m)
+            m.timestamp += 0.0052
+        shifted.append(m)
+    shifted.sort(key=lambda m: m.timestamp)
+    cfg = PipelineConfig()
+    old = dataclasses.replace(cfg, runtime=dataclasses.replace(cfg.runtime, phase_probe_s=0.0))
+    base, new, anchored = _replay(frames, vehicle), _replay(shifted, vehicle), _replay(shifted, vehicle, old)
+    assert base.signals.tick_aliasing == 0 and new.signals.tick_aliasing == 0
+    assert anchored.signals.tick_aliasing > 0.25 * anchored.pipeline.ticks
+    a, b = base.reports, new.reports
+    assert a and [r.label for r in a] == [r.label for r in b]
+    assert max(abs(x.lat - y.lat) + abs(x.lon - y.lon) for x, y in zip(a, b)) < 1e-6

@@ -85,6 +85,7 @@ def test_config_defaults_and_bad_keys(tmp_path):
     ("stale_periods", 0.0, "stale_periods must be > 0"),
     ("warmup_s", -1.0, "warmup_s must be >= 0"),
     ("gps_wait_s", float("nan"), "gps_wait_s must be >= 0"),
+    ("phase_probe_s", -0.5, "phase_probe_s must be >= 0"),
     ("vehicle_id", "", "vehicle_id must not be empty"),
 ])
 def test_runtime_values_out_of_range_are_refused_naming_the_key(key, value, needle):

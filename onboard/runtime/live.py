@@ -7,6 +7,9 @@ Each tick (100 Hz by default, drift-free deadlines from
    tracker (time = the frames' bus timestamps);
 2. take the snapshot at the tick time and run the same
    :class:`~onboard.pipeline.OnboardPipeline` step as a replay;
+   once the first ``phase_probe_s`` seconds of frames are in, the loop moves its
+   grid (once) to tick where no fast message's frames come
+   (:func:`~onboard.runtime.tickphase.quiet_phase`), as a replay does;
 3. arbitrate the damping mode (:class:`~onboard.runtime.damping.DampingArbiter`)
    and send ``DampingModeCmd`` at 10 Hz and on change.
 
@@ -16,11 +19,14 @@ Tick times are the rate keeper's deadlines mapped onto the bus clock
 from __future__ import annotations
 
 import logging
+import math
 import signal
 import threading
 import time
 from dataclasses import dataclass, field
 from typing import Callable
+
+import numpy as np
 
 from onboard.config import PipelineConfig
 from onboard.pipeline import OnboardPipeline, TickOutput
@@ -28,6 +34,7 @@ from onboard.reports import Report
 from onboard.runtime.bus import CanPort
 from onboard.runtime.damping import DampingArbiter, FixedModeSource, ModeSource
 from onboard.runtime.ratekeeper import Ratekeeper
+from onboard.runtime.tickphase import TickPhase, quiet_phase
 from onboard.signals import SignalTracker, load_dbc
 from onboard.vehicle import Vehicle
 from replay.logs import FrameEncoder
@@ -57,6 +64,11 @@ class OnboardRuntime:
         self.enc = FrameEncoder(self.db)
         self.hooks = hooks or RuntimeHooks()
         self.rk = Ratekeeper(1.0 / cfg.runtime.period_s)
+        self.clock_offset = time.time() - time.monotonic()     # rate keeper (monotonic) → bus clock (epoch)
+        self._fast = self.tracker.fast_ids(1.5 * cfg.runtime.period_s)
+        self._probe: list[float] | None = [] if cfg.runtime.phase_probe_s > 0 else None
+        #: the tick phase chosen from the first frames (None until then, or with phase_probe_s 0)
+        self.tick_phase: TickPhase | None = None
         self.reports: list[Report] = []
         self.stop_event = threading.Event()
         self.last_out: TickOutput | None = None
@@ -66,11 +78,16 @@ class OnboardRuntime:
             self.recorder = McapRecorder(record)
 
     def tick(self, t: float) -> TickOutput:
+        probe = self._probe
         for m in self.port.drain():
             if self.recorder is not None:
                 self.recorder.frame(m)
+            if probe is not None and m.arbitration_id in self._fast and math.isfinite(m.timestamp):
+                probe.append(m.timestamp)
             self.tracker.update(m.timestamp, m.arbitration_id, m.data, is_extended=m.is_extended_id,
                                 is_remote=m.is_remote_frame, is_error=m.is_error_frame)
+        if probe and probe[-1] - probe[0] >= self.cfg.runtime.phase_probe_s:
+            self._rephase(probe)
         snap = self.tracker.snapshot(t)
         out = self.pipeline.step(snap)
         actual = int(snap.value("DampingModeActual")) if snap.valid("DampingModeActual") else None
@@ -92,9 +109,27 @@ class OnboardRuntime:
         self.last_out = out
         return out
 
+    def _rephase(self, stamps: list[float]) -> None:
+        """Move the rate keeper's grid (once) so that the ticks, on the bus clock, fall in the middle
+        of the widest gap between the fast messages' frame phases."""
+        T = self.rk.interval
+        ph = quiet_phase(np.asarray(stamps, float), stamps[0], T)
+        self._probe = None
+        self.tick_phase = ph
+        if not self.rk.started:
+            return
+        nxt = self.rk.deadline(self.rk.frame + 1) + self.clock_offset
+        delay = (stamps[0] + ph.offset_s - nxt) % T
+        if delay >= T:                       # the modulo of a float can round up to T
+            delay = 0.0
+        self.rk.rephase(delay)
+        level = logging.WARNING if ph.margin_s < 0.1 * T else logging.INFO
+        log.log(level, "tick grid moved %.2f ms later: ticks %.2f ms from the nearest of %d frames' phases",
+                delay * 1e3, ph.margin_s * 1e3, ph.frames)
+
     def run(self, duration_s: float | None = None, realtime: bool = True) -> dict:
         from onboard.runtime.realtime import realtime_loop
-        offset = time.time() - time.monotonic()
+        offset = self.clock_offset = time.time() - time.monotonic()
         t_end = None if duration_s is None else time.monotonic() + duration_s
         with realtime_loop(priority=50 if realtime else None):
             while not self.stop_event.is_set() and (t_end is None or time.monotonic() < t_end):

@@ -71,6 +71,10 @@ class Ratekeeper:
         self._woke_late = False
 
     @property
+    def started(self) -> bool:
+        return self._t0 is not None
+
+    @property
     def frame(self) -> int:
         """Index of the current tick on the grid."""
         return self._k
@@ -78,6 +82,19 @@ class Ratekeeper:
     def deadline(self, k: int | None = None) -> float:
         assert self._t0 is not None
         return self._t0 + (self._k if k is None else k) * self.interval
+
+    def rephase(self, delay_s: float) -> None:
+        """Move the grid ``delay_s`` later (``0 ≤ delay_s < T``), once: the next deadline and every
+        one after it come that much later, so the loop can tick at a phase of its choosing (where
+        no frame comes, :mod:`onboard.runtime.tickphase`).  The interval that holds the move is
+        ``T + delay_s``; no tick is skipped or counted late for it."""
+        if not 0.0 <= delay_s < self.interval:
+            raise ValueError(f"rephase: delay must be in [0, {self.interval}), got {delay_s}")
+        if self._t0 is None:
+            self.start()
+        self._t0 += delay_s
+        if self._last_start is not None:
+            self._last_start += delay_s       # the longer interval is the move, not jitter
 
     def start(self) -> float:
         """Fix the grid at now + T; return the first deadline."""
