@@ -17,6 +17,7 @@ the ticks that saw a message twice or not at all, for each variant:
   a grid anchored on the first frame ticks);
 * the four 100 Hz messages spread over the slot (0, 2.5, 5, 7.5 ms);
 * every 100 Hz message but the first 4.4–4.8 ms later;
+* 1 % and 0.1 % of the 100 Hz frames lost (each tick that misses one holds the last sample);
 * timestamps rounded to 3 and to 2 decimals (real candump files vary).
 
 Run: python benchmarks/message_phase.py [--drives 6] [--off 0.2]
@@ -32,6 +33,7 @@ from typing import Callable
 
 import can
 import cantools
+import numpy as np
 from tqdm import tqdm
 
 from dbc import DBC_PATH
@@ -45,6 +47,10 @@ from replay.sim.scoring import fmt, merge, score
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from detection_accuracy import plant_for, suite  # noqa: E402
+
+
+#: the simulator's 100 Hz messages
+FAST = {"BodyMotion", "VehicleMotion", "SuspensionDeflection", "WheelSpeeds"}
 
 
 def shifted(frames: list[can.Message], ids: dict[int, str], shifts: dict[str, float]) -> list[can.Message]:
@@ -70,6 +76,13 @@ def rounded(frames: list[can.Message], decimals: int) -> list[can.Message]:
     return out
 
 
+def dropped(frames: list[can.Message], ids: dict[int, str], names: set[str], share: float, seed: int = 0) -> list[can.Message]:
+    """The frames less a random ``share`` of those of the named messages (lost on the bus)."""
+    rng = np.random.default_rng(seed)
+    lose = rng.random(len(frames)) < share
+    return [m for m, x in zip(frames, lose) if not (x and ids.get(m.arbitration_id) in names)]
+
+
 def variants(ids: dict[int, str]) -> dict[str, Callable[[list[can.Message]], list[can.Message]]]:
     """Name → how the variant makes its frames from the simulated ones (see the module's docstring)."""
     return {
@@ -80,6 +93,8 @@ def variants(ids: dict[int, str]) -> dict[str, Callable[[list[can.Message]], lis
                                                                   "WheelSpeeds": 0.0069}),
         "all but the first +4.4-4.8 ms": lambda f: shifted(f, ids, {"VehicleMotion": 0.0048, "SuspensionDeflection": 0.0046,
                                                                     "WheelSpeeds": 0.0044}),
+        "1 % of the 100 Hz frames lost": lambda f: dropped(f, ids, FAST, 0.01),
+        "0.1 % of the 100 Hz frames lost": lambda f: dropped(f, ids, FAST, 0.001),
         "3 decimals": lambda f: rounded(f, 3),
         "2 decimals": lambda f: rounded(f, 2),
     }

@@ -94,6 +94,8 @@ class OnboardPipeline:
         self._last_fix_age_key: float | None = None
         self._mode = vehicle.default_mode
         self._y = np.zeros(len(self.outputs))
+        #: a sample this old got no new frame since the last tick (its message lost one)
+        self._fresh_age = cfg.runtime.period_s
 
     @staticmethod
     def wanted_signals(vehicle: Vehicle) -> list[str]:
@@ -146,7 +148,14 @@ class OnboardPipeline:
             v = vals["VehicleSpeed"][0]
             w1, w2 = float(w_hat[0]), float(w_hat[1])
             if self.channels:
-                dets = self.detector.step(t, s, v, w1, w2, [vals[c][0] for c in self.channels])
+                chv = [vals[c] for c in self.channels]
+                fresh = self._fresh_age
+                held = None
+                for sv in chv:
+                    if sv[1] >= fresh:           # no new frame since the last tick: a held sample
+                        held = tuple(x[1] >= fresh for x in chv)
+                        break
+                dets = self.detector.step(t, s, v, w1, w2, [x[0] for x in chv], held)
             else:
                 dets = self.detector.step(t, s, v, w1, w2)
             if dets:

@@ -596,3 +596,29 @@ def test_detection_accuracy_reads_each_models_training_seeds_from_its_file(tmp_p
         meta = read_meta(p)
         assert lo == int(meta["training.seed0"]) and hi - lo + 1 == int(meta["drives"])
         assert hi < 100 or lo > 223          # the suite and the second set stay held out
+
+
+def test_held_samples_are_interpolated_once_the_next_one_comes():
+    """A channel that got no new frame at a tick (held: the last value repeats) is filled in by linear
+    interpolation in time between the samples either side, when the next one comes; the other
+    channels and a run still open are left as they are."""
+    det = WindowDetector(DetectorConfig(), None)
+    C = len(det.channels)
+    assert C >= 2
+    t = [0.01 * k for k in range(12)]
+    t[5] += 0.004                                   # uneven tick times: interpolation is in time
+    for k in range(12):
+        vals = [float(k)] * C
+        held = [False] * C
+        if k in (4, 5):
+            vals[0], held[0] = 3.0, True            # channel 0 lost two frames: the tick holds 3.0
+        if k >= 10:
+            vals[1], held[1] = 9.0, True            # channel 1 holds to the end
+        det.step(t[k], 0.1 * k, 10.0, 0.0, 0.0, vals, tuple(held) if any(held) else None)
+    col = det._buf[:12, 6:]
+    frac = (np.array(t[4:6]) - t[3]) / (t[6] - t[3])
+    assert np.allclose(col[4:6, 0], 3.0 + 3.0 * frac)
+    assert np.array_equal(col[:, 0][[0, 1, 2, 3, 6, 7, 8, 9, 10, 11]], [0, 1, 2, 3, 6, 7, 8, 9, 10, 11])
+    assert np.array_equal(col[:, 1], [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 9, 9])
+    det.reset()
+    assert det._held_from == [None] * C and not det._holding

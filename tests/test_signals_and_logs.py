@@ -227,3 +227,19 @@ def test_a_message_on_the_first_frames_half_period_is_not_aliased(vehicle, short
     a, b = base.reports, new.reports
     assert a and [r.label for r in a] == [r.label for r in b]
     assert max(abs(x.lat - y.lat) + abs(x.lon - y.lon) for x, y in zip(a, b)) < 1e-6
+
+
+def test_lost_accelerometer_frames_do_not_make_false_reports(vehicle):
+    """3 % of the BodyMotion frames lost: each tick that misses one holds the last accelerometer and
+    roll-rate sample, which the whitened templates read as a spike (4 false reports on this drive
+    before); the learned decision's window fills held samples in once the next comes, and the
+    replay reports what the whole log gives."""
+    sim = simulate_drive(DriveSpec(duration_s=30, seed=12, speed_mps=15.0, road_class="B"), vehicle)
+    frames = drive_frames(sim)
+    body = make_tracker(vehicle, PipelineConfig()).db.get_message_by_name("BodyMotion").frame_id
+    rng = np.random.default_rng(1)
+    lost = [m for m in frames if not (m.arbitration_id == body and rng.random() < 0.03)]
+    a, b = _replay(frames, vehicle), _replay(lost, vehicle)
+    assert b.signals.tick_aliasing > 20 and b.signals.counter_jump > 20
+    assert a.reports and [r.label for r in a.reports] == [r.label for r in b.reports]
+    assert max(abs(x.lat - y.lat) + abs(x.lon - y.lon) for x, y in zip(a.reports, b.reports)) < 1e-5

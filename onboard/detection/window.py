@@ -336,12 +336,20 @@ class WindowDetector:
         self._group_last_s = -math.inf
         self._s_now = 0.0
         self._plant_next = 0           # absolute index of the first row the wheel-hop bands have not had
+        # per channel: the absolute index of the first of its rows since held (no new frame), or None
+        self._held_from: list[int | None] = [None] * len(self.layout.channels)
+        self._holding = False
         if self.plant is not None:
             self.plant.restart()
 
     # ------------------------------------------------------------------
-    def step(self, t: float, s: float, v: float, w1: float, w2: float, channels) -> list[Detection]:
-        """Feed one tick (time, odometer, speed, v̂₁, v̂₂, raw channel values); return what is decided."""
+    def step(self, t: float, s: float, v: float, w1: float, w2: float, channels,
+             held: tuple[bool, ...] | None = None) -> list[Detection]:
+        """Feed one tick (time, odometer, speed, v̂₁, v̂₂, raw channel values); return what is decided.
+
+        ``held[c]``: channel ``c`` got no new frame since the last tick (a frame lost on the bus), so its
+        value repeats the last one; once a new sample comes, the held rows are filled in by linear
+        interpolation between the samples on either side, before any window holding them is judged."""
         cfg, lay = self.cfg, self.layout
         self._s_now = s
         if self._n == len(self._buf):
@@ -349,6 +357,8 @@ class WindowDetector:
         ok = v >= cfg.min_speed_mps and math.isfinite(w1) and math.isfinite(w2)
         a = max(abs(w1), abs(w2)) / lay.th2(v) if ok else 0.0
         self._buf[self._n] = (t, s, v, w1, w2, a, *channels)
+        if held is not None or self._holding:
+            self._mend_held(held)
         if a > lay.c0:
             self._untested.append((self._base + self._n, s))
         self._n += 1
@@ -457,6 +467,28 @@ class WindowDetector:
         else:
             label = classify(v1, v2, th1, th2, cfg.th_perc, bool(lead < 0.0)) or "small_pothole_left"
         return Detection(label, float(t[i0]), float(s[i0]), float(t[hi - 1]), v1, v2, vbar)
+
+    def _mend_held(self, held: tuple[bool, ...] | None) -> None:
+        """Open a held run for each channel that holds at the row just written; close the runs of the
+        channels fresh again by interpolating their held rows between the rows on either side."""
+        j = self._base + self._n                      # the row just written (absolute)
+        hf = self._held_from
+        for c in range(len(hf)):
+            h = held is not None and held[c]
+            if h:
+                if hf[c] is None:
+                    hf[c] = j
+                continue
+            start = hf[c]
+            if start is None:
+                continue
+            hf[c] = None
+            a, b = start - 1 - self._base, j - self._base           # the fresh rows around the run
+            if a >= 0:
+                col, buf = 6 + c, self._buf
+                frac = (buf[a + 1:b, 0] - buf[a, 0]) / (buf[b, 0] - buf[a, 0])
+                buf[a + 1:b, col] = buf[a, col] + frac * (buf[b, col] - buf[a, col])
+        self._holding = any(x is not None for x in hf)
 
     def _feed_plant(self) -> None:
         """Hand the rows since the last block to the wheel-hop bands, as deflection rates."""

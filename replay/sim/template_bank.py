@@ -70,7 +70,7 @@ class _ChannelRecorder(WindowDetector):
         super().__init__(PipelineConfig().detector, None, WindowLayout(channels=channels))
         self.rows: list[tuple[float, ...]] = []
 
-    def step(self, t, s, v, w1, w2, channels):          # type: ignore[override]
+    def step(self, t, s, v, w1, w2, channels, held=None):    # type: ignore[override]
         self.rows.append((t, *channels))
         return []
 
