@@ -18,7 +18,10 @@ the ticks that saw a message twice or not at all, for each variant:
 * the four 100 Hz messages spread over the slot (0, 2.5, 5, 7.5 ms);
 * every 100 Hz message but the first 4.4–4.8 ms later;
 * 1 % and 0.1 % of the 100 Hz frames lost (each tick that misses one holds the last sample);
-* timestamps rounded to 3 and to 2 decimals (real candump files vary).
+* timestamps rounded to 3 and to 2 decimals (real candump files vary);
+* the deflections *sampled* 2.5 and 5 ms after the body sensors, their message sent as much later
+  (a suspension ECU of its own: the drive simulated again with ``DriveSpec.defl_delay_s``, so the
+  samples differ, as they would on such a car; the decision was trained on sensors sampled together).
 
 Run: python benchmarks/message_phase.py [--drives 6] [--off 0.2]
 """
@@ -26,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import dataclasses
 import logging
 import sys
 from pathlib import Path
@@ -100,6 +104,10 @@ def variants(ids: dict[int, str]) -> dict[str, Callable[[list[can.Message]], lis
     }
 
 
+#: variants simulated again: name → DriveSpec.defl_delay_s
+RESAMPLED = {"deflections sampled 2.5 ms later": 0.0025, "deflections sampled 5 ms later": 0.005}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--drives", type=int, default=6, help="drives of the suite (seeds 100…; default 6)")
@@ -114,16 +122,20 @@ def main() -> None:
     ids = {m.frame_id: m.name for m in db.messages}
     todo = variants(ids)
     totals: dict[str, dict] = {}
-    aliasing: dict[str, list[int]] = {name: [0, 0] for name in todo}
+    aliasing: dict[str, list[int]] = {name: [0, 0] for name in [*todo, *RESAMPLED]}
     with one_core():
         for spec in tqdm(list(suite(args.drives, args.duration)), desc="drives", file=sys.stderr):
-            r = simulate_drive(spec, plant_for(v, args.off, spec.seed), v)
+            plant = plant_for(v, args.off, spec.seed)
+            r = simulate_drive(spec, plant, v)
             frames = drive_frames(r)
-            for name, make in todo.items():
-                tracker = make_tracker(v, cfg)
-                res = replay_frames(make(frames), v, cfg, tracker)
-                totals[name] = merge(totals.get(name, {}), score(r.truth_features, [x.to_dict() for x in res.reports]))
-                aliasing[name][0] += getattr(res.signals, "tick_aliasing", 0)
+            runs = [(name, r, make(frames)) for name, make in todo.items()]
+            for name, delay in RESAMPLED.items():
+                rd = simulate_drive(dataclasses.replace(spec, defl_delay_s=delay), plant, v)
+                runs.append((name, rd, drive_frames(rd)))
+            for name, rr, fr in runs:
+                res = replay_frames(fr, v, cfg, make_tracker(v, cfg))
+                totals[name] = merge(totals.get(name, {}), score(rr.truth_features, [x.to_dict() for x in res.reports]))
+                aliasing[name][0] += res.signals.tick_aliasing
                 aliasing[name][1] += res.pipeline.ticks
     plant = "nominal" if not args.off else f"~{args.off:.0%} off the vehicle file"
     print(f"--- {args.drives} drives of {args.duration:g} s, plant {plant}; default car and model")

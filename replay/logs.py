@@ -137,8 +137,9 @@ PHASE = {"BodyMotion": 0.0002, "VehicleMotion": 0.0004, "SuspensionDeflection": 
 def drive_frames(result, db: cantools.database.Database | None = None, rng_seed: int = 0) -> list[can.Message]:
     """The CAN frames of a simulated drive, encoded through the DBC by signal name.
 
-    Messages go out at their cycle times with a fixed phase per message and a
-    small timing jitter; rolling counters increment per frame.
+    Messages go out at their cycle times with a fixed phase per message (later by the drive's
+    ``delays_s`` for a message whose sensors were sampled later) and a small timing jitter;
+    rolling counters increment per frame.
     """
     enc = FrameEncoder(db, seed=rng_seed)
     rng = np.random.default_rng(rng_seed)
@@ -146,10 +147,11 @@ def drive_frames(result, db: cantools.database.Database | None = None, rng_seed:
     frames: list[can.Message] = []
     K = len(result.t)
     jitter = rng.uniform(0, 0.0001, K)
+    phase = {name: p + getattr(result, "delays_s", {}).get(name, 0.0) for name, p in PHASE.items()}
     for k in range(K):
         t = result.t[k]
         for name, values in sensor_values(sig, k).items():
-            frames.append(enc.encode(name, t + PHASE[name] + jitter[k], values))
+            frames.append(enc.encode(name, t + phase[name] + jitter[k], values))
         if k % 10 == 0:
             frames.append(enc.encode("DampingModeStatus", t + PHASE["DampingModeStatus"] + jitter[k],
                                      {"DampingModeActual": int(sig["DampingModeActual"][k])}))

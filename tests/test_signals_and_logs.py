@@ -243,3 +243,27 @@ def test_lost_accelerometer_frames_do_not_make_false_reports(vehicle):
     assert b.signals.tick_aliasing > 20 and b.signals.counter_jump > 20
     assert a.reports and [r.label for r in a.reports] == [r.label for r in b.reports]
     assert max(abs(x.lat - y.lat) + abs(x.lon - y.lon) for x, y in zip(a.reports, b.reports)) < 1e-5
+
+
+def test_simulator_samples_the_deflections_later_when_asked(vehicle):
+    """``DriveSpec.defl_delay_s``: the deflection sensors sampled (and their message sent) later than the
+    body sensors, as on a car whose suspension ECU samples on its own; the same road and noise draws."""
+    import dataclasses
+    spec = DriveSpec(duration_s=10, seed=21, speed_mps=15.0, road_class="B")
+    a = simulate_drive(spec, vehicle)
+    b = simulate_drive(dataclasses.replace(spec, defl_delay_s=0.005), vehicle)
+    q = a.truth_traces["q1"]                        # the front-left deflection at the sample times, noise-free
+    mid = (q[:-1] + q[1:]) / 2                      # half a period later, about
+    qb, qa = b.signals["SuspDeflFL"][:-1], a.signals["SuspDeflFL"][:-1]
+    assert np.sqrt(np.mean((qb - mid) ** 2)) < 0.5 * np.sqrt(np.mean((qb - q[:-1]) ** 2))
+    assert np.sqrt(np.mean((qa - q[:-1]) ** 2)) < 0.5 * np.sqrt(np.mean((qa - mid) ** 2))
+    assert np.array_equal(a.signals["BodyAccelZ"], b.signals["BodyAccelZ"])
+    ids = {m.name: m.frame_id for m in make_tracker(vehicle, PipelineConfig()).db.messages}
+
+    def phase(result, name):
+        st = np.array([m.timestamp for m in drive_frames(result) if m.arbitration_id == ids[name]])
+        return float(np.median(st - result.t[: len(st)]))
+    assert phase(b, "SuspensionDeflection") - phase(a, "SuspensionDeflection") == pytest.approx(0.005, abs=1e-6)
+    assert phase(b, "BodyMotion") == pytest.approx(phase(a, "BodyMotion"), abs=1e-9)
+    with pytest.raises(ValueError, match="defl_delay_s"):
+        simulate_drive(dataclasses.replace(spec, defl_delay_s=0.01), vehicle)

@@ -63,6 +63,7 @@ class DriveSpec:
     undulation: tuple[float, ...] | None = None     # (amplitude m, wavelength m[, from m, to m]): a long-wave swell
     ranges: FeatureRanges = field(default_factory=FeatureRanges)
     pothole_model: str = "envelope"           # or "multiphase": pothole crossings by the chapter 2 model
+    defl_delay_s: float = 0.0                 # deflections sampled (and their message sent) this long after the body sensors
 
 
 @dataclass
@@ -78,6 +79,8 @@ class DriveResult:
     road: Road
     plant_vehicle: Vehicle
     mode: int
+    #: per message, how much later than the others in its slot it is sent (its sensors sampled as late)
+    delays_s: dict[str, float] = field(default_factory=dict)
 
 
 def speed_profile(spec: DriveSpec, rng: np.random.Generator, n: int, dt: float) -> np.ndarray:
@@ -259,6 +262,9 @@ def simulate_drive(spec: DriveSpec, plant_vehicle: Vehicle, sensors_vehicle: Veh
     K = n // step
     idx = np.arange(K) * step + step - 1
     t = spec.start_time + (idx + 1) * dt
+    if not 0.0 <= spec.defl_delay_s < spec.sample_period_s:
+        raise ValueError(f"defl_delay_s must be in [0, {spec.sample_period_s}), got {spec.defl_delay_s}")
+    didx = np.minimum(idx + int(round(spec.defl_delay_s / dt)), n - 1)
     acc = out.accel_z[: K * step].reshape(K, step).mean(axis=1)
     accel_bias = spec.accel_bias_mps2 if spec.accel_bias_mps2 is not None else rng.uniform(-0.3, 0.3)
     roll_bias = spec.roll_bias_rps if spec.roll_bias_rps is not None else rng.uniform(-0.01, 0.01)
@@ -269,7 +275,7 @@ def simulate_drive(spec: DriveSpec, plant_vehicle: Vehicle, sensors_vehicle: Veh
     sig["RollRate"] = out.roll_rate[idx] + roll_bias + rng.normal(0, spec.roll_noise, K) if sens.roll_rate else np.zeros(K)
     for j, c in enumerate(("FL", "FR", "RL", "RR")):
         if c in sens.susp_defl:
-            sig[f"SuspDefl{c}"] = np.clip(out.defl[idx, j] + rng.normal(0, spec.defl_noise, K), -0.15, 0.15)
+            sig[f"SuspDefl{c}"] = np.clip(out.defl[didx, j] + rng.normal(0, spec.defl_noise, K), -0.15, 0.15)
         else:
             sig[f"SuspDefl{c}"] = np.zeros(K)
         sig[f"WheelSpeed{c}"] = (np.clip(speed / R * (1 + rng.normal(0, 0.002, K)), 0, 300)
@@ -324,7 +330,8 @@ def simulate_drive(spec: DriveSpec, plant_vehicle: Vehicle, sensors_vehicle: Veh
         "accel_bias": np.full(K, accel_bias), "roll_bias": np.full(K, roll_bias),
     }
     return DriveResult(t=t, signals=sig, gps_t=gps_t, gps=gps, truth_features=truth, truth_traces=traces,
-                       road=road, plant_vehicle=plant_vehicle, mode=mode)
+                       road=road, plant_vehicle=plant_vehicle, mode=mode,
+                       delays_s={"SuspensionDeflection": spec.defl_delay_s} if spec.defl_delay_s else {})
 
 
 def _front_heave_velocity(out, v: Vehicle, dt: float) -> np.ndarray:
