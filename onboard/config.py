@@ -23,6 +23,7 @@ class RuntimeConfig:
     period_s: float = 0.01               # loop period (100 Hz)
     stale_periods: float = 3.0           # a message is stale after this many cycle times without a frame
     warmup_s: float = 2.0                # detection waits this long after a (re)start of the estimator
+    coast_s: float = 0.5                 # after a pause this short, estimator and detector go on from their state (0: always restart)
     gps_wait_s: float = 15.0             # a report waits this long for a later GPS fix before dead reckoning
     phase_probe_s: float = 1.0           # the loop watches the frames this long to tick where none comes (0: half a period after the first)
 
@@ -30,7 +31,7 @@ class RuntimeConfig:
         for name in ("period_s", "stale_periods"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
-        for name in ("warmup_s", "gps_wait_s", "phase_probe_s"):
+        for name in ("warmup_s", "gps_wait_s", "phase_probe_s", "coast_s"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if not self.vehicle_id:

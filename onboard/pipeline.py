@@ -11,7 +11,11 @@ Per tick:
 2. if a required signal (the model's outputs and ``VehicleSpeed``) is stale
    or missing, detection pauses (an open event is dropped, the roughness
    integral restarts); when they are all back, the estimator and observer
-   restart and detection resumes after ``warmup_s``;
+   restart and detection resumes after ``warmup_s`` — or, after a pause of at
+   most ``coast_s`` (a burst of lost frames), the estimator and observer go on
+   from their state (bias estimates kept) and the detector from its buffer (the
+   missed ticks filled in, :meth:`~onboard.detection.window.WindowDetector.bridge`),
+   with no warm-up;
 3. the damping mode in force (``DampingModeActual``; the vehicle's
    ``default_mode`` until the damper ECU reports one) selects gain and c_s;
 4. x̂ (JDP or KF), ŵ = [v̂₁, v̂₂] (observer 3.5), the odometer and GPS track;
@@ -61,6 +65,7 @@ class PipelineStats:
     paused_ticks: int = 0
     pauses: int = 0
     restarts: int = 0
+    resumes: int = 0                     # pauses short enough to go on from the estimator's state
     detections: int = 0
     reports: int = 0
     unlocated: int = 0
@@ -89,13 +94,13 @@ class OnboardPipeline:
             c for c in self.channels if c not in self.outputs)
         self.stats = PipelineStats()
         self._active = False
+        self._paused_at: float | None = None       # when detection paused (None: never ran, or restarted)
+        self._missed = 0                           # ticks paused since then
         self._warm_until = -math.inf
         self._pending: list[Detection] = []
         self._last_fix_age_key: float | None = None
         self._mode = vehicle.default_mode
         self._y = np.zeros(len(self.outputs))
-        #: a sample this old got no new frame since the last tick (its message lost one)
-        self._fresh_age = cfg.runtime.period_s
 
     @staticmethod
     def wanted_signals(vehicle: Vehicle) -> list[str]:
@@ -123,14 +128,21 @@ class OnboardPipeline:
             if sv is None or not sv[2]:
                 return self._pause(t, vals, out)
         if not self._active:
-            if st.active_ticks or st.pauses:
-                st.restarts += 1
-                log.info("t=%.2f: signals back, estimator restarted", t)
-            self.estimator.reset()
-            self.observer.reset()
-            self.detector.reset()
-            self._warm_until = t + self.cfg.runtime.warmup_s
+            rt = self.cfg.runtime
+            if self._paused_at is not None and t - self._paused_at <= rt.coast_s:
+                st.resumes += 1
+                log.info("t=%.2f: signals back after %.2f s, estimator goes on", t, t - self._paused_at)
+                self.detector.bridge(self._missed)
+            else:
+                if st.active_ticks or st.pauses:
+                    st.restarts += 1
+                    log.info("t=%.2f: signals back, estimator restarted", t)
+                self.estimator.reset()
+                self.observer.reset()
+                self.detector.reset()
+                self._warm_until = t + rt.warmup_s
             self._active = True
+            self._paused_at = None
         st.active_ticks += 1
         y = self._y
         for i, name in enumerate(self.outputs):        # all valid: required holds the outputs
@@ -148,14 +160,9 @@ class OnboardPipeline:
             v = vals["VehicleSpeed"][0]
             w1, w2 = float(w_hat[0]), float(w_hat[1])
             if self.channels:
-                chv = [vals[c] for c in self.channels]
-                fresh = self._fresh_age
-                held = None
-                for sv in chv:
-                    if sv[1] >= fresh:           # no new frame since the last tick: a held sample
-                        held = tuple(x[1] >= fresh for x in chv)
-                        break
-                dets = self.detector.step(t, s, v, w1, w2, [x[0] for x in chv], held)
+                hs = snap.held                   # no frame for this tick: the value repeats
+                held = tuple(c in hs for c in self.channels) if hs else None
+                dets = self.detector.step(t, s, v, w1, w2, [vals[c][0] for c in self.channels], held)
             else:
                 dets = self.detector.step(t, s, v, w1, w2)
             if dets:
@@ -169,15 +176,22 @@ class OnboardPipeline:
         return out
 
     def _pause(self, t: float, vals: Mapping[str, SignalValue], out: TickOutput) -> TickOutput:
-        """A required signal is stale or missing: detection pauses (an open event is dropped, the
-        roughness integral restarts); what waits for a GPS fix is still located."""
+        """A required signal is stale or missing: detection pauses (the roughness integral restarts);
+        the detector keeps what it holds for ``coast_s`` in case the signals come back (a burst of lost
+        frames), then drops it (an open event, the candidates waiting); what waits for a GPS fix is
+        still located."""
         st = self.stats
         if self._active:
             missing = [n for n in self.required if not (n in vals and vals[n][2])]
             log.warning("t=%.2f: detection paused, stale or missing: %s", t, ", ".join(missing))
             st.pauses += 1
-            self.detector.reset()
             self.roughness.gap()
+            self._paused_at = t if t >= self._warm_until else None     # a pause in the warm-up restarts
+            self._missed = 0
+        elif self._paused_at is not None and t - self._paused_at > self.cfg.runtime.coast_s:
+            self.detector.reset()           # too long to go on: what waited is dropped, the estimator restarts
+            self._paused_at = None
+        self._missed += 1
         self._active = False
         st.paused_ticks += 1
         out.reports = self._resolve(t, final=False)

@@ -63,17 +63,20 @@ class SignalValue(NamedTuple):
 
 
 _NEVER_SEEN = SignalValue(math.nan, math.inf, False)
+_NOTHING_HELD: frozenset[str] = frozenset()
 
 
 class Snapshot:
     """Latest value and age of every tracked signal at time ``t`` (built once per tick and only read
     after: a plain slotted class, since a frozen dataclass's ``__init__`` costs a tick ~1 µs more)."""
 
-    __slots__ = ("t", "values")
+    __slots__ = ("t", "values", "held")
 
-    def __init__(self, t: float, values: Mapping[str, SignalValue]) -> None:
+    def __init__(self, t: float, values: Mapping[str, SignalValue], held: frozenset[str] = frozenset()) -> None:
         self.t = t
         self.values = values
+        #: signals of the tick's cycle whose message gave no frame for this tick (the value repeats)
+        self.held = held
 
     def __repr__(self) -> str:
         return f"Snapshot(t={self.t!r}, values={dict(self.values)!r})"
@@ -274,12 +277,15 @@ class SignalTracker:
 
         A message whose cycle is the time since the last snapshot should have given one frame
         since; a tick that got two or none of a message not stale counts in ``tick_aliasing``:
-        its frames straddle the tick phase (:mod:`onboard.runtime.tickphase`)."""
+        its frames straddle the tick phase (:mod:`onboard.runtime.tickphase`), or one was lost.
+        A tick that got none lists the message's signals in :attr:`Snapshot.held` (their values
+        repeat the last sample)."""
         out: dict[str, SignalValue] = {}
         latest = self._latest
         make = tuple.__new__               # SignalValue(...) without the NamedTuple call overhead
         dt, self._last_snap_t = t - self._last_snap_t, t
         aliased = False
+        held: list[str] | None = None
         for st, limit, names in self._snap_plan:
             last = st.last_t
             if last is None:
@@ -291,6 +297,8 @@ class SignalTracker:
             if n != 1 and ok and abs(dt - st.cycle_s) < 0.25 * st.cycle_s:
                 aliased = True
                 st.aliased += 1
+                if n == 0:
+                    held = (held or []) + list(names)
                 if st.aliased in (100, 10_000):
                     log.warning("%s (0x%X): %d ticks saw it twice or not at all: its frames come at the tick's "
                                 "phase", st.name, st.frame_id, st.aliased)
@@ -303,7 +311,7 @@ class SignalTracker:
                 out[name] = _NEVER_SEEN if v is None else make(SignalValue, (v[0], t - v[1], ok))
         if aliased:
             self.stats.tick_aliasing += 1
-        return Snapshot(t, out)
+        return Snapshot(t, out, frozenset(held) if held else _NOTHING_HELD)
 
 
 def _message_of(db: cantools.database.Database, signal: str) -> cantools.database.Message:

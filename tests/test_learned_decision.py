@@ -622,3 +622,20 @@ def test_held_samples_are_interpolated_once_the_next_one_comes():
     assert np.array_equal(col[:, 1], [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 9, 9])
     det.reset()
     assert det._held_from == [None] * C and not det._holding
+
+
+def test_bridge_fills_the_ticks_missed_in_a_short_pause():
+    """After a short pause the detector goes on: the missed ticks become rows interpolated between the
+    rows either side (odometer, ŵ, channels), never candidates (a = 0), so windows keep a row per tick."""
+    det = WindowDetector(DetectorConfig(), None)
+    C = len(det.channels)
+    for k in range(5):
+        det.step(0.01 * k, 0.15 * k, 15.0, 0.0, 0.0, [float(k)] * C)
+    det.bridge(3)
+    det.step(0.08, 1.2, 15.0, 0.8, -0.8, [9.0] * C)
+    buf = det._buf[:det._n]
+    assert det._n == 9
+    assert np.allclose(buf[:, 0], 0.01 * np.arange(9)) and np.allclose(buf[:, 1], 0.15 * np.arange(9))
+    assert np.allclose(buf[5:8, 3], [0.2, 0.4, 0.6]) and np.allclose(buf[5:8, 4], [-0.2, -0.4, -0.6])
+    assert np.allclose(buf[5:8, 6], [5.25, 6.5, 7.75]) and np.all(buf[5:8, 5] == 0.0)
+    assert buf[8, 5] > 0                                  # the new row's own normalised magnitude

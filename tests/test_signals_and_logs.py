@@ -267,3 +267,25 @@ def test_simulator_samples_the_deflections_later_when_asked(vehicle):
     assert phase(b, "BodyMotion") == pytest.approx(phase(a, "BodyMotion"), abs=1e-9)
     with pytest.raises(ValueError, match="defl_delay_s"):
         simulate_drive(dataclasses.replace(spec, defl_delay_s=0.01), vehicle)
+
+
+def test_short_bursts_of_lost_frames_resume_without_a_restart(vehicle):
+    """Every frame lost for 60 ms four times: detection pauses each time (the signals go 3 periods
+    stale), then estimator and detector go on from their state (``coast_s``) and the replay reports
+    what the whole log gives. With ``coast_s = 0`` each burst restarts the estimator and blinds the
+    detector for its 2 s warm-up."""
+    import dataclasses
+    sim = simulate_drive(DriveSpec(duration_s=30, seed=12, speed_mps=15.0, road_class="B"), vehicle)
+    frames = drive_frames(sim)
+    t0 = frames[0].timestamp
+    starts = [t0 + x for x in (3.0, 8.5, 13.0, 21.0)]     # away from the drive's features
+    lost = [m for m in frames if not any(s <= m.timestamp < s + 0.06 for s in starts)]
+    cfg = PipelineConfig()
+    a, b = _replay(frames, vehicle), _replay(lost, vehicle)
+    assert b.pipeline.pauses == 4 and b.pipeline.resumes == 4 and b.pipeline.restarts == 0
+    assert a.reports and [r.label for r in a.reports] == [r.label for r in b.reports]
+    assert max(abs(x.lat - y.lat) + abs(x.lon - y.lon) for x, y in zip(a.reports, b.reports)) < 1e-5
+    never = dataclasses.replace(cfg, runtime=dataclasses.replace(cfg.runtime, coast_s=0.0))
+    c = _replay(lost, vehicle, never)
+    assert c.pipeline.restarts == 4 and c.pipeline.resumes == 0
+    assert len(c.reports) < len(a.reports)                  # the large pothole at 22.5 s fell in a warm-up

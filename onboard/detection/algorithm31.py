@@ -294,6 +294,10 @@ class AnomalyDetector:
                 self._event = None
         return self._decide(s, final=False)
 
+    def bridge(self, missed: int) -> None:  # noqa: ARG002
+        """Detection goes on after a short pause: an event open across it is dropped (as at a restart)."""
+        self.reset()
+
     def flush(self) -> list[Detection]:
         """End of data: close the open event and decide everything held."""
         if self._event is not None:

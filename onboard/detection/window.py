@@ -339,6 +339,7 @@ class WindowDetector:
         # per channel: the absolute index of the first of its rows since held (no new frame), or None
         self._held_from: list[int | None] = [None] * len(self.layout.channels)
         self._holding = False
+        self._bridge = 0               # ticks missed in a short pause, filled in at the next step
         if self.plant is not None:
             self.plant.restart()
 
@@ -352,6 +353,8 @@ class WindowDetector:
         interpolation between the samples on either side, before any window holding them is judged."""
         cfg, lay = self.cfg, self.layout
         self._s_now = s
+        if self._bridge:
+            self._fill_bridge(t, s, v, w1, w2, channels)
         if self._n == len(self._buf):
             self._trim(s, force=True)
         ok = v >= cfg.min_speed_mps and math.isfinite(w1) and math.isfinite(w2)
@@ -467,6 +470,27 @@ class WindowDetector:
         else:
             label = classify(v1, v2, th1, th2, cfg.th_perc, bool(lead < 0.0)) or "small_pothole_left"
         return Detection(label, float(t[i0]), float(s[i0]), float(t[hi - 1]), v1, v2, vbar)
+
+    def bridge(self, missed: int) -> None:
+        """Detection paused for ``missed`` ticks (a burst of lost frames) and goes on: keep the buffer,
+        the candidates waiting and the open group; the next step fills the missed rows in by linear
+        interpolation between the rows either side, as never-candidates, so that windows across the
+        pause keep one row per tick."""
+        self._bridge = max(int(missed), 0)
+
+    def _fill_bridge(self, t: float, s: float, v: float, w1: float, w2: float, channels) -> None:
+        k, self._bridge = self._bridge, 0
+        if self._n == 0:
+            return
+        while self._n + k + 1 > len(self._buf):
+            self._trim(s, force=True)
+        last = self._buf[self._n - 1]
+        new = np.array((t, s, v, w1, w2, 0.0, *channels), float)
+        frac = (np.arange(1, k + 1) / (k + 1))[:, None]
+        rows = last + frac * (new - last)
+        rows[:, 5] = 0.0                              # a filled row is never a candidate
+        self._buf[self._n:self._n + k] = rows
+        self._n += k
 
     def _mend_held(self, held: tuple[bool, ...] | None) -> None:
         """Open a held run for each channel that holds at the row just written; close the runs of the

@@ -5,7 +5,7 @@ A periodic message whose frames come at the tick's own phase lands, by its timin
 before a tick and now just after it: that tick holds the sample twice and the next one skips it.
 An estimator or a whitened template sees that as a spike on every such pair of ticks (a replay of a
 log whose accelerometer message lies on the tick phase reports some 30 false anomalies a drive;
-``benchmarks/message_phase.py``).  The cure is to tick where no frame comes: in the middle of the
+``benchmarks/frame_timing.py``).  The cure is to tick where no frame comes: in the middle of the
 widest gap between the frames' phases on the circle of one period.  A producer that sends all its
 messages in the first millisecond of a slot (the simulator) gets ticks about half a period after
 them; one that spreads them over the slot gets the widest gap between two of them; a log whose

@@ -1,4 +1,4 @@
-"""Detection when the messages of a log are sent at other phases of the 10 ms slot.
+"""Detection when a log's frames come at other phases of the 10 ms slot, drift, get lost or were sampled late.
 
 The simulator sends its periodic messages within the first millisecond of each
 10 ms slot (``replay.logs.PHASE``), one after the other.  Another producer, or a
@@ -17,13 +17,17 @@ the ticks that saw a message twice or not at all, for each variant:
   a grid anchored on the first frame ticks);
 * the four 100 Hz messages spread over the slot (0, 2.5, 5, 7.5 ms);
 * every 100 Hz message but the first 4.4–4.8 ms later;
+* ``BodyMotion`` from a clock 100 ppm slow (its phase drifts 12 ms over a 120 s drive, so it crosses
+  the tick phase once);
 * 1 % and 0.1 % of the 100 Hz frames lost (each tick that misses one holds the last sample);
+* every frame lost for 40 ms, and for 200 ms, at 12 random times a drive (a logger's or a gateway's
+  hiccup: detection pauses once the signals are 3 periods stale);
 * timestamps rounded to 3 and to 2 decimals (real candump files vary);
 * the deflections *sampled* 2.5 and 5 ms after the body sensors, their message sent as much later
   (a suspension ECU of its own: the drive simulated again with ``DriveSpec.defl_delay_s``, so the
   samples differ, as they would on such a car; the decision was trained on sensors sampled together).
 
-Run: python benchmarks/message_phase.py [--drives 6] [--off 0.2]
+Run: python benchmarks/frame_timing.py [--drives 6] [--off 0.2]
 """
 from __future__ import annotations
 
@@ -70,6 +74,20 @@ def shifted(frames: list[can.Message], ids: dict[int, str], shifts: dict[str, fl
     return out
 
 
+def drifting(frames: list[can.Message], ids: dict[int, str], name: str, ppm: float) -> list[can.Message]:
+    """The frames with those of message ``name`` from a clock ``ppm`` parts per million slow: their
+    timestamps fall behind by ``ppm·1e-6`` of the time since the first frame, in time order."""
+    t0 = frames[0].timestamp
+    out = []
+    for m in frames:
+        if ids.get(m.arbitration_id) == name:
+            m = copy.copy(m)
+            m.timestamp += (m.timestamp - t0) * ppm * 1e-6
+        out.append(m)
+    out.sort(key=lambda m: m.timestamp)
+    return out
+
+
 def rounded(frames: list[can.Message], decimals: int) -> list[can.Message]:
     """The frames with their timestamps rounded to ``decimals`` (as a candump file with fewer decimals)."""
     out = []
@@ -87,6 +105,19 @@ def dropped(frames: list[can.Message], ids: dict[int, str], names: set[str], sha
     return [m for m, x in zip(frames, lose) if not (x and ids.get(m.arbitration_id) in names)]
 
 
+def bursts(frames: list[can.Message], n: int, dur_s: float, seed: int = 0) -> list[can.Message]:
+    """The frames less all those within ``dur_s`` after each of ``n`` random instants of the log."""
+    rng = np.random.default_rng(seed)
+    t0, t1 = frames[0].timestamp, frames[-1].timestamp
+    starts = np.sort(rng.uniform(t0, t1, n))
+    out = []
+    for m in frames:
+        k = int(np.searchsorted(starts, m.timestamp)) - 1
+        if not (k >= 0 and m.timestamp < starts[k] + dur_s):
+            out.append(m)
+    return out
+
+
 def variants(ids: dict[int, str]) -> dict[str, Callable[[list[can.Message]], list[can.Message]]]:
     """Name → how the variant makes its frames from the simulated ones (see the module's docstring)."""
     return {
@@ -97,8 +128,11 @@ def variants(ids: dict[int, str]) -> dict[str, Callable[[list[can.Message]], lis
                                                                   "WheelSpeeds": 0.0069}),
         "all but the first +4.4-4.8 ms": lambda f: shifted(f, ids, {"VehicleMotion": 0.0048, "SuspensionDeflection": 0.0046,
                                                                     "WheelSpeeds": 0.0044}),
+        "BodyMotion's clock 100 ppm slow": lambda f: drifting(f, ids, "BodyMotion", 100.0),
         "1 % of the 100 Hz frames lost": lambda f: dropped(f, ids, FAST, 0.01),
         "0.1 % of the 100 Hz frames lost": lambda f: dropped(f, ids, FAST, 0.001),
+        "all frames lost 12 x 40 ms": lambda f: bursts(f, 12, 0.04),
+        "all frames lost 12 x 200 ms": lambda f: bursts(f, 12, 0.2),
         "3 decimals": lambda f: rounded(f, 3),
         "2 decimals": lambda f: rounded(f, 2),
     }
