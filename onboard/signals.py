@@ -109,7 +109,6 @@ class TrackerStats:
     remote_or_error_frames: int = 0
     tick_aliasing: int = 0          # ticks at which a message of the tick's cycle gave two frames or none
 
-
     @property
     def decode_errors(self) -> int:
         return self.bad_dlc + self.decode_error + self.out_of_range + self.nan

@@ -639,3 +639,12 @@ def test_bridge_fills_the_ticks_missed_in_a_short_pause():
     assert np.allclose(buf[5:8, 3], [0.2, 0.4, 0.6]) and np.allclose(buf[5:8, 4], [-0.2, -0.4, -0.6])
     assert np.allclose(buf[5:8, 6], [5.25, 6.5, 7.75]) and np.all(buf[5:8, 5] == 0.0)
     assert buf[8, 5] > 0                                  # the new row's own normalised magnitude
+
+    # at the buffer's end, with nothing old enough to shift out, the buffer grows for the filled rows
+    det = WindowDetector(DetectorConfig(), None)
+    n0 = len(det._buf) - 3
+    for k in range(n0):
+        det.step(0.01 * k, 1e-4 * k, 15.0, 0.0, 0.0, [0.0] * C)
+    det.bridge(20)
+    det.step(0.01 * (n0 + 20), 1e-4 * (n0 + 20), 15.0, 0.0, 0.0, [0.0] * C)
+    assert det._n == n0 + 21 and np.allclose(np.diff(det._buf[:det._n, 0]), 0.01)

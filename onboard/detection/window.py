@@ -482,8 +482,10 @@ class WindowDetector:
         k, self._bridge = self._bridge, 0
         if self._n == 0:
             return
-        while self._n + k + 1 > len(self._buf):
-            self._trim(s, force=True)
+        if self._n + k + 1 > len(self._buf):
+            self._trim(s)
+            if self._n + k + 1 > len(self._buf):      # nothing old enough to go: grow
+                self._buf = np.concatenate([self._buf, np.empty((self._n + k + 1, self._buf.shape[1]))])
         last = self._buf[self._n - 1]
         new = np.array((t, s, v, w1, w2, 0.0, *channels), float)
         frac = (np.arange(1, k + 1) / (k + 1))[:, None]
