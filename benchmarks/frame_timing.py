@@ -18,7 +18,7 @@ the ticks that saw a message twice or not at all, for each variant:
 * the four 100 Hz messages spread over the slot (0, 2.5, 5, 7.5 ms);
 * every 100 Hz message but the first 4.4–4.8 ms later;
 * ``BodyMotion`` from a clock 100 ppm slow (its phase drifts 12 ms over a 120 s drive, so it crosses
-  the tick phase once);
+  the tick phase once or twice; the replay follows it);
 * 1 % and 0.1 % of the 100 Hz frames lost (each tick that misses one holds the last sample);
 * every frame lost for 40 ms, and for 200 ms, at 12 random times a drive (a logger's or a gateway's
   hiccup: detection pauses once the signals are 3 periods stale);

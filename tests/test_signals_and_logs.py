@@ -289,3 +289,26 @@ def test_short_bursts_of_lost_frames_resume_without_a_restart(vehicle):
     c = _replay(lost, vehicle, never)
     assert c.pipeline.restarts == 4 and c.pipeline.resumes == 0
     assert len(c.reports) < len(a.reports)                  # the large pothole at 22.5 s fell in a warm-up
+
+
+def test_replay_follows_a_message_whose_clock_drifts_onto_the_tick_phase(vehicle, short_drive, caplog):
+    """BodyMotion from a clock 300 ppm slow, starting 4 ms into the slot: it reaches the tick phase
+    chosen from the first second about 10 s in. The replay sees the ticks alias and moves its grid
+    to the recent frames' quiet phase, so only a few ticks alias and the reports are the whole log's."""
+    import copy
+    import logging
+    frames = drive_frames(short_drive)
+    body = make_tracker(vehicle, PipelineConfig()).db.get_message_by_name("BodyMotion").frame_id
+    t0 = frames[0].timestamp
+    drifting = []
+    for m in frames:
+        if m.arbitration_id == body:
+            m = copy.copy(m)
+            m.timestamp += 0.0038 + (m.timestamp - t0) * 300e-6
+        drifting.append(m)
+    drifting.sort(key=lambda m: m.timestamp)
+    with caplog.at_level(logging.INFO, logger="onboard.replay_run"):
+        a, b = _replay(frames, vehicle), _replay(drifting, vehicle)
+    assert any("drifted onto the tick phase" in r.message for r in caplog.records)
+    assert 0 < b.signals.tick_aliasing < 20
+    assert a.reports and [r.label for r in a.reports] == [r.label for r in b.reports]
