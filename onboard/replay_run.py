@@ -167,6 +167,8 @@ def replay_frames(frames: Iterable[can.Message], vehicle: Vehicle, cfg: Pipeline
                         (t_last - t_first) if t_first is not None else 0.0, traces)
 
 
+#: the probe reads at most this many frames ahead (a log whose timestamps do not advance, say)
+PROBE_MAX_FRAMES = 20_000
 #: every this many ticks the replay looks whether the ticks alias ...
 RECHECK_TICKS = 20
 #: ... and chooses the phase again from the recent frames when this many of them did
@@ -211,6 +213,8 @@ def probe_phase(frames: Iterable[can.Message], period_s: float, probe_s: float,
                 t0 = ts
             elif ts > t0 + probe_s:
                 break
+        if len(head) >= PROBE_MAX_FRAMES:
+            break
     if t0 is None:
         return iter(head), TickPhase(period_s / 2, period_s / 2, 0)
     stamps = [m.timestamp for m in head if m.arbitration_id in fast_ids and not m.is_extended_id]

@@ -312,3 +312,20 @@ def test_replay_follows_a_message_whose_clock_drifts_onto_the_tick_phase(vehicle
     assert any("drifted onto the tick phase" in r.message for r in caplog.records)
     assert 0 < b.signals.tick_aliasing < 20
     assert a.reports and [r.label for r in a.reports] == [r.label for r in b.reports]
+
+
+def test_phase_probe_reads_a_bounded_head_and_loses_no_frame():
+    """A log whose timestamps never advance (broken) must not be read whole into memory by the
+    probe: it stops at PROBE_MAX_FRAMES, and every frame still comes out, in order."""
+    from onboard.replay_run import PROBE_MAX_FRAMES, probe_phase
+    n = PROBE_MAX_FRAMES + 500
+    consumed = []
+
+    def source():
+        for k in range(n):
+            consumed.append(k)
+            yield can.Message(timestamp=5.0, arbitration_id=0x100, data=bytes([k % 256]) * 8)
+    frames, phase = probe_phase(source(), 0.01, 1.0, {0x100})
+    assert len(consumed) == PROBE_MAX_FRAMES and phase.offset_s == pytest.approx(0.005)
+    out = list(frames)
+    assert len(out) == n and [m.data[0] for m in out[:300]] == [k % 256 for k in range(300)]

@@ -35,6 +35,7 @@ from onboard.runtime.bus import CanPort
 from onboard.runtime.damping import DampingArbiter, FixedModeSource, ModeSource
 from onboard.runtime.ratekeeper import Ratekeeper
 from onboard.runtime.tickphase import TickPhase, quiet_phase
+from onboard.replay_run import PROBE_MAX_FRAMES
 from onboard.signals import SignalTracker, load_dbc
 from onboard.vehicle import Vehicle
 from replay.logs import FrameEncoder
@@ -86,7 +87,7 @@ class OnboardRuntime:
                 probe.append(m.timestamp)
             self.tracker.update(m.timestamp, m.arbitration_id, m.data, is_extended=m.is_extended_id,
                                 is_remote=m.is_remote_frame, is_error=m.is_error_frame)
-        if probe and probe[-1] - probe[0] >= self.cfg.runtime.phase_probe_s:
+        if probe and (probe[-1] - probe[0] >= self.cfg.runtime.phase_probe_s or len(probe) >= PROBE_MAX_FRAMES):
             self._rephase(probe)
         snap = self.tracker.snapshot(t)
         out = self.pipeline.step(snap)
