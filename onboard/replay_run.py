@@ -15,7 +15,6 @@ from __future__ import annotations
 import itertools
 import logging
 import math
-from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterable
@@ -29,7 +28,7 @@ from onboard.config import PipelineConfig
 from onboard.detection.roughness import RoughnessSegment
 from onboard.pipeline import OnboardPipeline, PipelineStats
 from onboard.reports import Report
-from onboard.runtime.tickphase import TickPhase, quiet_phase
+from onboard.runtime.tickphase import PROBE_MAX_FRAMES, PhaseFollower, TickPhase, quiet_phase
 from onboard.signalmap import SignalMap
 from onboard.signals import SignalTracker, TrackerStats, load_dbc
 from onboard.vehicle import Vehicle
@@ -116,11 +115,10 @@ def replay_frames(frames: Iterable[can.Message], vehicle: Vehicle, cfg: Pipeline
     fast = tracker.fast_ids(1.5 * T)
     frames, phase = probe_phase(frames, T, cfg.runtime.phase_probe_s, fast)
     off = phase.offset_s
-    follow = cfg.runtime.phase_probe_s > 0
     # the fast frames' times of about the last probe's length: to choose the phase again where a
     # message's clock drifts onto it (the ticks then alias)
-    recent: deque[float] = deque(maxlen=max(int(round(cfg.runtime.phase_probe_s / T)), 1) * max(len(fast), 1))
-    aliased_then = 0
+    follower = PhaseFollower(T, cfg.runtime.phase_probe_s, len(fast)) if cfg.runtime.phase_probe_s > 0 else None
+    seen = follower.frame if follower is not None else None
     for msg in frames:
         n += 1
         ts = msg.timestamp
@@ -141,11 +139,12 @@ def replay_frames(frames: Iterable[can.Message], vehicle: Vehicle, cfg: Pipeline
             continue
         while ts > next_tick + 1e-9:
             tick(next_tick)
-            if follow and m % RECHECK_TICKS == 0:
-                al = tracker.stats.tick_aliasing
-                if al - aliased_then >= RECHECK_ALIASED and recent:
-                    off = _follow_phase(np.asarray(recent), t_first, off, T, next_tick)
-                aliased_then = al
+            if follower is not None:
+                move = follower.tick(tracker.stats.tick_aliasing, t_first, off)
+                if move is not None:
+                    off += move.delay_s
+                    log.info("t=%.2f: a message drifted onto the tick phase (%.2f ms from it): ticks moved "
+                             "%.2f ms later", next_tick, move.was_margin_s * 1e3, move.delay_s * 1e3)
             next_tick = t_first + off + m * T
             m += 1
             if progress is not None and m % 500 == 0:
@@ -153,8 +152,8 @@ def replay_frames(frames: Iterable[can.Message], vehicle: Vehicle, cfg: Pipeline
         if recorder is not None:
             recorder.frame(msg)
         update(ts, msg.arbitration_id, msg.data, msg.is_extended_id, msg.is_remote_frame, msg.is_error_frame)
-        if follow and msg.arbitration_id in fast:
-            recent.append(ts)
+        if seen is not None and msg.arbitration_id in fast:
+            seen(ts)
         if t_last is None or ts > t_last:
             t_last = ts
     if next_tick is not None:
@@ -165,30 +164,6 @@ def replay_frames(frames: Iterable[can.Message], vehicle: Vehicle, cfg: Pipeline
     traces = {k: np.asarray(v) for k, v in tr.items()} if keep_traces else {}
     return ReplayResult(reports, segments, pipe.stats, tracker.stats, n,
                         (t_last - t_first) if t_first is not None else 0.0, traces)
-
-
-#: the probe reads at most this many frames ahead (a log whose timestamps do not advance, say)
-PROBE_MAX_FRAMES = 20_000
-#: every this many ticks the replay looks whether the ticks alias ...
-RECHECK_TICKS = 20
-#: ... and chooses the phase again from the recent frames when this many of them did
-RECHECK_ALIASED = 3
-
-
-def _follow_phase(recent: np.ndarray, origin: float, off: float, period_s: float, t: float) -> float:
-    """The grid's new offset after ``origin`` when the recent frames' quiet phase lies clearly (1 ms)
-    farther from them than the ticks now do; else ``off``.  The grid only moves later (by less than a
-    period), so no tick comes before the last."""
-    ph = quiet_phase(recent, origin, period_s)
-    cur = off % period_s
-    d = np.mod(recent - origin - cur, period_s)
-    now = float(np.minimum(d, period_s - d).min())
-    if ph.margin_s <= now + 1e-3:
-        return off
-    delay = (ph.offset_s - cur) % period_s
-    log.info("t=%.2f: a message drifted onto the tick phase (%.2f ms from it): ticks moved %.2f ms later",
-             t, now * 1e3, delay * 1e3)
-    return off + delay
 
 
 def probe_phase(frames: Iterable[can.Message], period_s: float, probe_s: float,

@@ -117,6 +117,60 @@ def test_live_loop_moves_its_ticks_off_the_frames_phase(vehicle):
         port.close()
 
 
+def _live_ticks(vehicle, frames, n_ticks, follow=True):
+    """Run the live loop for ``n_ticks`` on a simulated clock, each tick fed the frames stamped up to it
+    (through the port's own queue, as the Notifier puts them); the bus clock is the rate keeper's + 1000 s."""
+    c = FakeClock()
+    port = CanPort("virtual", channel())
+    try:
+        rt = OnboardRuntime(vehicle, PipelineConfig(), port)
+        rt.rk = Ratekeeper(100.0, clock=c, sleep=c.sleep)
+        rt.clock_offset = 1000.0
+        if not follow:
+            rt._follow = lambda *a: None
+        i, ticks = 0, []
+        for _ in range(n_ticks):
+            t = rt.rk.wait() + rt.clock_offset
+            while i < len(frames) and frames[i].timestamp <= t:
+                port.q.put(frames[i])
+                i += 1
+            rt.tick(t)
+            ticks.append(t)
+        return rt, ticks
+    finally:
+        port.close()
+
+
+def test_live_loop_follows_a_message_whose_clock_drifts_onto_its_ticks(vehicle):
+    """BodyMotion from an ECU clock 200 ppm slow, 5.5 ms into the slot: the loop chooses its phase from
+    the first second (about 2.3 ms from BodyMotion), and the message's phase reaches the ticks some 11 s
+    later.  The loop sees the ticks alias and moves its grid to the recent frames' quiet phase (the
+    replay's rule): few ticks alias, against a crossing's worth without following, and after the move
+    the ticks are clear of BodyMotion's frames again."""
+    from dbc import DBC_PATH
+    from onboard.signals import load_dbc
+    from replay.logs import drive_frames
+    from replay.sim.drive import simulate_drive
+    sim = simulate_drive(DriveSpec(duration_s=16.0, speed_mps=10.0, road_class="A", seed=3), vehicle)
+    frames = drive_frames(sim)
+    body = load_dbc(DBC_PATH).get_message_by_name("BodyMotion").frame_id
+    t0 = frames[0].timestamp
+    shift = 1000.0 + FakeClock().t + 0.01 - float(sim.t[0])
+    for m in frames:
+        m.timestamp += shift
+        if m.arbitration_id == body:
+            m.timestamp += 0.0053 + (m.timestamp - shift - t0) * 200e-6
+    frames.sort(key=lambda m: m.timestamp)
+    rt, ticks = _live_ticks(vehicle, frames, 1580)
+    still, _ = _live_ticks(vehicle, frames, 1580, follow=False)
+    assert rt.tick_phase is not None and rt.follower is not None and rt.follower.moves >= 1
+    assert still.tracker.stats.tick_aliasing >= 15                 # the crossing, unfollowed
+    assert rt.tracker.stats.tick_aliasing <= 8
+    assert rt.rk.stats.overruns == 0 and rt.rk.stats.skipped == 0
+    stamps = [m.timestamp for m in frames if m.arbitration_id == body and ticks[-1] - 1.0 < m.timestamp <= ticks[-1]]
+    assert min(min(abs(t - s) for s in stamps) for t in ticks[-100:]) > 0.001
+
+
 def test_realtime_loop_undoes_its_scheduling_policy_so_later_threads_do_not_inherit_it():
     import os
     from onboard.runtime.realtime import realtime_loop

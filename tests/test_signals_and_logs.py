@@ -202,6 +202,31 @@ def test_quiet_phase_ticks_in_the_middle_of_the_widest_gap():
         quiet_phase(clustered, 0.0, 0.0)
 
 
+def test_follow_phase_moves_later_only_when_clearly_farther_and_the_follower_waits_for_aliasing():
+    from onboard.runtime.tickphase import RECHECK_ALIASED, RECHECK_TICKS, PhaseFollower, follow_phase
+    T = 0.01
+    frames = np.concatenate([k * T + np.array([0.0002, 0.0052]) for k in range(100)])   # phases 0.2 and 5.2 ms
+    # ticks at 5.0 ms sit on the second message: move to the latest of the two 5 ms gaps' middles, 7.7 ms
+    mv = follow_phase(frames, 0.0, 0.005, T)
+    assert mv is not None and mv.delay_s == pytest.approx(0.0027) and mv.was_margin_s == pytest.approx(0.0002)
+    assert mv.margin_s == pytest.approx(0.0025)
+    assert follow_phase(frames, 0.0, 0.0077, T) is None              # already in the middle
+    assert follow_phase(frames, 0.0, 0.0072, T) is None              # 2 ms away: not 1 ms short of the best
+    back = follow_phase(frames, 0.0, 0.0099, T)                       # the best lies earlier: wrap forward
+    assert back is not None and 0.0 <= back.delay_s < T and (0.0099 + back.delay_s) % T == pytest.approx(0.0077)
+    assert follow_phase(np.array([np.nan]), 0.0, 0.005, T) is None
+    f = PhaseFollower(T, 1.0, 2)
+    for t in frames:
+        f.frame(float(t))
+    assert len(f.recent) == 200
+    moves = [f.tick(aliased, 0.0, 0.005) for aliased in range(RECHECK_TICKS)]   # one more aliased each tick
+    assert moves[:-1] == [None] * (RECHECK_TICKS - 1) and moves[-1] is not None and f.moves == 1
+    quiet = [f.tick(RECHECK_TICKS - 1 + (RECHECK_ALIASED - 1), 0.0, 0.005) for _ in range(RECHECK_TICKS)]
+    assert quiet == [None] * RECHECK_TICKS                            # fewer than RECHECK_ALIASED new: stay
+    with pytest.raises(ValueError):
+        PhaseFollower(0.0, 1.0, 2)
+
+
 def test_a_message_on_the_first_frames_half_period_is_not_aliased(vehicle, short_drive):
     """BodyMotion sent 5.2 ms into the slot lies where a grid anchored half a period after the first
     frame would tick: with its 0–0.1 ms jitter that tick would see it now twice, now not at all (the

@@ -8,8 +8,10 @@ Each tick (100 Hz by default, drift-free deadlines from
 2. take the snapshot at the tick time and run the same
    :class:`~onboard.pipeline.OnboardPipeline` step as a replay;
    once the first ``phase_probe_s`` seconds of frames are in, the loop moves its
-   grid (once) to tick where no fast message's frames come
-   (:func:`~onboard.runtime.tickphase.quiet_phase`), as a replay does;
+   grid to tick where no fast message's frames come
+   (:func:`~onboard.runtime.tickphase.quiet_phase`), and later, when an ECU's clock
+   drifts against the loop's and its frames reach the ticks, moves it again
+   (:class:`~onboard.runtime.tickphase.PhaseFollower`), as a replay does;
 3. arbitrate the damping mode (:class:`~onboard.runtime.damping.DampingArbiter`)
    and send ``DampingModeCmd`` at 10 Hz and on change.
 
@@ -34,8 +36,7 @@ from onboard.reports import Report
 from onboard.runtime.bus import CanPort
 from onboard.runtime.damping import DampingArbiter, FixedModeSource, ModeSource
 from onboard.runtime.ratekeeper import Ratekeeper
-from onboard.runtime.tickphase import TickPhase, quiet_phase
-from onboard.replay_run import PROBE_MAX_FRAMES
+from onboard.runtime.tickphase import PROBE_MAX_FRAMES, PhaseFollower, TickPhase, quiet_phase
 from onboard.signals import SignalTracker, load_dbc
 from onboard.vehicle import Vehicle
 from replay.logs import FrameEncoder
@@ -70,6 +71,9 @@ class OnboardRuntime:
         self._probe: list[float] | None = [] if cfg.runtime.phase_probe_s > 0 else None
         #: the tick phase chosen from the first frames (None until then, or with phase_probe_s 0)
         self.tick_phase: TickPhase | None = None
+        #: follows a drifting message clock once the first phase is chosen (None before, or with phase_probe_s 0)
+        self.follower: PhaseFollower | None = None
+        self._phase_origin = 0.0
         self.reports: list[Report] = []
         self.stop_event = threading.Event()
         self.last_out: TickOutput | None = None
@@ -79,17 +83,22 @@ class OnboardRuntime:
             self.recorder = McapRecorder(record)
 
     def tick(self, t: float) -> TickOutput:
-        probe = self._probe
+        probe, follower = self._probe, self.follower
         for m in self.port.drain():
             if self.recorder is not None:
                 self.recorder.frame(m)
-            if probe is not None and m.arbitration_id in self._fast and math.isfinite(m.timestamp):
-                probe.append(m.timestamp)
+            if m.arbitration_id in self._fast and math.isfinite(m.timestamp):
+                if probe is not None:
+                    probe.append(m.timestamp)
+                elif follower is not None:
+                    follower.frame(m.timestamp)
             self.tracker.update(m.timestamp, m.arbitration_id, m.data, is_extended=m.is_extended_id,
                                 is_remote=m.is_remote_frame, is_error=m.is_error_frame)
         if probe and (probe[-1] - probe[0] >= self.cfg.runtime.phase_probe_s or len(probe) >= PROBE_MAX_FRAMES):
             self._rephase(probe)
         snap = self.tracker.snapshot(t)
+        if follower is not None:
+            self._follow(follower, t)
         out = self.pipeline.step(snap)
         actual = int(snap.value("DampingModeActual")) if snap.valid("DampingModeActual") else None
         dec = self.arbiter.step(t, self.mode_source.request(t), actual)
@@ -119,6 +128,8 @@ class OnboardRuntime:
         self.tick_phase = ph
         if not self.rk.started:
             return
+        self._phase_origin = stamps[0]
+        self.follower = PhaseFollower(T, self.cfg.runtime.phase_probe_s, len(self._fast))
         nxt = self.rk.deadline(self.rk.frame + 1) + self.clock_offset
         delay = (stamps[0] + ph.offset_s - nxt) % T
         if delay >= T:                       # the modulo of a float can round up to T
@@ -127,6 +138,17 @@ class OnboardRuntime:
         level = logging.WARNING if ph.margin_s < 0.1 * T else logging.INFO
         log.log(level, "tick grid moved %.2f ms later: ticks %.2f ms from the nearest of %d frames' phases",
                 delay * 1e3, ph.margin_s * 1e3, ph.frames)
+
+    def _follow(self, follower: PhaseFollower, t: float) -> None:
+        """After tick ``t`` (bus clock): when the ticks alias because a message's clock drifted onto
+        their phase, move the grid later to the recent frames' quiet phase (as a replay does)."""
+        T = self.rk.interval
+        move = follower.tick(self.tracker.stats.tick_aliasing, self._phase_origin, (t - self._phase_origin) % T)
+        if move is None:
+            return
+        self.rk.rephase(move.delay_s)
+        log.info("a message drifted onto the tick phase (%.2f ms from it): tick grid moved %.2f ms later, "
+                 "%.2f ms from the recent frames", move.was_margin_s * 1e3, move.delay_s * 1e3, move.margin_s * 1e3)
 
     def run(self, duration_s: float | None = None, realtime: bool = True) -> dict:
         from onboard.runtime.realtime import realtime_loop

@@ -84,10 +84,11 @@ class Ratekeeper:
         return self._t0 + (self._k if k is None else k) * self.interval
 
     def rephase(self, delay_s: float) -> None:
-        """Move the grid ``delay_s`` later (``0 ≤ delay_s < T``), once: the next deadline and every
-        one after it come that much later, so the loop can tick at a phase of its choosing (where
-        no frame comes, :mod:`onboard.runtime.tickphase`).  The interval that holds the move is
-        ``T + delay_s``; no tick is skipped or counted late for it."""
+        """Move the grid ``delay_s`` later (``0 ≤ delay_s < T``): the next deadline and every one
+        after it come that much later, so the loop can tick at a phase of its choosing (where no
+        frame comes, :mod:`onboard.runtime.tickphase`; again when a message's clock drifts onto
+        it).  The interval that holds the move is ``T + delay_s``; no tick is skipped or counted
+        late for it."""
         if not 0.0 <= delay_s < self.interval:
             raise ValueError(f"rephase: delay must be in [0, {self.interval}), got {delay_s}")
         if self._t0 is None:
