@@ -117,21 +117,28 @@ def test_live_loop_moves_its_ticks_off_the_frames_phase(vehicle):
         port.close()
 
 
-def _live_ticks(vehicle, frames, n_ticks, follow=True):
-    """Run the live loop for ``n_ticks`` on a simulated clock, each tick fed the frames stamped up to it
-    (through the port's own queue, as the Notifier puts them); the bus clock is the rate keeper's + 1000 s."""
+def _live_ticks(vehicle, frames, n_ticks, follow=True, arrive=None, wall=None, setup=None):
+    """Run the live loop for ``n_ticks`` on a simulated clock, each tick fed the frames that arrived by
+    then (``arrive``: their arrival times on the bus clock; default their stamps), through the port's
+    own queue as the Notifier puts them; the bus clock is the rate keeper's + 1000 s.  ``wall``: the
+    host's wall clock as a function of the rate keeper's (default: + 1000 s); ``setup(rt)`` runs first."""
     c = FakeClock()
     port = CanPort("virtual", channel())
+    arrive = [m.timestamp for m in frames] if arrive is None else arrive
     try:
         rt = OnboardRuntime(vehicle, PipelineConfig(), port)
         rt.rk = Ratekeeper(100.0, clock=c, sleep=c.sleep)
         rt.clock_offset = 1000.0
+        rt.wall = (lambda: c.t + 1000.0) if wall is None else (lambda: wall(c.t))
         if not follow:
             rt._follow = lambda *a: None
+        if setup is not None:
+            setup(rt)
         i, ticks = 0, []
         for _ in range(n_ticks):
             t = rt.rk.wait() + rt.clock_offset
-            while i < len(frames) and frames[i].timestamp <= t:
+            rt.check_wall_clock()
+            while i < len(frames) and arrive[i] <= t:
                 port.q.put(frames[i])
                 i += 1
             rt.tick(t)
@@ -169,6 +176,106 @@ def test_live_loop_follows_a_message_whose_clock_drifts_onto_its_ticks(vehicle):
     assert rt.rk.stats.overruns == 0 and rt.rk.stats.skipped == 0
     stamps = [m.timestamp for m in frames if m.arbitration_id == body and ticks[-1] - 1.0 < m.timestamp <= ticks[-1]]
     assert min(min(abs(t - s) for s in stamps) for t in ticks[-100:]) > 0.001
+
+
+@pytest.fixture(scope="module")
+def bump_drive(vehicle):
+    from replay.sim.drive import simulate_drive
+    return simulate_drive(DriveSpec(duration_s=30, seed=11, speed_mps=10.0, road_class="A"), vehicle)
+
+
+def _stepped(sim, step_s, at_s):
+    """The drive's frames on the bus clock with every stamp from ``at_s`` on ``step_s`` off (the host's wall
+    clock stepped, as SocketCAN stamps on it), and the times they arrive (unstepped)."""
+    import copy
+    from replay.logs import drive_frames
+    base = drive_frames(sim)
+    shift = 1000.0 + FakeClock().t + 0.01 - float(sim.t[0])
+    for m in base:
+        m.timestamp += shift
+    t_step = base[0].timestamp + at_s
+    frames = [m if m.timestamp < t_step else copy.copy(m) for m in base]
+    for m in frames:
+        if m.timestamp >= t_step:
+            m.timestamp += step_s
+    return base, frames, [m.timestamp for m in base], t_step
+
+
+@pytest.mark.parametrize("step_s", [3600.0, -30.0])
+def test_live_loop_rides_out_a_step_of_the_wall_clock(vehicle, bump_drive, step_s):
+    """10 s into a drive the host's wall clock is stepped (GPS time or NTP arriving after boot): an hour
+    forward, or 30 s back.  SocketCAN stamps frames on that clock, the loop's ticks stay on its own.  The
+    loop finds the frames' step from their lateness and takes it out of every stamp, so no frame is
+    dropped and no signal goes stale; what leaves on the wall clock (reports, the time mode commands are
+    judged by) has the step added.  The reports are the unstepped run's, their times moved by the step.
+    Without the watch, stepped back, every frame after the step is out of order and detection stops."""
+    from onboard.runtime.frameclock import ClockVerdict
+    base, frames, arrive, t_step = _stepped(bump_drive, step_s, 10.0)
+    wall = lambda mono: mono + 1000.0 + (step_s if mono + 1000.0 >= t_step else 0.0)   # noqa: E731
+    asked = []
+
+    class Source:
+        def request(self, t):
+            asked.append(t)
+            return None
+    ref, _ = _live_ticks(vehicle, base, 2900)
+    rt, ticks = _live_ticks(vehicle, frames, 2900, arrive=arrive, wall=wall,
+                            setup=lambda r: setattr(r, "mode_source", Source()))
+    assert rt.clock_watch.steps == 1 and rt.frame_shift == pytest.approx(step_s, abs=1e-3)
+    assert rt.wall_steps == 1 and rt.wall_step == pytest.approx(step_s)
+    st = rt.tracker.stats
+    assert st.stale_periods == 0 and st.out_of_order <= 5
+    assert rt.pipeline.stats.paused_ticks <= ref.pipeline.stats.paused_ticks + 2
+    assert len(ref.reports) >= 3 and any(r.time > t_step for r in ref.reports)
+    assert [r.label for r in rt.reports] == [r.label for r in ref.reports]
+    for r, q in zip(rt.reports, ref.reports):
+        assert r.time == pytest.approx(q.time + (step_s if q.time > t_step else 0.0), abs=0.02)
+    assert asked[-1] == pytest.approx(ticks[-1] + step_s) and asked[0] == pytest.approx(ticks[0])
+    assert rt.summary()["clock"]["frame_clock_steps"] == 1
+    if step_s < 0:                    # the loop shifted the stamps of the frames it was given: take new ones
+        _, frames, arrive, _ = _stepped(bump_drive, step_s, 10.0)
+        blind, _ = _live_ticks(vehicle, frames, 2900, arrive=arrive, wall=wall,
+                               setup=lambda r: setattr(r.clock_watch, "observe", lambda lat: ClockVerdict()))
+        assert blind.tracker.stats.out_of_order > 1000 and len(blind.reports) < len(ref.reports)
+
+
+def test_live_loop_takes_frames_stamped_on_another_clock_from_the_start(vehicle, bump_drive):
+    """An interface that stamps frames on a clock of its own, five hours off the host's: the loop shifts
+    them onto its own clock at the first ticks, and a sensor that then falls silent still goes stale
+    (with the frames' ages negative, it never would)."""
+    base, frames, arrive, _ = _stepped(bump_drive, -18000.0, -1.0)
+    defl = [i for i, m in enumerate(frames) if m.arbitration_id == 0x110 and arrive[i] > arrive[0] + 15.0]
+    keep = set(range(len(frames))) - set(defl)
+    frames = [m for i, m in enumerate(frames) if i in keep]
+    arrive = [a for i, a in enumerate(arrive) if i in keep]
+    rt, _ = _live_ticks(vehicle, frames, 2000, arrive=arrive)
+    assert rt.clock_watch.steps == 1 and rt.frame_shift == pytest.approx(-18000.0, abs=0.011)
+    assert rt.wall_steps == 0 and rt.tracker.stats.out_of_order == 0
+    assert rt.tracker.stats.stale_periods == 1                  # SuspensionDeflection, silent from 15 s
+
+
+def test_frame_clock_watch_tells_a_step_from_a_stall():
+    from onboard.runtime.frameclock import FrameClockWatch
+    w = FrameClockWatch(0.01)
+    assert all(w.observe(0.005 + 1e-4 * (k % 3)).hold is False for k in range(30))
+    assert w.typical == pytest.approx(0.0051, abs=1e-4)
+    # a stall: one tick drains frames 40 ms newer than its deadline, the next is back to normal
+    v = w.observe(-0.035)
+    assert v.hold and v.step_s is None
+    v = w.observe(0.005)
+    assert not v.hold and v.release and v.step_s is None and w.steps == 0
+    # a step: two ticks with frames, both 2 s off by the same amount (a tick without frames between)
+    assert w.observe(2.005).hold
+    v = w.observe(None)
+    assert v.hold and not v.release
+    v = w.observe(2.0052)
+    assert v.step_s == pytest.approx(-2.0, abs=1e-3) and w.steps == 1
+    # two candidates that disagree: the first one's frames go in as they were
+    w.observe(0.5)
+    v = w.observe(-0.7)
+    assert v.hold and v.release and v.step_s is None
+    with pytest.raises(ValueError):
+        FrameClockWatch(0.0)
 
 
 def test_realtime_loop_undoes_its_scheduling_policy_so_later_threads_do_not_inherit_it():

@@ -16,10 +16,17 @@ Each tick (100 Hz by default, drift-free deadlines from
    and send ``DampingModeCmd`` at 10 Hz and on change.
 
 Tick times are the rate keeper's deadlines mapped onto the bus clock
-(epoch seconds), so ages and timeouts are measured on one clock.
+(epoch seconds) once at start, so ages and timeouts are measured on one clock.
+That clock stays steady when the host's wall clock is stepped (GPS time or NTP
+arriving after boot): a step of the frames' stamps against it is found from the
+frames themselves and taken out of every stamp from then on
+(:class:`~onboard.runtime.frameclock.FrameClockWatch`), and a step of the wall
+clock is added back to what leaves the loop on the wall clock: report and
+segment times, and the time mode commands are judged by.
 """
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import signal
@@ -28,6 +35,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable
 
+import can
 import numpy as np
 
 from onboard.config import PipelineConfig
@@ -35,6 +43,7 @@ from onboard.pipeline import OnboardPipeline, TickOutput
 from onboard.reports import Report
 from onboard.runtime.bus import CanPort
 from onboard.runtime.damping import DampingArbiter, FixedModeSource, ModeSource
+from onboard.runtime.frameclock import FrameClockWatch
 from onboard.runtime.ratekeeper import Ratekeeper
 from onboard.runtime.tickphase import PROBE_MAX_FRAMES, PhaseFollower, TickPhase, quiet_phase
 from onboard.signals import SignalTracker, load_dbc
@@ -42,6 +51,9 @@ from onboard.vehicle import Vehicle
 from replay.logs import FrameEncoder
 
 log = logging.getLogger(__name__)
+
+#: a change of the wall clock against the monotonic one larger than this is a step (settimeofday, a sync)
+WALL_STEP_S = 1e-3
 
 
 @dataclass
@@ -66,7 +78,16 @@ class OnboardRuntime:
         self.enc = FrameEncoder(self.db)
         self.hooks = hooks or RuntimeHooks()
         self.rk = Ratekeeper(1.0 / cfg.runtime.period_s)
-        self.clock_offset = time.time() - time.monotonic()     # rate keeper (monotonic) → bus clock (epoch)
+        #: the host's wall clock (epoch seconds); the rate keeper's clock is ``rk.clock``
+        self.wall: Callable[[], float] = time.time
+        self.clock_offset = self.wall() - self.rk.clock()     # rate keeper (monotonic) → bus clock (epoch)
+        #: how far the wall clock has been stepped since the loop started (added to what leaves on it)
+        self.wall_step = 0.0
+        self.wall_steps = 0
+        #: subtracted from every frame's stamp: the steps of the frames' clock against the loop's
+        self.frame_shift = 0.0
+        self.clock_watch = FrameClockWatch(cfg.runtime.period_s)
+        self._held: list[can.Message] = []
         self._fast = self.tracker.fast_ids(1.5 * cfg.runtime.period_s)
         self._probe: list[float] | None = [] if cfg.runtime.phase_probe_s > 0 else None
         #: the tick phase chosen from the first frames (None until then, or with phase_probe_s 0)
@@ -83,8 +104,9 @@ class OnboardRuntime:
             self.recorder = McapRecorder(record)
 
     def tick(self, t: float) -> TickOutput:
+        frames = self._frames_in(t)
         probe, follower = self._probe, self.follower
-        for m in self.port.drain():
+        for m in frames:
             if self.recorder is not None:
                 self.recorder.frame(m)
             if m.arbitration_id in self._fast and math.isfinite(m.timestamp):
@@ -101,12 +123,16 @@ class OnboardRuntime:
             self._follow(follower, t)
         out = self.pipeline.step(snap)
         actual = int(snap.value("DampingModeActual")) if snap.valid("DampingModeActual") else None
-        dec = self.arbiter.step(t, self.mode_source.request(t), actual)
+        ws = self.wall_step
+        dec = self.arbiter.step(t, self.mode_source.request(t + ws), actual)   # commands carry wall-clock times
         if dec.send:
             self.port.send(self.enc.encode("DampingModeCommand", time.time(), {"DampingModeCmd": dec.mode}))
         if self.recorder is not None:
             lag = self.rk.stats.lag[-1] * 1000 if self.rk.stats.lag else 0.0
             self.recorder.tick(out, lag_ms=lag)
+        if ws:
+            out.reports = [dataclasses.replace(r, time=r.time + ws) for r in out.reports]
+            out.segments = [dataclasses.replace(g, t_start=g.t_start + ws, t_end=g.t_end + ws) for g in out.segments]
         for r in out.reports:
             self.reports.append(r)
             if self.hooks.on_report:
@@ -118,6 +144,54 @@ class OnboardRuntime:
             self.hooks.on_tick(out, self)
         self.last_out = out
         return out
+
+    def _frames_in(self, t: float) -> list[can.Message]:
+        """The frames to apply at tick ``t``, their stamps on the loop's clock: what the port queued,
+        less what the frame-clock watch holds back for a tick, plus what it releases."""
+        got = self.port.drain()
+        shift = self.frame_shift
+        newest = max((m.timestamp for m in got if math.isfinite(m.timestamp)), default=None)
+        v = self.clock_watch.observe(None if newest is None else t - (newest - shift))
+        if v.step_s is not None:
+            old, self.frame_shift = shift, shift + v.step_s
+            shift = self.frame_shift
+            frames, self._held = self._held + got, []
+            for m in frames:             # the step fell among these: each takes the mapping that puts it nearer t
+                a, b = m.timestamp - shift, m.timestamp - old
+                m.timestamp = a if abs(a - t) <= abs(b - t) else b
+            log.warning("the frames' clock stepped %+.3f s against the loop's: stamps shifted by %+.3f s from now "
+                        "on; the tick phase is chosen again", v.step_s, -shift)
+            if self.cfg.runtime.phase_probe_s > 0:
+                self._probe, self.follower = [], None
+            return frames
+        out: list[can.Message] = []
+        if v.release:
+            out, self._held = self._held, []
+        if v.hold:
+            self._held.extend(got)
+        else:
+            out.extend(got)
+        if shift:
+            for m in out:
+                m.timestamp -= shift
+        return out
+
+    def check_wall_clock(self) -> float:
+        """Read the wall clock against the rate keeper's; a change of their difference by more than
+        :data:`WALL_STEP_S` is a step of the wall clock, kept in :attr:`wall_step`.  Returns it."""
+        mono = self.rk.clock
+        a = mono()
+        w = self.wall()
+        b = mono()
+        if b - a > 1e-4:                 # preempted between the reads: look again at the next tick
+            return self.wall_step
+        step = w - (a + b) / 2 - self.clock_offset - self.wall_step
+        if abs(step) > WALL_STEP_S:
+            self.wall_step += step
+            self.wall_steps += 1
+            log.warning("the wall clock stepped %+.3f s: reports and mode commands are timed on it, %+.3f s "
+                        "from the loop's own clock", step, self.wall_step)
+        return self.wall_step
 
     def _rephase(self, stamps: list[float]) -> None:
         """Move the rate keeper's grid (once) so that the ticks, on the bus clock, fall in the middle
@@ -152,17 +226,20 @@ class OnboardRuntime:
 
     def run(self, duration_s: float | None = None, realtime: bool = True) -> dict:
         from onboard.runtime.realtime import realtime_loop
-        offset = self.clock_offset = time.time() - time.monotonic()
-        t_end = None if duration_s is None else time.monotonic() + duration_s
+        mono = self.rk.clock
+        offset = self.clock_offset = self.wall() - mono()
+        self.wall_step = 0.0
+        t_end = None if duration_s is None else mono() + duration_s
         with realtime_loop(priority=50 if realtime else None):
-            while not self.stop_event.is_set() and (t_end is None or time.monotonic() < t_end):
+            while not self.stop_event.is_set() and (t_end is None or mono() < t_end):
                 deadline = self.rk.wait()
                 try:
+                    self.check_wall_clock()
                     self.tick(deadline + offset)
                 except Exception:   # the loop must not die on one bad tick
                     log.exception("tick failed; continuing")
-        fin = self.pipeline.finish(time.time())
-        self.reports.extend(fin.reports)
+        fin = self.pipeline.finish(mono() + offset)
+        self.reports.extend(dataclasses.replace(r, time=r.time + self.wall_step) for r in fin.reports)
         if self.recorder is not None:
             self.recorder.close()
         return self.summary()
@@ -171,7 +248,9 @@ class OnboardRuntime:
         return {"loop": self.rk.stats.summary(), "signals": self.tracker.stats.as_dict(),
                 "bus": vars(self.port.stats), "damping": vars(self.arbiter.stats),
                 "pipeline": {k: v for k, v in vars(self.pipeline.stats).items()},
-                "reports": len(self.reports), "mode_in_force": self.pipeline._mode}
+                "reports": len(self.reports), "mode_in_force": self.pipeline._mode,
+                "clock": {"frame_clock_steps": self.clock_watch.steps, "frame_shift_s": self.frame_shift,
+                          "wall_clock_steps": self.wall_steps, "wall_step_s": self.wall_step}}
 
     def install_signal_handlers(self) -> None:
         def handler(signum, frame):   # noqa: ARG001
