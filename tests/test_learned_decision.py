@@ -284,12 +284,22 @@ def test_candidate_coverage_counts_the_anomalies_a_candidate_would_be_positive_f
         candidate_coverage.main([str(tmp_path / "missing.pkl")])
 
 
+def test_training_drives_sample_the_deflections_late_when_asked():
+    from replay.sim.train_detector import training_spec
+    assert training_spec(3, 1000, 60.0).defl_delay_s == 0.0
+    assert training_spec(3, 1000, 60.0, defl_delay_s=(0.004, 0.004)).defl_delay_s == 0.004
+    drawn = [training_spec(k, 1000, 60.0, defl_delay_s=(0.001, 0.006)).defl_delay_s for k in range(20)]
+    assert all(0.001 <= d <= 0.006 for d in drawn) and len(set(drawn)) == 20
+    assert drawn == [training_spec(k, 1000, 60.0, defl_delay_s=(0.001, 0.006)).defl_delay_s for k in range(20)]
+
+
 def test_trainer_can_give_the_runtime_each_drives_true_plant():
     """--runtime-knows-plant (a diagnostic): the runtime of a plant-off drive runs on its true plant,
     so its features change and its truth does not; a nominal drive is the same either way."""
     from replay.sim.train_detector import _collect_job
     lay = WindowLayout()
-    job = lambda k, knows: _collect_job((k, 7000, 40.0, 0.2, None, lay, ("envelope",), (1.0, 1.0), None, knows, "ABC"))
+    job = lambda k, knows: _collect_job((k, 7000, 40.0, 0.2, None, lay, ("envelope",), (1.0, 1.0), None, knows, "ABC",
+                                                (0.0, 0.0)))
     off, off_known = job(1, False), job(1, True)           # odd drives have the plant off
     assert np.allclose(off.truth_s, off_known.truth_s) and off.truth_kind == off_known.truth_kind
     assert len(off.s) > 5 and not (off.X.shape == off_known.X.shape and np.allclose(off.X, off_known.X))
@@ -314,11 +324,15 @@ def test_trainer_refuses_bad_arguments_and_a_broken_cache(tmp_path):
         assert main(["sim", "train-detector", "--noise-classes", classes, "--out", str(tmp_path / "m.npz")]) == 2
     for classes in ("AB", "X", "ABX", " "):      # an even number would tie a class to one plant
         assert main(["sim", "train-detector", "--road-classes", classes, "--out", str(tmp_path / "m.npz")]) == 2
+    for delay in ("10", "-1", "3,2", "x", "nan", "1,2,3"):
+        assert main(["sim", "train-detector", "--defl-delay", delay, "--out", str(tmp_path / "m.npz")]) == 2
     fl_model = str(MODELS_DIR / "window_jdp_fl.npz")           # another sensor set's bank: refused
     own_model = str(MODELS_DIR / "window_jdp.npz")             # the car's bank, but not whitened against C alone
     assert main(["sim", "train-detector", "--bank-from", own_model, "--noise-classes", "C",
                  "--out", str(tmp_path / "m.npz")]) == 2
     assert main(["sim", "train-detector", "--bank-from", fl_model, "--out", str(tmp_path / "m.npz")]) == 2
+    assert main(["sim", "train-detector", "--bank-from", own_model, "--defl-delay", "5",   # its bank: 0 ms late
+                 "--out", str(tmp_path / "m.npz")]) == 2
     assert main(["sim", "train-detector", "--bank-from", str(tmp_path / "none.npz"), "--out", str(tmp_path / "m.npz")]) == 2
     (tmp_path / "car.toml").write_text("name = 'x'\n")
     assert main(["sim", "train-detector", "--vehicle", str(tmp_path / "car.toml"), "--out", str(tmp_path / "m.npz")]) == 2

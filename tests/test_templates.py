@@ -240,6 +240,27 @@ def test_build_bank_refuses_bad_speeds_phases_and_road_classes(vehicle):
     from replay.sim.template_bank import build_bank
     for kw in (dict(speeds=()), dict(speeds=(15.0, 12.5)), dict(speeds=(0.0,)), dict(phases_s=()),
                dict(phases_s=(0.0, 0.01)), dict(phases_s=(-0.001,)), dict(road_classes=()),
-               dict(road_classes=("X",)), dict(road_classes=("B", "B"))):
+               dict(road_classes=("X",)), dict(road_classes=("B", "B")), dict(defl_delay_s=0.01),
+               dict(defl_delay_s=-0.001)):
         with pytest.raises(ValueError, match="template bank"):
             build_bank(vehicle, ("SuspDeflFL",), progress=False, **kw)
+
+
+def test_a_bank_for_late_deflections_moves_the_deflection_channels_only(vehicle):
+    """The responses of a car whose deflections are sampled 5 ms after its body sensors: the body
+    channels' response is the same (up to a tick: the later deflection message moves the tick grid's
+    phase), the deflections' (sampled half a tick later) is another."""
+    from replay.sim.road import Feature
+    from replay.sim.template_bank import responses
+    from replay.sim.train_detector import window_channels
+    channels = window_channels(vehicle)
+    pothole = Feature("small_pothole_left", 0.0, 0.3, "left", -0.035, {"edge_m": 0.02})
+    h0, = responses(vehicle, channels, 15.0, [pothole], 15, 20)
+    h5, = responses(vehicle, channels, 15.0, [pothole], 15, 20, defl_delay_s=0.005)
+    defl = [i for i, c in enumerate(channels) if c.startswith("SuspDefl")]
+    body = [i for i, c in enumerate(channels) if c in ("BodyAccelZ", "RollRate")]
+    assert defl and body
+    shifts = [s for s in (-1, 0, 1) if np.allclose(np.roll(h0[:, body], s, axis=0)[2:-2], h5[2:-2, body], atol=1e-9)]
+    assert len(shifts) == 1
+    moved = np.roll(h0[:, defl], shifts[0], axis=0)[2:-2]
+    assert np.abs(moved - h5[2:-2, defl]).max() > 0.05 * np.abs(h0[:, defl]).max()

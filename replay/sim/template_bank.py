@@ -98,23 +98,25 @@ def pipeline_channels(sim, vehicle: Vehicle, channels: tuple[str, ...]) -> tuple
 
 
 def steady_drive(v: Vehicle, speed: float, road_class: str, features: list[Feature], noise: bool,
-                 duration_s: float):
+                 duration_s: float, defl_delay_s: float = 0.0):
     """A drive at constant ``speed`` over ``features`` alone; no sensor bias, no GPS outage; the suite's
-    sensor noise or none.  The same road (seed 7) every time, so that two drives differ by their features."""
+    sensor noise or none; the deflections sampled ``defl_delay_s`` after the body sensors (a car whose
+    suspension ECU samples on its own clock).  The same road (seed 7) every time, so that two drives
+    differ by their features."""
     base = DriveSpec()
     spec = DriveSpec(duration_s=duration_s, seed=7, speed_mps=speed, road_class=road_class, features=features,
                      accel_bias_mps2=0.0, roll_bias_rps=0.0, gps_outages=0,
                      accel_noise=base.accel_noise if noise else 0.0, roll_noise=base.roll_noise if noise else 0.0,
-                     defl_noise=base.defl_noise if noise else 0.0)
+                     defl_noise=base.defl_noise if noise else 0.0, defl_delay_s=defl_delay_s)
     return simulate_drive(spec, v, v)
 
 
 def road_noise(v: Vehicle, channels: tuple[str, ...], speed: float, road_class: str, win: int,
-               duration_s: float = 300.0) -> tuple[np.ndarray, np.ndarray]:
+               duration_s: float = 300.0, defl_delay_s: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """The road as noise: (each channel's RMS, Σ⁻¹ of ``win``-sample windows in those units) of a
     featureless drive of ``road_class`` at ``speed`` with the suite's sensor noise (Ledoit–Wolf)."""
     from sklearn.covariance import LedoitWolf
-    _, x = pipeline_channels(steady_drive(v, speed, road_class, [], True, duration_s), v, channels)
+    _, x = pipeline_channels(steady_drive(v, speed, road_class, [], True, duration_s, defl_delay_s), v, channels)
     x = x[100:]
     x = x - x.mean(axis=0)
     scale = np.sqrt(np.mean(x ** 2, axis=0))
@@ -124,18 +126,19 @@ def road_noise(v: Vehicle, channels: tuple[str, ...], speed: float, road_class: 
 
 
 def responses(v: Vehicle, channels: tuple[str, ...], speed: float, features: list[Feature], pre: int,
-              post: int, phases_s: tuple[float, ...] = (0.0,)) -> list[np.ndarray]:
+              post: int, phases_s: tuple[float, ...] = (0.0,), defl_delay_s: float = 0.0) -> list[np.ndarray]:
     """Each feature's response ((pre + post) × C) at each arrival phase (feature-major: the features of
     ``features`` in turn, each at every phase): a noise-free class A drive over it less the same drive
     without it, from ``pre`` samples before the front axle meets it to ``post`` after.  A phase φ moves
     the feature by ``speed``·φ, so that the front axle meets it φ later against the 100 Hz tick grid."""
     x0 = max(X0, 5.0 * speed)      # met well after the pipeline's warm-up (2 s), on a whole second
     dur = x0 / speed + 3.0
-    t_ref, ref = pipeline_channels(steady_drive(v, speed, "A", [], False, dur), v, channels)
+    t_ref, ref = pipeline_channels(steady_drive(v, speed, "A", [], False, dur, defl_delay_s), v, channels)
     out = []
     for f in features:
         for ph in phases_s:
-            r = steady_drive(v, speed, "A", [dataclasses.replace(f, x_start_m=x0 + speed * ph)], False, dur)
+            r = steady_drive(v, speed, "A", [dataclasses.replace(f, x_start_m=x0 + speed * ph)], False, dur,
+                             defl_delay_s)
             t, x = pipeline_channels(r, v, channels)
             if len(t) != len(t_ref):
                 raise RuntimeError("template drive and its reference ticked differently")
@@ -152,8 +155,8 @@ def front_post(v: Vehicle, speed_hi: float, post: int, period_s: float) -> int:
 
 def speed_bin(v: Vehicle, channels: tuple[str, ...], speed: float, pre: int, post: int,
               noise_s: float = 300.0, phases_s: tuple[float, ...] = (0.0,), post_used: int | None = None,
-              features: list[tuple[str, Feature]] | None = None, road_classes: tuple[str, ...] = ("B",)
-              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[str], list[int]]:
+              features: list[tuple[str, Feature]] | None = None, road_classes: tuple[str, ...] = ("B",),
+              defl_delay_s: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[str], list[int]]:
     """One bin: (scale (C,), Σ⁻¹h (T, D), hᵀΣ⁻¹h (T,), families, groups), T = templates × phases ×
     noise classes: the same responses whitened against a featureless drive of each of
     ``road_classes`` in turn (group g against ``road_classes[g]``).  ``scale`` is the first class's
@@ -166,12 +169,12 @@ def speed_bin(v: Vehicle, channels: tuple[str, ...], speed: float, pre: int, pos
         raise ValueError("template bank: no road class to whiten against")
     n_post = post if post_used is None else post_used
     feats = template_features() if features is None else features
-    H = responses(v, channels, speed, [f for _, f in feats], pre, n_post, phases_s)
+    H = responses(v, channels, speed, [f for _, f in feats], pre, n_post, phases_s, defl_delay_s)
     fams0 = [fam for fam, _ in feats for _ in phases_s]
     C = len(channels)
     scale0, Gs, Ns, fams, groups = None, [], [], [], []
     for g, cls in enumerate(road_classes):
-        scale, P = road_noise(v, channels, speed, cls, pre + n_post, noise_s)
+        scale, P = road_noise(v, channels, speed, cls, pre + n_post, noise_s, defl_delay_s)
         Hs = np.stack([(h / scale).ravel() for h in H])
         G = Hs @ P
         Ns.append(np.einsum("td,td->t", G, Hs))
@@ -188,10 +191,10 @@ def speed_bin(v: Vehicle, channels: tuple[str, ...], speed: float, pre: int, pos
 
 
 def _bin_job(args):
-    v, channels, speed, pre, post, phases_s, post_used, features, noise_s, road_classes = args
+    v, channels, speed, pre, post, phases_s, post_used, features, noise_s, road_classes, defl_delay_s = args
     logging.getLogger("onboard").setLevel(logging.ERROR)
     return speed_bin(v, channels, speed, pre, post, noise_s, phases_s=phases_s, post_used=post_used, features=features,
-                     road_classes=road_classes)
+                     road_classes=road_classes, defl_delay_s=defl_delay_s)
 
 
 #: arrival phases of the templates against the 100 Hz tick grid: a whitened filter built at one phase
@@ -212,7 +215,8 @@ def build_bank(vehicle: Vehicle, channels: tuple[str, ...], speeds: tuple[float,
                pre: int = 15, post: int = 30, lag_lo: int = -5, lag_hi: int = 10, jobs: int = 1,
                progress: bool = True, phases_s: tuple[float, ...] = PHASES_S, front_only: bool = True,
                period_s: float = 0.01, features: list[tuple[str, Feature]] | None = None,
-               noise_s: float = 300.0, road_classes: tuple[str, ...] = NOISE_CLASSES) -> TemplateBank:
+               noise_s: float = 300.0, road_classes: tuple[str, ...] = NOISE_CLASSES,
+               defl_delay_s: float = 0.0) -> TemplateBank:
     """The bank of ``vehicle`` (nominal plant) on the decision's ``channels``.
 
     ``phases_s``: each template at these arrival phases against the tick grid.  ``front_only``: each
@@ -223,19 +227,23 @@ def build_bank(vehicle: Vehicle, channels: tuple[str, ...], speeds: tuple[float,
     0.6–1 m/s off its bin; with both changes 0.87 or more (``benchmarks/template_robustness.py``).  ``features``: (family, feature)
     pairs instead of :func:`template_features`; ``noise_s``: length of each bin's featureless drive, of
     ISO 8608 class ``road_classes`` (the noises the filters are whitened against, one group of family
-    scores each)."""
+    scores each); ``defl_delay_s``: the car's deflections sampled this long after its body sensors (a
+    bank for such a car, ``v2c2v sim train-detector --defl-delay``)."""
     from tqdm import tqdm
     sp = np.asarray(speeds, float)
     if len(sp) == 0 or not np.all(np.isfinite(sp)) or np.any(sp <= 0) or np.any(np.diff(sp) <= 0):
         raise ValueError(f"template bank: speeds must be positive and increasing, got {tuple(speeds)}")
     if not phases_s or any(not (0.0 <= p < period_s) for p in phases_s):
         raise ValueError(f"template bank: phases must lie in [0, {period_s}) s, got {tuple(phases_s)}")
+    if not 0.0 <= defl_delay_s < period_s:
+        raise ValueError(f"template bank: the deflections' delay must lie in [0, {period_s}) s, got {defl_delay_s}")
     if not road_classes or any(c not in ISO8608_GD0 for c in road_classes) or len(set(road_classes)) < len(road_classes):
         raise ValueError(f"template bank: road classes must be distinct ones of {', '.join(ISO8608_GD0)}, "
                          f"got {tuple(road_classes)}")
     edges = np.append((sp[:-1] + sp[1:]) / 2, sp[-1] + (sp[-1] - sp[-2]) / 2 if len(sp) > 1 else sp[-1])
     args = [(vehicle, tuple(channels), float(s), pre, post, tuple(phases_s),
-             front_post(vehicle, float(e), post, period_s) if front_only else None, features, noise_s, tuple(road_classes))
+             front_post(vehicle, float(e), post, period_s) if front_only else None, features, noise_s, tuple(road_classes),
+             float(defl_delay_s))
             for s, e in zip(sp, edges)]
     with ProcessPoolExecutor(max_workers=jobs) as ex:
         bins = list(tqdm(ex.map(_bin_job, args), total=len(args), desc="template bank", disable=not progress))

@@ -4,7 +4,9 @@ Each training drive (ISO 8608 classes A, B, C in turn, 5–25 m/s, every second
 one with the plant about 20 % off the vehicle file; optionally (``--renderings``,
 ``--noise``) potholes drawn by the simulator's two renderings in turn — tyre
 enveloping and the chapter 2 multi-phase model — and the sensor noise scaled by
-a factor drawn per drive; seeds from ``seed0`` —
+a factor drawn per drive; ``--defl-delay``: the deflections sampled some ms after
+the body sensors, in the drives and the bank, for a car whose suspension ECU
+samples on its own clock; seeds from ``seed0`` —
 disjoint from the benchmark suite's 100–123 and the threshold calibration's
 500–) is written through the DBC and replayed by the full pipeline, whose
 detector collects every candidate's feature window instead of deciding
@@ -93,18 +95,23 @@ ROAD_CLASSES = "ABC"
 
 
 def training_spec(k: int, seed0: int, duration_s: float, renderings: tuple[str, ...] = ("envelope",),
-                  noise: tuple[float, float] = (1.0, 1.0), road_classes: str = ROAD_CLASSES) -> DriveSpec:
+                  noise: tuple[float, float] = (1.0, 1.0), road_classes: str = ROAD_CLASSES,
+                  defl_delay_s: tuple[float, float] = (0.0, 0.0)) -> DriveSpec:
     """Drive ``k``: road class ``road_classes[k % n]`` (A, B, C in turn by default; an odd number of
     them, so each meets the plant nominal and off); pothole rendering ``renderings[(k // 2) % n]`` (so
-    each comes with the plant nominal and off); sensor noise scaled by a factor drawn in ``noise``."""
+    each comes with the plant nominal and off); sensor noise scaled by a factor drawn in ``noise``;
+    the deflections sampled after the body sensors by a delay drawn in ``defl_delay_s`` (seconds: a
+    car whose suspension ECU samples on its own clock, ``DriveSpec.defl_delay_s``)."""
     if not road_classes or len(road_classes) % 2 == 0:
         raise ValueError(f"road classes: an odd number of them (drive k's plant is off for odd k), got {road_classes!r}")
     scale = float(np.random.default_rng(seed0 + k + 555).uniform(*noise)) if noise[1] > noise[0] else noise[0]
+    lo, hi = defl_delay_s
+    delay = float(np.random.default_rng(seed0 + k + 999).uniform(lo, hi)) if hi > lo else lo
     base = DriveSpec()
     return DriveSpec(duration_s=duration_s, seed=seed0 + k, speed_range_mps=(5, 25),
                      road_class=road_classes[k % len(road_classes)],
                      pothole_model=renderings[(k // 2) % len(renderings)], accel_noise=base.accel_noise * scale,
-                     roll_noise=base.roll_noise * scale, defl_noise=base.defl_noise * scale)
+                     roll_noise=base.roll_noise * scale, defl_noise=base.defl_noise * scale, defl_delay_s=delay)
 
 
 def collect_drive(spec: DriveSpec, plant: Vehicle, vehicle: Vehicle, cfg: PipelineConfig,
@@ -124,11 +131,11 @@ def collect_drive(spec: DriveSpec, plant: Vehicle, vehicle: Vehicle, cfg: Pipeli
 
 
 def _collect_job(args) -> DriveCandidates:
-    k, seed0, duration, off, vehicle_path, layout, renderings, noise, bank, knows_plant, classes = args
+    k, seed0, duration, off, vehicle_path, layout, renderings, noise, bank, knows_plant, classes, delay = args
     logging.getLogger("onboard").setLevel(logging.ERROR)
     vehicle = load_vehicle(vehicle_path)
     plant = plant_off(vehicle, off, np.random.default_rng(seed0 + k + 7777)) if (off and k % 2) else vehicle
-    spec = training_spec(k, seed0, duration, renderings, noise, classes)
+    spec = training_spec(k, seed0, duration, renderings, noise, classes, delay)
     # knows_plant: the runtime is given the drive's true plant as its vehicle file (the estimator's
     # gains, observer and c_s fit the car; the bank stays the file's), as detection_accuracy.py's
     # --runtime-knows-plant: the decision an ideal plant identification would be trained for
@@ -264,10 +271,10 @@ def collect(n: int, seed0: int, duration: float, off: float, vehicle_path: str |
             jobs: int = 1, progress: bool = True, renderings: tuple[str, ...] = ("envelope",),
             noise: tuple[float, float] = (1.0, 1.0), bank: TemplateBank | None = None,
             runtime_knows_plant: bool = False, start: int = 0,
-            road_classes: str = ROAD_CLASSES) -> list[DriveCandidates]:
+            road_classes: str = ROAD_CLASSES, defl_delay_s: tuple[float, float] = (0.0, 0.0)) -> list[DriveCandidates]:
     """Candidates of drives ``start`` … ``n - 1`` of the recipe."""
     args = [(k, seed0, duration, off, vehicle_path, layout, renderings, noise, bank, runtime_knows_plant,
-             road_classes)
+             road_classes, defl_delay_s)
             for k in range(start, n)]
     from tqdm import tqdm
     with ProcessPoolExecutor(max_workers=jobs) as ex:
@@ -329,6 +336,10 @@ def add_parser(sub) -> None:
                    help="the ISO 8608 classes drive k takes in turn, LETTERS[k mod n] (default ABC, the shipped "
                         "models'; an odd number, so each class meets both plants; e.g. C for extra rough-road "
                         "drives: benchmarks/extra_drives.py)")
+    t.add_argument("--defl-delay", default="0", metavar="MS[,HI]",
+                   help="the car's deflections sampled this many ms after its body sensors (a suspension ECU "
+                        "on its own clock): the drives and the bank are simulated so; LO,HI draws each drive's "
+                        "delay in [LO, HI] and builds the bank at the middle; in [0, the loop period)")
     t.add_argument("--c0", type=float, default=WindowLayout.c0,
                    help="candidate threshold: a peak of max(|v̂₁|, |v̂₂|) at or above this fraction of th₂(v) "
                         f"is judged (default {WindowLayout.c0}); stored in the model's layout")
@@ -352,6 +363,15 @@ def bank_from(path: str | Path, vehicle: Vehicle, channels: tuple[str, ...]) -> 
         raise ConfigError(f"--bank-from {path}: built for vehicle {meta.get('training.vehicle')!r} on "
                           f"{', '.join(bank.channels)}, not {vehicle.name!r} on {', '.join(channels)}")
     return bank
+
+
+def _delay_ms(text: str) -> tuple[float, float]:
+    """``--defl-delay``'s text (MS or LO,HI) as a (LO, HI) pair, for comparing two recipes."""
+    try:
+        v = tuple(float(x) for x in str(text).split(","))
+    except ValueError:
+        return (math.nan, math.nan)
+    return (v * 2) if len(v) == 1 else v     # type: ignore[return-value]
 
 
 def bank_digest(bank: TemplateBank | None) -> str:
@@ -435,6 +455,17 @@ def cmd_train_detector(args: argparse.Namespace) -> int:
         noise = ()
     if len(noise) != 2 or not all(math.isfinite(x) for x in noise) or not 0.0 < noise[0] <= noise[1]:
         raise ValueError(f"--noise: LO,HI with 0 < LO <= HI, got {args.noise!r}")
+    period_ms = PipelineConfig().runtime.period_s * 1000.0
+    try:
+        delay = tuple(float(x) for x in args.defl_delay.split(","))
+    except ValueError:
+        delay = ()
+    if len(delay) == 1:
+        delay = delay * 2
+    if len(delay) != 2 or not all(math.isfinite(x) for x in delay) or not 0.0 <= delay[0] <= delay[1] < period_ms:
+        raise ValueError(f"--defl-delay: MS or LO,HI in milliseconds, 0 <= LO <= HI < {period_ms:g}, "
+                         f"got {args.defl_delay!r}")
+    delay_s = (delay[0] / 1000.0, delay[1] / 1000.0)
     if args.plant_bands.strip().lower() == "none":
         bands: tuple[float, ...] = ()
     else:
@@ -454,25 +485,34 @@ def cmd_train_detector(args: argparse.Namespace) -> int:
     bank = None
     if args.bank_from and not args.no_templates:
         bank = bank_from(args.bank_from, vehicle, channels)
+        from onboard.detection.trees import read_meta
+        was = read_meta(args.bank_from).get("training.defl_delay_ms", "0")
+        if _delay_ms(was) != _delay_ms(args.defl_delay):
+            raise ConfigError(f"--bank-from {args.bank_from}: its bank is for deflections {was} ms late, "
+                              f"not {args.defl_delay} ms")
         if args.noise_classes is not None and bank.noise_classes != classes:
             raise ConfigError(f"--bank-from {args.bank_from}: its bank is whitened against "
                               f"{','.join(bank.noise_classes) or '(not recorded)'}, not {','.join(classes)}")
     elif not args.no_templates:
         from replay.sim.template_bank import build_bank
-        bank = build_bank(vehicle, channels, jobs=args.jobs, road_classes=classes)
+        bank = build_bank(vehicle, channels, jobs=args.jobs, road_classes=classes,
+                          defl_delay_s=(delay_s[0] + delay_s[1]) / 2)
     layout = WindowLayout(channels=channels, templates=bank.n_features if bank is not None else 0,
                           plant_bands=bands, c0=args.c0)
     key = (args.drives, args.seed0, args.duration, args.off, args.vehicle, layout, renderings, noise,
            bank_digest(bank)) + (("runtime knows the plant",) if args.runtime_knows_plant else ()) + (
-           (f"road classes {road_classes}",) if road_classes != ROAD_CLASSES else ())
+           (f"road classes {road_classes}",) if road_classes != ROAD_CLASSES else ()) + (
+           (f"deflections late {delay_s}",) if delay_s[1] > 0 else ())
     drives = collect_cached(args.cache, key, args.drives, args.seed0, args.duration, args.off, args.vehicle,
                             layout, args.jobs, renderings=renderings, noise=noise, bank=bank,
-                            runtime_knows_plant=args.runtime_knows_plant, road_classes=road_classes)
+                            runtime_knows_plant=args.runtime_knows_plant, road_classes=road_classes,
+                            defl_delay_s=delay_s)
     models, figures = train(drives, layout, args.precision,
                             training={"renderings": ",".join(renderings), "noise": args.noise,
                                       "seed0": str(args.seed0), "plant_off": str(args.off),
                                       "vehicle": vehicle.name}
                             | ({"road_classes": road_classes} if road_classes != ROAD_CLASSES else {})
+                            | ({"defl_delay_ms": args.defl_delay} if delay_s[1] > 0 else {})
                             | ({"runtime_knows_plant": "true"} if args.runtime_knows_plant else {}),
                             estimator_outputs=estimator_outputs(vehicle))
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
