@@ -120,7 +120,7 @@ def test_live_loop_moves_its_ticks_off_the_frames_phase(vehicle):
 def _live_ticks(vehicle, frames, n_ticks, follow=True, arrive=None, wall=None, setup=None):
     """Run the live loop for ``n_ticks`` on a simulated clock, each tick fed the frames that arrived by
     then (``arrive``: their arrival times on the bus clock; default their stamps), through the port's
-    own queue as the Notifier puts them; the bus clock is the rate keeper's + 1000 s.  ``wall``: the
+    own queue as the Notifier puts them, up to the time the loop actually drains them; the bus clock is the rate keeper's + 1000 s.  ``wall``: the
     host's wall clock as a function of the rate keeper's (default: + 1000 s); ``setup(rt)`` runs first."""
     c = FakeClock()
     port = CanPort("virtual", channel())
@@ -138,7 +138,8 @@ def _live_ticks(vehicle, frames, n_ticks, follow=True, arrive=None, wall=None, s
         for _ in range(n_ticks):
             t = rt.rk.wait() + rt.clock_offset
             rt.check_wall_clock()
-            while i < len(frames) and arrive[i] <= t:
+            now = rt.rk.clock() + rt.clock_offset          # a late wake-up drains what came by then
+            while i < len(frames) and arrive[i] <= now:
                 port.q.put(frames[i])
                 i += 1
             rt.tick(t)
@@ -252,6 +253,24 @@ def test_live_loop_takes_frames_stamped_on_another_clock_from_the_start(vehicle,
     assert rt.clock_watch.steps == 1 and rt.frame_shift == pytest.approx(-18000.0, abs=0.011)
     assert rt.wall_steps == 0 and rt.tracker.stats.out_of_order == 0
     assert rt.tracker.stats.stale_periods == 1                  # SuspensionDeflection, silent from 15 s
+
+
+def test_a_loop_that_wakes_late_is_not_taken_for_a_clock_step(vehicle, bump_drive):
+    """Every wake-up 25 ms late (a loaded machine): each tick drains frames stamped after its deadline,
+    but the newest is as fresh against the time it is drained as ever, so no step is seen, no frame is
+    shifted or dropped."""
+    from replay.logs import drive_frames
+    frames = drive_frames(bump_drive)
+    shift = 1000.0 + FakeClock().t + 0.01 - float(bump_drive.t[0])
+    for m in frames:
+        m.timestamp += shift
+
+    def late(rt):
+        c = rt.rk.clock
+        rt.rk.sleep = lambda d: setattr(c, "t", c.t + d + 0.025)
+    rt, _ = _live_ticks(vehicle, frames, 1500, setup=late)
+    assert rt.rk.stats.overruns > 100                            # it is late, and knows it
+    assert rt.clock_watch.steps == 0 and rt.frame_shift == 0.0 and rt.tracker.stats.out_of_order == 0
 
 
 def test_frame_clock_watch_tells_a_step_from_a_stall():

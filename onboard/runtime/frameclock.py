@@ -11,9 +11,9 @@ than the last one seen (dropped as out of order) and every signal stale, so dete
 the wall clock has caught up.  Interfaces that stamp frames on their own clock (mapped onto the
 epoch once at open) do not follow a wall-clock step, and one may start off the loop's clock.
 
-The watch looks at the *newest* frame of each tick: its lateness (tick time less its stamp) is, on
-one clock, within a period or so of zero, whatever the loop does (a stalled loop drains old frames,
-but its newest one is new).  A lateness more than :data:`JUMP_PERIODS` periods off the recent
+The watch looks at the *newest* frame of each tick: its lateness (the time the loop drained it less
+its stamp) is, on one clock, within a period or so of zero, whatever the loop does (a stalled or
+late loop drains old frames too, but its newest one is new).  A lateness more than :data:`JUMP_PERIODS` periods off the recent
 typical one holds the tick's frames back; the next tick with frames confirms a step when its
 lateness is off by the same amount (within :data:`CONSISTENT_S`), and the loop shifts every stamp
 by it from then on; otherwise the held frames go in as they are (a stall, a burst).
@@ -69,8 +69,8 @@ class FrameClockWatch:
         return float(np.median(self._recent)) if self._recent else 0.0
 
     def observe(self, lateness: float | None) -> ClockVerdict:
-        """The verdict for a tick whose newest frame came ``lateness`` seconds before the tick
-        (negative: after it), on the loop's clock with the shift so far; None: no frame this tick."""
+        """The verdict for a tick whose newest frame came ``lateness`` seconds before the loop drained
+        it (negative: stamped after), on the loop's clock with the shift so far; None: no frame."""
         if lateness is None or not np.isfinite(lateness):
             return _WAIT if self._pending is not None else _GO     # wait for a tick with frames
         dev = lateness - self.typical

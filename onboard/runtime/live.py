@@ -149,9 +149,10 @@ class OnboardRuntime:
         """The frames to apply at tick ``t``, their stamps on the loop's clock: what the port queued,
         less what the frame-clock watch holds back for a tick, plus what it releases."""
         got = self.port.drain()
+        now = self.rk.clock() + self.clock_offset if self.rk.started else t    # a late tick drains newer frames
         shift = self.frame_shift
         newest = max((m.timestamp for m in got if math.isfinite(m.timestamp)), default=None)
-        v = self.clock_watch.observe(None if newest is None else t - (newest - shift))
+        v = self.clock_watch.observe(None if newest is None else now - (newest - shift))
         if v.step_s is not None:
             old, self.frame_shift = shift, shift + v.step_s
             shift = self.frame_shift
