@@ -273,6 +273,26 @@ def test_a_loop_that_wakes_late_is_not_taken_for_a_clock_step(vehicle, bump_driv
     assert rt.clock_watch.steps == 0 and rt.frame_shift == 0.0 and rt.tracker.stats.out_of_order == 0
 
 
+def test_what_the_pipeline_holds_at_the_end_reaches_the_hooks(vehicle, bump_drive):
+    """A run stopped just after a pothole, before its window was judged: the end hands its report and
+    the last roughness segment to the hooks (the reports file, the uplink) like any tick's, not only
+    to the runtime's own list."""
+    from onboard.runtime.live import RuntimeHooks
+    from replay.logs import drive_frames
+    frames = drive_frames(bump_drive)
+    shift = 1000.0 + FakeClock().t + 0.01 - float(bump_drive.t[0])
+    for m in frames:
+        m.timestamp += shift
+    got, segs = [], []
+    rt, ticks = _live_ticks(vehicle, frames, 2340,
+                            setup=lambda r: setattr(r, "hooks", RuntimeHooks(on_report=got.append, on_segment=segs.append)))
+    before, seg_before = len(got), len(segs)
+    out = rt.finish(ticks[-1])
+    assert out.reports and len(got) == before + len(out.reports) and got[-1] is rt.reports[-1]
+    assert got[-1].time > ticks[-1] - 1.5                      # the pothole just met
+    assert len(segs) == seg_before + 1
+
+
 def test_frame_clock_watch_tells_a_step_from_a_stall():
     from onboard.runtime.frameclock import FrameClockWatch
     w = FrameClockWatch(0.01)

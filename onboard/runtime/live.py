@@ -130,6 +130,15 @@ class OnboardRuntime:
         if self.recorder is not None:
             lag = self.rk.stats.lag[-1] * 1000 if self.rk.stats.lag else 0.0
             self.recorder.tick(out, lag_ms=lag)
+        self._emit(out)
+        if self.hooks.on_tick:
+            self.hooks.on_tick(out, self)
+        self.last_out = out
+        return out
+
+    def _emit(self, out: TickOutput) -> None:
+        """Hand a tick's (or the end's) reports and segments on, their times on the wall clock."""
+        ws = self.wall_step
         if ws:
             out.reports = [dataclasses.replace(r, time=r.time + ws) for r in out.reports]
             out.segments = [dataclasses.replace(g, t_start=g.t_start + ws, t_end=g.t_end + ws) for g in out.segments]
@@ -140,9 +149,12 @@ class OnboardRuntime:
         if self.hooks.on_segment:
             for seg in out.segments:
                 self.hooks.on_segment(seg)
-        if self.hooks.on_tick:
-            self.hooks.on_tick(out, self)
-        self.last_out = out
+
+    def finish(self, t: float) -> TickOutput:
+        """End of the run at loop time ``t``: what the pipeline still held (the open event, candidates
+        waiting for their window, the last roughness segment) goes out as a tick's would."""
+        out = self.pipeline.finish(t)
+        self._emit(out)
         return out
 
     def _frames_in(self, t: float) -> list[can.Message]:
@@ -157,9 +169,9 @@ class OnboardRuntime:
             old, self.frame_shift = shift, shift + v.step_s
             shift = self.frame_shift
             frames, self._held = self._held + got, []
-            for m in frames:             # the step fell among these: each takes the mapping that puts it nearer t
+            for m in frames:             # the step fell among these: each takes the mapping that puts it nearer now
                 a, b = m.timestamp - shift, m.timestamp - old
-                m.timestamp = a if abs(a - t) <= abs(b - t) else b
+                m.timestamp = a if abs(a - now) <= abs(b - now) else b
             log.warning("the frames' clock stepped %+.3f s against the loop's: stamps shifted by %+.3f s from now "
                         "on; the tick phase is chosen again", v.step_s, -shift)
             if self.cfg.runtime.phase_probe_s > 0:
@@ -239,8 +251,7 @@ class OnboardRuntime:
                     self.tick(deadline + offset)
                 except Exception:   # the loop must not die on one bad tick
                     log.exception("tick failed; continuing")
-        fin = self.pipeline.finish(mono() + offset)
-        self.reports.extend(dataclasses.replace(r, time=r.time + self.wall_step) for r in fin.reports)
+        self.finish(mono() + offset)
         if self.recorder is not None:
             self.recorder.close()
         return self.summary()
