@@ -8,10 +8,14 @@ a replay is deterministic.  The phase φ is chosen from the log's first
 the fast messages' frames (:func:`~onboard.runtime.tickphase.quiet_phase`), so
 that no tick sees a message twice and the next none; when ticks alias later (a
 message's clock drifts onto the phase), φ is chosen again from the recent frames
-and the grid moves later, once per such drift.
+and the grid moves later, once per such drift.  Steps of the log's own clock (the logging
+computer's wall clock set while it logged) are taken out first
+(:class:`~onboard.logclock.SteadyClock`), and reports and segments are timed back on
+the log's clock of their moment.
 """
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import logging
 import math
@@ -26,6 +30,7 @@ import numpy as np
 from dbc import DBC_PATH
 from onboard.config import PipelineConfig
 from onboard.detection.roughness import RoughnessSegment
+from onboard.logclock import ClockStep, SteadyClock
 from onboard.pipeline import OnboardPipeline, PipelineStats
 from onboard.reports import Report
 from onboard.runtime.tickphase import PROBE_MAX_FRAMES, PhaseFollower, TickPhase, quiet_phase
@@ -45,12 +50,13 @@ class ReplayResult:
     frames: int
     duration_s: float
     traces: dict[str, np.ndarray] = field(default_factory=dict)
+    clock_steps: list[ClockStep] = field(default_factory=list)    # steps of the log's clock taken out
 
     def summary(self) -> dict:
         return {"frames": self.frames, "log_duration_s": round(self.duration_s, 3),
                 "decode_errors": self.signals.decode_errors, "unknown_id_frames": self.signals.unknown_id,
                 "counter_jumps": self.signals.counter_jump, "stale_periods": self.signals.stale_periods,
-                "tick_aliasing": self.signals.tick_aliasing,
+                "tick_aliasing": self.signals.tick_aliasing, "clock_steps": len(self.clock_steps),
                 "paused_ticks": self.pipeline.paused_ticks, "reports": len(self.reports),
                 "unlocated_detections": self.pipeline.unlocated,
                 "reports_by_label": dict(sorted(self.pipeline.by_label.items())),
@@ -113,7 +119,8 @@ def replay_frames(frames: Iterable[can.Message], vehicle: Vehicle, cfg: Pipeline
             _collect(out, t, recorder, reports, segments, traces_to)
 
     fast = tracker.fast_ids(1.5 * T)
-    frames, phase = probe_phase(frames, T, cfg.runtime.phase_probe_s, fast)
+    steady = SteadyClock(tracker.next_frame_time)       # a step of the log's clock taken out
+    frames, phase = probe_phase(steady.frames(frames), T, cfg.runtime.phase_probe_s, fast)
     off = phase.offset_s
     # the fast frames' times of about the last probe's length: to choose the phase again where a
     # message's clock drifts onto it (the ticks then alias)
@@ -161,9 +168,16 @@ def replay_frames(frames: Iterable[can.Message], vehicle: Vehicle, cfg: Pipeline
         out = pipe.finish(next_tick)
         reports.extend(out.reports)
         segments.extend(out.segments)
+    tracker.stats.out_of_order += steady.strays
+    if steady.steps:        # back on the log's own clock of each moment
+        back = steady.to_log_clock
+        reports = [dataclasses.replace(r, time=back(r.time)) for r in reports]
+        segments = [dataclasses.replace(g, t_start=back(g.t_start), t_end=back(g.t_end)) for g in segments]
+        if traces_to is not None:
+            tr["t"] = [back(t) for t in tr["t"]]
     traces = {k: np.asarray(v) for k, v in tr.items()} if keep_traces else {}
     return ReplayResult(reports, segments, pipe.stats, tracker.stats, n,
-                        (t_last - t_first) if t_first is not None else 0.0, traces)
+                        (t_last - t_first) if t_first is not None else 0.0, traces, list(steady.steps))
 
 
 def probe_phase(frames: Iterable[can.Message], period_s: float, probe_s: float,

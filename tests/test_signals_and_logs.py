@@ -354,3 +354,81 @@ def test_phase_probe_reads_a_bounded_head_and_loses_no_frame():
     assert len(consumed) == PROBE_MAX_FRAMES and phase.offset_s == pytest.approx(0.005)
     out = list(frames)
     assert len(out) == n and [m.data[0] for m in out[:300]] == [k % 256 for k in range(300)]
+
+
+def _clock_stepped(frames, step_s, at_s, drop_s=0.0):
+    """The frames with every stamp from ``at_s`` into the log on ``step_s`` off (the logging computer's
+    wall clock stepped), the ``drop_s`` before the step lost."""
+    import copy
+    t0 = frames[0].timestamp
+    out = []
+    for m in frames:
+        rel = m.timestamp - t0
+        if at_s - drop_s <= rel < at_s:
+            continue
+        if rel >= at_s:
+            m = copy.copy(m)
+            m.timestamp += step_s
+        out.append(m)
+    return out
+
+
+@pytest.mark.parametrize("step_s", [56 * 365.25 * 86400, -30.0, 5.0])
+def test_replay_takes_a_step_of_the_logs_clock_out(vehicle, short_drive, tmp_path, step_s):
+    """A candump log whose computer's wall clock was stepped 10 s in (GPS time arriving after a boot in
+    1970; or NTP setting it back, or on): the frames' rolling counters run on across the step, so the
+    replay joins the drive where it left off instead of ticking through the jump (for decades: for
+    ever) or dropping every later frame as out of order (back).  The reports are the unstepped log's,
+    each timed on the log's own clock of its moment."""
+    frames = drive_frames(short_drive)
+    t_step = frames[0].timestamp + 10.0
+    ref = _replay(frames, vehicle)
+    path = tmp_path / "stepped.log"        # as candump writes it (python-can's writer clamps a stamp back)
+    path.write_text("".join(f"({m.timestamp:.6f}) vcan0 {m.arbitration_id:03X}#{m.data.hex().upper()}\n"
+                            for m in _clock_stepped(frames, step_s, 10.0)))
+    from onboard.replay_run import replay_file
+    got = replay_file(path, vehicle, PipelineConfig())
+    assert len(got.clock_steps) == 1 and got.clock_steps[0].continuous
+    assert got.summary()["clock_steps"] == 1
+    assert got.signals.out_of_order == 0 and got.pipeline.paused_ticks == ref.pipeline.paused_ticks
+    assert len(ref.reports) >= 3 and any(r.time > t_step for r in ref.reports)
+    assert [r.label for r in got.reports] == [r.label for r in ref.reports]
+    for r, q in zip(got.reports, ref.reports):
+        assert r.time == pytest.approx(q.time + (step_s if q.time >= t_step else 0.0), abs=0.002)
+        assert abs(r.lat - q.lat) + abs(r.lon - q.lon) < 1e-6
+    assert got.duration_s == pytest.approx(ref.duration_s, abs=0.02)
+
+
+def test_replay_keeps_a_real_gap_and_restarts_after_a_step_the_counters_cannot_join(vehicle, short_drive):
+    """3 s of frames lost (the counters break, the stamps go on): a gap, ticked through as logged, with
+    detection paused.  Half a second lost *and* the clock stepped an hour on: the counters cannot join
+    the two, so the replay starts the second stretch 2 s after the first (a pause and a fresh start),
+    not an hour on.  A lone frame stamped 50 s back is dropped and counted."""
+    import copy
+    frames = drive_frames(short_drive)
+    ref = _replay(frames, vehicle)
+    gap = _replay(_clock_stepped(frames, 0.0, 13.0, drop_s=3.0), vehicle)
+    assert gap.clock_steps == [] and gap.pipeline.paused_ticks > 250
+    assert [r.label for r in gap.reports] == [r.label for r in ref.reports]
+    hour = _replay(_clock_stepped(frames, 3600.0, 13.0, drop_s=0.5), vehicle)
+    assert len(hour.clock_steps) == 1 and not hour.clock_steps[0].continuous
+    assert hour.pipeline.paused_ticks < 400 and hour.duration_s == pytest.approx(ref.duration_s + 1.5, abs=0.1)
+    assert [r.label for r in hour.reports] == [r.label for r in ref.reports]
+    assert hour.reports[-1].time == pytest.approx(ref.reports[-1].time + 3600.0, abs=0.01)
+    stray = frames[:500] + [copy.copy(frames[500])] + frames[501:]
+    stray[500].timestamp -= 50.0
+    one = _replay(stray, vehicle)
+    assert one.clock_steps == [] and one.signals.out_of_order == 1
+    assert [r.time for r in one.reports] == [r.time for r in ref.reports]
+
+
+def test_next_frame_time_follows_the_rolling_counter(vehicle, short_drive):
+    frames = drive_frames(short_drive)
+    tr = make_tracker(vehicle, PipelineConfig())
+    body = tr.db.get_message_by_name("BodyMotion").frame_id
+    ms = [m for m in frames if m.arbitration_id == body][:3]
+    assert tr.next_frame_time(body, ms[0].data) is None               # nothing seen yet
+    tr.update(ms[0].timestamp, body, ms[0].data)
+    assert tr.next_frame_time(body, ms[1].data) == pytest.approx(ms[0].timestamp + 0.01)
+    assert tr.next_frame_time(body, ms[2].data) is None               # one skipped: not the next
+    assert tr.next_frame_time(body, b"\x00") is None and tr.next_frame_time(0x7FF, ms[1].data) is None

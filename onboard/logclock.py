@@ -1,0 +1,139 @@
+"""Steps of a log's clock: frames in, frames on a steady clock out (no I/O, no clock of its own).
+
+A candump log stamps each frame with the logging computer's wall clock, and that clock may be
+*stepped* while it logs: when GPS time or NTP first arrives after boot (a computer without a
+real-time clock starts in 1970, so by decades), or when someone sets it.  A replay takes time from
+the stamps, so a step forward would have it tick through the whole jump (for decades: for ever) and
+a step back would drop every later frame as out of order until the clock caught up again.
+
+:class:`SteadyClock` takes the steps out.  A frame more than :data:`STEP_MIN_S` after the latest
+one, or :data:`BACK_S` before it, starts a suspected step; :data:`CONFIRM` frames in a row within
+:data:`CONFIRM_WITHIN_S` of it confirm it (a lone frame with a broken stamp does not, and is
+dropped).  Then the frames' rolling counters say what happened.  Where the first frame's counter
+follows its message's last one, no frame was lost: the clock stepped and the drive went on, so the
+new stamps are shifted to carry on the old clock where that frame's message left off.  Where it does
+not follow, or cannot say, a forward jump of at most :data:`MAX_GAP_S` is a real gap in the frames
+(a logger's pause, a silent bus) and stays as logged; anything else is a new stretch of log whose
+frames are shifted to start :data:`RESTART_GAP_S` after the last, so the pipeline pauses and starts
+afresh, as after any long loss.  :meth:`SteadyClock.to_log_clock` maps a steady time back onto the
+log's own clock of that moment (report and segment times).
+"""
+from __future__ import annotations
+
+import bisect
+import copy
+import logging
+import math
+from dataclasses import dataclass
+from typing import Callable, Iterable, Iterator
+
+import can
+
+log = logging.getLogger(__name__)
+
+#: a forward jump longer than this between a frame and the latest one is a suspected step
+STEP_MIN_S = 1.0
+#: a forward jump longer than this is never ticked through (a step, or a new stretch of log)
+MAX_GAP_S = 60.0
+#: a frame this far before the latest one is a suspected step back
+BACK_S = 1.0
+#: a suspected step is confirmed by this many frames in a row ...
+CONFIRM = 8
+#: ... each within this of the first of them
+CONFIRM_WITHIN_S = 1.0
+#: a stretch whose continuity the counters cannot show starts this long after the last frame
+RESTART_GAP_S = 2.0
+
+
+@dataclass(frozen=True)
+class ClockStep:
+    """One step taken out: from steady time ``at`` on, stamps are less ``rebase_s`` (in all)."""
+
+    at: float
+    jump_s: float          # how far the stamps jumped past where the drive went on
+    continuous: bool       # the counters ran on: the drive is joined without a pause
+    rebase_s: float
+
+
+class SteadyClock:
+    """Takes the steps out of a log's frame stamps (module docstring).
+
+    ``next_time(arbitration_id, data, is_extended)`` says when a frame would have come if it is its
+    message's next by its rolling counter (:meth:`~onboard.signals.SignalTracker.next_frame_time`),
+    asked when a step is confirmed: the frames before it must have been applied by then, as a replay
+    applies each frame before it reads the next."""
+
+    def __init__(self, next_time: Callable[[int, bytes, bool], float | None]) -> None:
+        self.next_time = next_time
+        self.steps: list[ClockStep] = []
+        self.strays = 0            # frames dropped: a stamp off the clock that no later frame confirmed
+        self._rebase = 0.0
+        self._last: float | None = None
+
+    def frames(self, frames: Iterable[can.Message]) -> Iterator[can.Message]:
+        """The frames, in order, with steady stamps (a frame whose stamp changes is a copy)."""
+        held: list[can.Message] = []
+        for msg in frames:
+            ts = msg.timestamp
+            if not math.isfinite(ts):
+                yield msg                       # the replay counts it
+                continue
+            r = ts - self._rebase
+            if held:
+                if abs(r - (held[0].timestamp - self._rebase)) <= CONFIRM_WITHIN_S:
+                    held.append(msg)
+                    if len(held) >= CONFIRM:
+                        yield from self._anchor(held)
+                        held = []
+                    continue
+                self.strays += len(held)
+                log.warning("%d frame(s) stamped %.3f s off the log's clock, not followed by others: dropped",
+                            len(held), held[0].timestamp - self._rebase - (self._last or 0.0))
+                held = []
+            last = self._last
+            if last is not None and (r > last + STEP_MIN_S or r < last - BACK_S):
+                held.append(msg)
+                continue
+            if last is None or r > last:
+                self._last = r
+            yield msg if not self._rebase else _restamped(msg, r)
+        if held:                                # the log ends on the new clock: take it
+            yield from self._anchor(held)
+
+    def _anchor(self, held: list[can.Message]) -> Iterator[can.Message]:
+        first = held[0]
+        last = self._last if self._last is not None else 0.0
+        r = first.timestamp - self._rebase
+        jump = r - last
+        expected = self.next_time(first.arbitration_id, first.data, first.is_extended_id)
+        if expected is not None:
+            new = self._rebase + (r - expected)
+            continuous = True
+        elif 0 < jump <= MAX_GAP_S:
+            new, continuous = self._rebase, False        # a real gap: as logged
+        else:
+            new = self._rebase + jump - RESTART_GAP_S
+            continuous = False
+        if new != self._rebase:
+            at = first.timestamp - new
+            self.steps.append(ClockStep(at, jump, continuous, new))
+            log.warning("the log's clock jumps %+.3f s at %.3f: %s", jump, at,
+                        "the counters run on, so the drive is joined" if continuous else
+                        f"the counters cannot join it, so it starts afresh {RESTART_GAP_S:g} s on")
+            self._rebase = new
+        for m in held:
+            rm = m.timestamp - self._rebase
+            if self._last is None or rm > self._last:
+                self._last = rm
+            yield m if not self._rebase else _restamped(m, rm)
+
+    def to_log_clock(self, t: float) -> float:
+        """A steady time ``t`` on the log's own clock of that moment."""
+        k = bisect.bisect_right([s.at for s in self.steps], t)
+        return t + (self.steps[k - 1].rebase_s if k else 0.0)
+
+
+def _restamped(msg: can.Message, t: float) -> can.Message:
+    m = copy.copy(msg)
+    m.timestamp = t
+    return m
