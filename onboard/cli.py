@@ -29,6 +29,7 @@ def _progress_bar(total_s: float | None, desc: str):
 
     def update(elapsed: float) -> None:
         bar.update(round(elapsed - state["last"], 2))
+        bar.n = round(bar.n, 2)          # the sum of rounded steps shows as 24.990000000000002 otherwise
         state["last"] = elapsed
     return bar, update
 
@@ -42,9 +43,11 @@ def _log_duration(path: Path) -> float | None:
             first = fh.readline().decode(errors="replace")
             fh.seek(max(path.stat().st_size - 200, 0))
             last = fh.read().decode(errors="replace").strip().splitlines()[-1]
-        return float(last.split()[0].strip("()")) - float(first.split()[0].strip("()"))
+        d = float(last.split()[0].strip("()")) - float(first.split()[0].strip("()"))
     except Exception:
         return None
+    # a log whose clock stepped (onboard/logclock.py) spans the step: no total to show then
+    return d if 0.0 < d <= 86400.0 else None
 
 
 def cmd_onboard_replay(args: argparse.Namespace) -> int:
