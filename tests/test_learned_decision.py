@@ -139,7 +139,7 @@ def test_streaming_decision_equals_the_batch_rule_the_threshold_was_chosen_with(
     """The trainer picks the threshold with chain_best on collected features; the runtime must decide
     exactly that: same candidates, same features, same survivors."""
     from onboard.detection.select import _load
-    models, bank = _load(SHIPPED_MODEL)
+    models, bank, _ = _load(SHIPPED_MODEL)
     model = models["decide"]
     cfg = PipelineConfig()
     frames = list(drive_frames(held_out_drive))
@@ -205,20 +205,27 @@ def test_trainer_labels_and_scores_by_the_positive_span():
     assert (thr, round(rec, 3), prec) == (0.31, 0.667, 1.0)
 
 
-@pytest.mark.parametrize("bands", [(), (0.5, 0.88, 1.25)], ids=["plain", "wheel-hop bands"])
-def test_a_model_trained_by_the_trainer_runs_in_the_pipeline(tmp_path, vehicle, bands):
+@pytest.mark.parametrize("bands,rear", [((), False), ((0.5, 0.88, 1.25), False), ((), True)],
+                         ids=["plain", "wheel-hop bands", "rear-axle bank"])
+def test_a_model_trained_by_the_trainer_runs_in_the_pipeline(tmp_path, vehicle, bands, rear):
     """Collect → fit → export → load → decide: the whole path on two short drives (and with the
-    wheel-hop bands of onboard/detection/plantid.py appended to the window)."""
+    wheel-hop bands of onboard/detection/plantid.py appended to the window, or a rear-axle bank's
+    scores, its bank stored in the model file)."""
+    from onboard.detection.templates import FAMILIES, TemplateBank
     from replay.sim.train_detector import collect_drive, train, training_spec
-    lay = WindowLayout(plant_bands=bands)
+    rear_bank = TemplateBank(("SuspDeflRL",), np.array([15.0]), np.ones((1, 1)), np.ones((1, 1, 9)),
+                             np.array([[9.0]]), ("small_left",), 3, 6, -2, 2,
+                             axle_offset_m=vehicle.wheelbase_m) if rear else None
+    lay = WindowLayout(plant_bands=bands, rear_templates=len(FAMILIES) if rear else 0)
     cfg = PipelineConfig()
-    drives = [collect_drive(training_spec(k, 7000, 60.0), vehicle, vehicle, cfg, lay) for k in range(2)]
+    drives = [collect_drive(training_spec(k, 7000, 60.0), vehicle, vehicle, cfg, lay, rear_bank=rear_bank)
+              for k in range(2)]
     assert all(len(d.s) > 10 and len(d.truth_s) > 5 for d in drives)
     assert [d.road_class for d in drives] == ["A", "B"] == [d.road_class_of(k) for k, d in enumerate(drives)]
     from onboard.detection.select import estimator_outputs
     models, figures = train(drives, lay, target_precision=0.8, folds=2, training={"renderings": "envelope"},
                             estimator_outputs=estimator_outputs(vehicle))
-    save_models(tmp_path / "m.npz", models)
+    save_models(tmp_path / "m.npz", models, rear_bank.to_arrays("rear_bank.") if rear else None)
     assert models["decide"].meta["estimator_outputs"] == "SuspDeflFL,BodyAccelZ,RollRate"
     assert models["decide"].meta["training.renderings"] == "envelope"
     assert figures["drives"] == 2 and 0.3 <= figures["threshold"] < 1.0 and "oof_curve" in figures
@@ -231,6 +238,9 @@ def test_a_model_trained_by_the_trainer_runs_in_the_pipeline(tmp_path, vehicle, 
     assert isinstance(pipe.detector, WindowDetector) and pipe.detector.threshold == figures["threshold"]
     assert pipe.detector.label_model is not None
     assert (pipe.detector.plant is not None) == bool(bands) and pipe.detector.layout.plant_bands == bands
+    assert (pipe.detector.rear_bank is not None) == rear
+    if rear:
+        assert pipe.detector.rear_bank.axle_offset_m == vehicle.wheelbase_m
     res = replay_frames(drive_frames(r), vehicle, run, make_tracker(vehicle, run), pipeline=pipe)
     assert pipe.detector.stats.candidates > 10 and res.reports
     if bands:         # the runtime fed the bands: they hold the drive's averages at its end
@@ -299,7 +309,7 @@ def test_trainer_can_give_the_runtime_each_drives_true_plant():
     from replay.sim.train_detector import _collect_job
     lay = WindowLayout()
     job = lambda k, knows: _collect_job((k, 7000, 40.0, 0.2, None, lay, ("envelope",), (1.0, 1.0), None, knows, "ABC",
-                                                (0.0, 0.0)))
+                                                (0.0, 0.0), None))
     off, off_known = job(1, False), job(1, True)           # odd drives have the plant off
     assert np.allclose(off.truth_s, off_known.truth_s) and off.truth_kind == off_known.truth_kind
     assert len(off.s) > 5 and not (off.X.shape == off_known.X.shape and np.allclose(off.X, off_known.X))

@@ -158,7 +158,7 @@ def test_a_candidate_cache_is_not_reused_under_another_bank(tmp_path):
     import hashlib
     h = hashlib.sha256()
     for k, arr in sorted(a.to_arrays().items()):
-        if not k.endswith(("groups", "noise_classes")):
+        if not k.endswith(("groups", "noise_classes", "axle_offset_m")):
             h.update(k.encode())
             h.update(np.ascontiguousarray(arr).tobytes())
     assert bank_digest(a) == bank_digest(dataclasses.replace(a, noise_classes=("B",))) == h.hexdigest()[:16]
@@ -264,3 +264,82 @@ def test_a_bank_for_late_deflections_moves_the_deflection_channels_only(vehicle)
     assert len(shifts) == 1
     moved = np.roll(h0[:, defl], shifts[0], axis=0)[2:-2]
     assert np.abs(moved - h5[2:-2, defl]).max() > 0.05 * np.abs(h0[:, defl]).max()
+
+
+def test_a_rear_axle_bank_is_stored_checked_and_judged_once_the_rear_axle_is_past(vehicle):
+    """A rear-axle bank: stored with its axle offset (files without one are front-axle banks), refused
+    by a layout that does not count its scores or on channels the layout lacks; in a drive its scores
+    come after the front bank's and change nothing before them, and each candidate waits until the
+    rows the rear bank reads (one wheelbase on) are in."""
+    from onboard.pipeline import OnboardPipeline
+    from onboard.replay_run import make_tracker, replay_frames
+    from replay.logs import drive_frames
+    from replay.sim.drive import simulate_drive
+    from replay.sim.train_detector import training_spec
+    bank, _ = toy_bank(np.random.default_rng(7))
+    rear = dataclasses.replace(bank, axle_offset_m=2.5)
+    arrs = rear.to_arrays("rear_bank.")
+    assert TemplateBank.from_arrays(arrs, prefix="rear_bank.").axle_offset_m == 2.5
+    assert TemplateBank.from_arrays({k: v for k, v in arrs.items() if not k.endswith("axle_offset_m")},
+                                    prefix="rear_bank.").axle_offset_m == 0.0
+    with pytest.raises(ConfigError, match="template bank"):
+        dataclasses.replace(bank, axle_offset_m=-1.0)
+    cfg = PipelineConfig().detector
+    lay = WindowLayout(channels=("c0", "c1"), templates=len(FAMILIES), rear_templates=len(FAMILIES))
+    with pytest.raises(ConfigError, match="rear-axle"):
+        WindowDetector(cfg, None, WindowLayout(channels=("c0", "c1"), templates=len(FAMILIES)), bank=bank, rear_bank=rear)
+    with pytest.raises(ConfigError, match="rear-axle"):
+        WindowDetector(cfg, None, lay, bank=bank, rear_bank=dataclasses.replace(rear, channels=("c0", "c9")))
+    with pytest.raises(ConfigError, match="rear-axle"):
+        WindowDetector(cfg, None, lay, bank=bank, rear_bank=bank)          # no offset: not a rear bank
+    # on a drive: the default car's channels, a toy bank on its SuspDeflRL alone
+    from replay.sim.train_detector import window_channels
+    ch = window_channels(vehicle)
+    rl = TemplateBank(("SuspDeflRL",), np.array([15.0]), np.ones((1, 1)),
+                      np.ones((1, 1, PRE + POST)), np.array([[float(PRE + POST)]]), ("small_left",), PRE, POST, -2, 2,
+                      axle_offset_m=vehicle.wheelbase_m)
+    sim = simulate_drive(training_spec(0, 7000, 30.0), vehicle, vehicle)
+    frames = drive_frames(sim)
+
+    def collect(layout, rear_bank):
+        det = WindowDetector(cfg, None, layout, rear_bank=rear_bank)
+        seen = []
+        orig = det._judge
+
+        def judge(c):
+            seen.append((c, det._s_now))
+            return orig(c)
+        det._judge = judge
+        pipe = OnboardPipeline(vehicle, PipelineConfig(), detector=det)
+        replay_frames(frames, vehicle, PipelineConfig(), make_tracker(vehicle, PipelineConfig()), pipeline=pipe)
+        pipe.finish(frames[-1].timestamp)
+        return det, seen
+    plain, _ = collect(WindowLayout(channels=ch), None)
+    with_rear, seen = collect(WindowLayout(channels=ch, rear_templates=len(FAMILIES)), rl)
+    a = np.array([c.features for c in plain.collected])
+    b = np.array([c.features for c in with_rear.collected])
+    assert len(a) > 5 and b.shape == (len(a), a.shape[1] + len(FAMILIES))
+    np.testing.assert_array_equal(b[:, :a.shape[1]], a)
+    assert np.any(b[:, a.shape[1]] > 0) and np.all(b[:, a.shape[1] + 1:] == 0)
+    end = with_rear._s_now                                         # the flush at the end judges what waits
+    assert seen and all(s_now >= c.s + vehicle.wheelbase_m or s_now == end for c, s_now in seen)
+    assert sum(s_now < end for _, s_now in seen) > 5
+
+
+def test_rear_axle_templates_are_aligned_where_the_rear_wheel_meets_the_feature(vehicle):
+    """The same small pothole's response aligned at the front axle's arrival and at the rear axle's,
+    one wheelbase later: the rear deflection's hit sits that many ticks in, and at the rear template's
+    start."""
+    from replay.sim.road import Feature
+    from replay.sim.template_bank import responses
+    pothole = Feature("small_pothole_left", 0.0, 0.3, "left", -0.035, {"edge_m": 0.02})
+    ch = ("SuspDeflFL", "SuspDeflRL")
+    speed, pre, post = 15.0, 5, 40
+    front, = responses(vehicle, ch, speed, [pothole], pre, post)
+    rear, = responses(vehicle, ch, speed, [pothole], pre, post, align_m=vehicle.wheelbase_m)
+    delay = vehicle.wheelbase_m / speed / 0.01
+    rate_f, rate_r = np.abs(np.diff(front[:, 1])), np.abs(np.diff(rear[:, 1]))
+    assert abs(int(np.argmax(rate_f)) - (pre + delay)) <= 3
+    assert abs(int(np.argmax(rate_r)) - pre) <= 3
+    np.testing.assert_allclose(rear[:pre + post - int(round(delay)) - 1, 0],
+                               front[int(round(delay)):pre + post - 1, 0], atol=1e-12)

@@ -50,16 +50,17 @@ def vehicle_signals(vehicle: Vehicle) -> set[str]:
     return s
 
 
-def _load(path: str | Path) -> tuple[dict[str, TreeEnsemble], TemplateBank | None]:
+def _load(path: str | Path) -> tuple[dict[str, TreeEnsemble], TemplateBank | None, TemplateBank | None]:
     """The model file's ensembles: ``decide`` (and ``label``, if trained; a single unnamed one
-    decides), and its template bank where the decision reads one."""
+    decides), its template bank and its rear-axle bank, where the decision reads them."""
     arrs = read_arrays(path)
     models = load_models(path, arrs)
     if "" in models:
         models["decide"] = models.pop("")
     if "decide" not in models:
         raise ConfigError(f"detector model {path}: no 'decide' ensemble")
-    return models, TemplateBank.from_arrays(arrs, where=f"detector model {path}")
+    return (models, TemplateBank.from_arrays(arrs, where=f"detector model {path}"),
+            TemplateBank.from_arrays(arrs, prefix="rear_bank.", where=f"detector model {path}"))
 
 
 def _fit(meta: dict[str, str], vehicle: Vehicle, estimator_kind: str) -> None:
@@ -83,14 +84,14 @@ def plant_bands(layout: WindowLayout, vehicle: Vehicle, period_s: float) -> HopB
                     layout.plant_tau_s)
 
 
-def _applicable(loaded: tuple[dict[str, TreeEnsemble], TemplateBank | None], cfg: DetectorConfig,
-                vehicle: Vehicle, estimator_kind: str, period_s: float) -> WindowDetector:
-    models, bank = loaded
+def _applicable(loaded: tuple[dict[str, TreeEnsemble], TemplateBank | None, TemplateBank | None],
+                cfg: DetectorConfig, vehicle: Vehicle, estimator_kind: str, period_s: float) -> WindowDetector:
+    models, bank, rear = loaded
     model = models["decide"]
     _fit(model.meta, vehicle, estimator_kind)
     layout = WindowLayout.from_meta(model.meta)
     return WindowDetector(cfg, model, layout, cfg.model_threshold or None, models.get("label"), bank,
-                          plant_bands(layout, vehicle, period_s))
+                          plant_bands(layout, vehicle, period_s), rear_bank=rear)
 
 
 def estimator_outputs(vehicle: Vehicle) -> str:

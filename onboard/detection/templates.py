@@ -74,11 +74,15 @@ class TemplateBank:
     # class each group was whitened against, for the record
     groups: tuple[int, ...] = ()
     noise_classes: tuple[str, ...] = ()
+    # where the templates are aligned: the car this far past the candidate (0: the front axle at the
+    # feature; the wheelbase: a *rear-axle* bank, its templates aligned where the rear axle meets it)
+    axle_offset_m: float = 0.0
 
     def __post_init__(self) -> None:
         B, C = len(self.speeds), len(self.channels)
         win = self.pre + self.post
         ok = (B >= 1 and C >= 1 and win >= 2 and self.lag_lo <= self.lag_hi
+              and np.isfinite(self.axle_offset_m) and self.axle_offset_m >= 0
               and self.scale.shape == (B, C) and self.filters.shape[0] == B and self.filters.shape[2] == win * C
               and self.norms.shape == self.filters.shape[:2] and len(self.families) == self.filters.shape[1]
               and bool(np.all(np.diff(self.speeds) > 0)) and bool(np.all(self.scale > 0))
@@ -175,7 +179,8 @@ class TemplateBank:
                 prefix + "norms": self.norms, prefix + "families": np.array(self.families, dtype=str),
                 prefix + "window": np.array([self.pre, self.post, self.lag_lo, self.lag_hi], np.int64),
                 prefix + "groups": np.array(self.groups, np.int64),
-                prefix + "noise_classes": np.array(self.noise_classes, dtype=str)}
+                prefix + "noise_classes": np.array(self.noise_classes, dtype=str),
+                prefix + "axle_offset_m": np.array([self.axle_offset_m], float)}
 
     @classmethod
     def from_arrays(cls, arrs: dict[str, np.ndarray], prefix: str = "bank.", where: str = "model") -> "TemplateBank | None":
@@ -191,7 +196,8 @@ class TemplateBank:
                        # files written before groups existed hold one group, whitened against class B
                        tuple(int(g) for g in arrs.get(prefix + "groups", np.zeros(0, np.int64))),
                        tuple(arrs[prefix + "noise_classes"].tolist()) if prefix + "noise_classes" in arrs
-                       else ("B",))
+                       else ("B",),
+                       float(arrs[prefix + "axle_offset_m"][0]) if prefix + "axle_offset_m" in arrs else 0.0)
         except ConfigError:
             raise
         except (KeyError, ValueError, TypeError) as e:

@@ -90,6 +90,9 @@ class WindowLayout:
     # the whitened matched filters' family scores appended to the window (onboard/detection/templates.py;
     # the bank itself is in the model file): how many, 0 for none
     templates: int = 0
+    # the rear-axle bank's family scores, appended after those (0 for none): the same kinds of feature
+    # matched where the rear axle meets them, one wheelbase on (the bank is in the model file)
+    rear_templates: int = 0
     # the car's wheel-hop bands (onboard/detection/plantid.py) appended after the template scores: band
     # edges as fractions of the vehicle file's wheel-hop frequency, () for none; their averaging time
     plant_bands: tuple[float, ...] = ()
@@ -122,7 +125,8 @@ class WindowLayout:
 
     @property
     def n_features(self) -> int:
-        return (2 + len(self.channels)) * len(self.grid) + CONTEXT_FEATURES + self.templates + self.n_plant
+        return ((2 + len(self.channels)) * len(self.grid) + CONTEXT_FEATURES + self.templates + self.rear_templates
+                + self.n_plant)
 
     @property
     def n_plant(self) -> int:
@@ -262,6 +266,7 @@ class CollectedCandidate:
 class _Pending:
     idx: int            # absolute sample index
     s: float
+    rear_idx: int | None = None     # absolute index of the row where the rear axle meets it (rear bank)
 
 
 class WindowDetector:
@@ -274,9 +279,12 @@ class WindowDetector:
 
     def __init__(self, cfg: DetectorConfig, model: TreeEnsemble | None, layout: WindowLayout | None = None,
                  threshold: float | None = None, label_model: TreeEnsemble | None = None,
-                 bank: TemplateBank | None = None, plant: HopBands | None = None) -> None:
+                 bank: TemplateBank | None = None, plant: HopBands | None = None,
+                 rear_bank: TemplateBank | None = None) -> None:
         """``plant``: the car's wheel-hop bands, where the layout reads them
-        (:func:`~onboard.detection.plantid.HopBands` on the vehicle file's wheel-hop frequency)."""
+        (:func:`~onboard.detection.plantid.HopBands` on the vehicle file's wheel-hop frequency).
+        ``rear_bank``: a bank aligned where the rear axle meets the feature (its ``axle_offset_m``
+        past the candidate), on some of the layout's channels, where the layout reads one."""
         lay = layout or (WindowLayout.from_meta(model.meta) if model is not None else WindowLayout())
         if lay.n_plant != (plant.n_features if plant is not None else 0) or (
                 plant is not None and plant.channels != len(lay.defl_columns)):
@@ -287,6 +295,12 @@ class WindowDetector:
                               f"bank gives {bank.n_features if bank is not None else 'none'}")
         if bank is not None and bank.channels != lay.channels:
             raise ConfigError(f"detector template bank: channels {bank.channels} are not the layout's {lay.channels}")
+        if lay.rear_templates != (rear_bank.n_features if rear_bank is not None else 0):
+            raise ConfigError(f"detector: the layout appends {lay.rear_templates} rear-axle template scores, the "
+                              f"model file's rear bank gives {rear_bank.n_features if rear_bank is not None else 'none'}")
+        if rear_bank is not None and (set(rear_bank.channels) - set(lay.channels) or not rear_bank.axle_offset_m > 0):
+            raise ConfigError(f"detector rear-axle bank: channels {rear_bank.channels} not all the layout's, or "
+                              f"no axle offset ({rear_bank.axle_offset_m} m)")
         if model is not None:
             layout = layout or WindowLayout.from_meta(model.meta)
             if model.n_features != layout.n_features:
@@ -311,6 +325,12 @@ class WindowDetector:
         self.label_model = label_model
         self.layout = layout or WindowLayout()
         self.bank = bank
+        self.rear_bank = rear_bank
+        if rear_bank is not None:
+            self._rear_cols = np.array([self.layout.channels.index(c) for c in rear_bank.channels], np.intp)
+            self._rear_defl = np.array([j for j, c in enumerate(rear_bank.channels) if c.startswith("SuspDefl")],
+                                       np.intp)
+            self._rear_all = tuple(rear_bank.channels) == tuple(self.layout.channels)
         self.plant = plant
         self.threshold = threshold
         self.stats = WindowStats()
@@ -371,7 +391,8 @@ class WindowDetector:
         out: list[Detection] = []
         after = self.bank.rows_after if self.bank is not None else 0
         while (self._pending and s >= self._pending[0].s + lay.lag_m
-               and self._base + self._n - 1 - self._pending[0].idx >= after):
+               and self._base + self._n - 1 - self._pending[0].idx >= after
+               and (self.rear_bank is None or self._rear_ready(self._pending[0], s))):
             out += self._judge(self._pending.popleft())
         if self._group and s > self._group_last_s + lay.nms_m + lay.lag_m + lay.peak_m:
             out += self._emit_group()
@@ -413,6 +434,16 @@ class WindowDetector:
         self.stats.candidates += 1
         self._pending.append(_Pending(j, float(s[k])))
 
+    def _rear_ready(self, c: _Pending, s_now: float) -> bool:
+        """Whether the rows the rear-axle bank reads for ``c`` are all in."""
+        rb = self.rear_bank
+        if s_now < c.s + rb.axle_offset_m:
+            return False
+        if c.rear_idx is None:
+            k = int(np.searchsorted(self._buf[:self._n, 1], c.s + rb.axle_offset_m, "left"))
+            c.rear_idx = self._base + min(k, self._n - 1)
+        return self._base + self._n - 1 - c.rear_idx >= rb.rows_after
+
     def _judge(self, c: _Pending) -> list[Detection]:
         buf = self._buf[:self._n]
         i = c.idx - self._base
@@ -423,6 +454,11 @@ class WindowDetector:
         x = window_features(self.layout, i, t, s, v, w, ch, a)
         if self.bank is not None:
             x = np.concatenate([x, self.bank.features(t, ch, self.layout.defl_columns, i, float(v[i]))])
+        if self.rear_bank is not None:
+            rb = self.rear_bank
+            k = min(int(np.searchsorted(s, s[i] + rb.axle_offset_m, "left")), len(s) - 1)
+            rch = ch if self._rear_all else ch[:, self._rear_cols]
+            x = np.concatenate([x, rb.features(t, rch, self._rear_defl, k, float(v[i]))])
         if self.plant is not None:
             x = np.concatenate([x, self.plant.features()])
         if self.model is None:

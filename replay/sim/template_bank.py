@@ -126,11 +126,14 @@ def road_noise(v: Vehicle, channels: tuple[str, ...], speed: float, road_class: 
 
 
 def responses(v: Vehicle, channels: tuple[str, ...], speed: float, features: list[Feature], pre: int,
-              post: int, phases_s: tuple[float, ...] = (0.0,), defl_delay_s: float = 0.0) -> list[np.ndarray]:
+              post: int, phases_s: tuple[float, ...] = (0.0,), defl_delay_s: float = 0.0,
+              align_m: float = 0.0) -> list[np.ndarray]:
     """Each feature's response ((pre + post) × C) at each arrival phase (feature-major: the features of
     ``features`` in turn, each at every phase): a noise-free class A drive over it less the same drive
     without it, from ``pre`` samples before the front axle meets it to ``post`` after.  A phase φ moves
-    the feature by ``speed``·φ, so that the front axle meets it φ later against the 100 Hz tick grid."""
+    the feature by ``speed``·φ, so that the front axle meets it φ later against the 100 Hz tick grid.
+    ``align_m``: the windows are aligned where the car is that far past the feature (the wheelbase:
+    where the rear axle meets it) instead of where the front axle meets it."""
     x0 = max(X0, 5.0 * speed)      # met well after the pipeline's warm-up (2 s), on a whole second
     dur = x0 / speed + 3.0
     t_ref, ref = pipeline_channels(steady_drive(v, speed, "A", [], False, dur, defl_delay_s), v, channels)
@@ -142,7 +145,7 @@ def responses(v: Vehicle, channels: tuple[str, ...], speed: float, features: lis
             t, x = pipeline_channels(r, v, channels)
             if len(t) != len(t_ref):
                 raise RuntimeError("template drive and its reference ticked differently")
-            k = int(np.searchsorted(t, r.truth_features[0]["time"]))
+            k = int(np.searchsorted(t, r.truth_features[0]["time"] + align_m / speed))
             out.append((x - ref)[k - pre:k + post])
     return out
 
@@ -156,7 +159,8 @@ def front_post(v: Vehicle, speed_hi: float, post: int, period_s: float) -> int:
 def speed_bin(v: Vehicle, channels: tuple[str, ...], speed: float, pre: int, post: int,
               noise_s: float = 300.0, phases_s: tuple[float, ...] = (0.0,), post_used: int | None = None,
               features: list[tuple[str, Feature]] | None = None, road_classes: tuple[str, ...] = ("B",),
-              defl_delay_s: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[str], list[int]]:
+              defl_delay_s: float = 0.0, align_m: float = 0.0
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[str], list[int]]:
     """One bin: (scale (C,), Σ⁻¹h (T, D), hᵀΣ⁻¹h (T,), families, groups), T = templates × phases ×
     noise classes: the same responses whitened against a featureless drive of each of
     ``road_classes`` in turn (group g against ``road_classes[g]``).  ``scale`` is the first class's
@@ -169,7 +173,7 @@ def speed_bin(v: Vehicle, channels: tuple[str, ...], speed: float, pre: int, pos
         raise ValueError("template bank: no road class to whiten against")
     n_post = post if post_used is None else post_used
     feats = template_features() if features is None else features
-    H = responses(v, channels, speed, [f for _, f in feats], pre, n_post, phases_s, defl_delay_s)
+    H = responses(v, channels, speed, [f for _, f in feats], pre, n_post, phases_s, defl_delay_s, align_m)
     fams0 = [fam for fam, _ in feats for _ in phases_s]
     C = len(channels)
     scale0, Gs, Ns, fams, groups = None, [], [], [], []
@@ -191,10 +195,10 @@ def speed_bin(v: Vehicle, channels: tuple[str, ...], speed: float, pre: int, pos
 
 
 def _bin_job(args):
-    v, channels, speed, pre, post, phases_s, post_used, features, noise_s, road_classes, defl_delay_s = args
+    v, channels, speed, pre, post, phases_s, post_used, features, noise_s, road_classes, defl_delay_s, align_m = args
     logging.getLogger("onboard").setLevel(logging.ERROR)
     return speed_bin(v, channels, speed, pre, post, noise_s, phases_s=phases_s, post_used=post_used, features=features,
-                     road_classes=road_classes, defl_delay_s=defl_delay_s)
+                     road_classes=road_classes, defl_delay_s=defl_delay_s, align_m=align_m)
 
 
 #: arrival phases of the templates against the 100 Hz tick grid: a whitened filter built at one phase
@@ -216,7 +220,7 @@ def build_bank(vehicle: Vehicle, channels: tuple[str, ...], speeds: tuple[float,
                progress: bool = True, phases_s: tuple[float, ...] = PHASES_S, front_only: bool = True,
                period_s: float = 0.01, features: list[tuple[str, Feature]] | None = None,
                noise_s: float = 300.0, road_classes: tuple[str, ...] = NOISE_CLASSES,
-               defl_delay_s: float = 0.0) -> TemplateBank:
+               defl_delay_s: float = 0.0, rear: bool = False) -> TemplateBank:
     """The bank of ``vehicle`` (nominal plant) on the decision's ``channels``.
 
     ``phases_s``: each template at these arrival phases against the tick grid.  ``front_only``: each
@@ -228,7 +232,9 @@ def build_bank(vehicle: Vehicle, channels: tuple[str, ...], speeds: tuple[float,
     pairs instead of :func:`template_features`; ``noise_s``: length of each bin's featureless drive, of
     ISO 8608 class ``road_classes`` (the noises the filters are whitened against, one group of family
     scores each); ``defl_delay_s``: the car's deflections sampled this long after its body sensors (a
-    bank for such a car, ``v2c2v sim train-detector --defl-delay``)."""
+    bank for such a car, ``v2c2v sim train-detector --defl-delay``).  ``rear``: a *rear-axle* bank,
+    its templates aligned where the rear axle meets each feature, one wheelbase after the front
+    (``axle_offset_m``; ``front_only`` does not apply: no axle comes after it)."""
     from tqdm import tqdm
     sp = np.asarray(speeds, float)
     if len(sp) == 0 or not np.all(np.isfinite(sp)) or np.any(sp <= 0) or np.any(np.diff(sp) <= 0):
@@ -242,12 +248,13 @@ def build_bank(vehicle: Vehicle, channels: tuple[str, ...], speeds: tuple[float,
                          f"got {tuple(road_classes)}")
     edges = np.append((sp[:-1] + sp[1:]) / 2, sp[-1] + (sp[-1] - sp[-2]) / 2 if len(sp) > 1 else sp[-1])
     args = [(vehicle, tuple(channels), float(s), pre, post, tuple(phases_s),
-             front_post(vehicle, float(e), post, period_s) if front_only else None, features, noise_s, tuple(road_classes),
-             float(defl_delay_s))
+             front_post(vehicle, float(e), post, period_s) if front_only and not rear else None, features, noise_s,
+             tuple(road_classes), float(defl_delay_s), float(vehicle.wheelbase_m) if rear else 0.0)
             for s, e in zip(sp, edges)]
     with ProcessPoolExecutor(max_workers=jobs) as ex:
         bins = list(tqdm(ex.map(_bin_job, args), total=len(args), desc="template bank", disable=not progress))
     fams = bins[0][3]
     return TemplateBank(tuple(channels), np.array(speeds, float), np.stack([b[0] for b in bins]),
                         np.stack([b[1] for b in bins]), np.stack([b[2] for b in bins]), tuple(fams),
-                        pre, post, lag_lo, lag_hi, tuple(bins[0][4]), tuple(road_classes))
+                        pre, post, lag_lo, lag_hi, tuple(bins[0][4]), tuple(road_classes),
+                        float(vehicle.wheelbase_m) if rear else 0.0)

@@ -115,10 +115,11 @@ def training_spec(k: int, seed0: int, duration_s: float, renderings: tuple[str, 
 
 
 def collect_drive(spec: DriveSpec, plant: Vehicle, vehicle: Vehicle, cfg: PipelineConfig,
-                  layout: WindowLayout, bank: TemplateBank | None = None) -> DriveCandidates:
+                  layout: WindowLayout, bank: TemplateBank | None = None,
+                  rear_bank: TemplateBank | None = None) -> DriveCandidates:
     """Simulate, replay through the pipeline with a collecting detector, label nothing yet."""
     sim = simulate_drive(spec, plant, vehicle)
-    det = WindowDetector(cfg.detector, None, layout, bank=bank,
+    det = WindowDetector(cfg.detector, None, layout, bank=bank, rear_bank=rear_bank,
                          plant=plant_bands(layout, vehicle, cfg.runtime.period_s))
     pipe = OnboardPipeline(vehicle, cfg, detector=det)
     replay_frames(drive_frames(sim), vehicle, cfg, make_tracker(vehicle, cfg), pipeline=pipe)
@@ -131,7 +132,7 @@ def collect_drive(spec: DriveSpec, plant: Vehicle, vehicle: Vehicle, cfg: Pipeli
 
 
 def _collect_job(args) -> DriveCandidates:
-    k, seed0, duration, off, vehicle_path, layout, renderings, noise, bank, knows_plant, classes, delay = args
+    k, seed0, duration, off, vehicle_path, layout, renderings, noise, bank, knows_plant, classes, delay, rear = args
     logging.getLogger("onboard").setLevel(logging.ERROR)
     vehicle = load_vehicle(vehicle_path)
     plant = plant_off(vehicle, off, np.random.default_rng(seed0 + k + 7777)) if (off and k % 2) else vehicle
@@ -139,7 +140,7 @@ def _collect_job(args) -> DriveCandidates:
     # knows_plant: the runtime is given the drive's true plant as its vehicle file (the estimator's
     # gains, observer and c_s fit the car; the bank stays the file's), as detection_accuracy.py's
     # --runtime-knows-plant: the decision an ideal plant identification would be trained for
-    return collect_drive(spec, plant, plant if knows_plant else vehicle, PipelineConfig(), layout, bank)
+    return collect_drive(spec, plant, plant if knows_plant else vehicle, PipelineConfig(), layout, bank, rear)
 
 
 def true_kinds(d: DriveCandidates, layout: WindowLayout) -> tuple[np.ndarray, list[str]]:
@@ -271,10 +272,11 @@ def collect(n: int, seed0: int, duration: float, off: float, vehicle_path: str |
             jobs: int = 1, progress: bool = True, renderings: tuple[str, ...] = ("envelope",),
             noise: tuple[float, float] = (1.0, 1.0), bank: TemplateBank | None = None,
             runtime_knows_plant: bool = False, start: int = 0,
-            road_classes: str = ROAD_CLASSES, defl_delay_s: tuple[float, float] = (0.0, 0.0)) -> list[DriveCandidates]:
+            road_classes: str = ROAD_CLASSES, defl_delay_s: tuple[float, float] = (0.0, 0.0),
+            rear_bank: TemplateBank | None = None) -> list[DriveCandidates]:
     """Candidates of drives ``start`` … ``n - 1`` of the recipe."""
     args = [(k, seed0, duration, off, vehicle_path, layout, renderings, noise, bank, runtime_knows_plant,
-             road_classes, defl_delay_s)
+             road_classes, defl_delay_s, rear_bank)
             for k in range(start, n)]
     from tqdm import tqdm
     with ProcessPoolExecutor(max_workers=jobs) as ex:
@@ -340,6 +342,9 @@ def add_parser(sub) -> None:
                    help="the car's deflections sampled this many ms after its body sensors (a suspension ECU "
                         "on its own clock): the drives and the bank are simulated so; LO,HI draws each drive's "
                         "delay in [LO, HI] and builds the bank at the middle; in [0, the loop period)")
+    t.add_argument("--rear-bank", action="store_true",
+                   help="also match the template families where the rear axle meets them, one wheelbase on "
+                        "(a second bank, about as long to build; with --bank-from, that model's rear bank if it has one)")
     t.add_argument("--c0", type=float, default=WindowLayout.c0,
                    help="candidate threshold: a peak of max(|v̂₁|, |v̂₂|) at or above this fraction of th₂(v) "
                         f"is judged (default {WindowLayout.c0}); stored in the model's layout")
@@ -365,6 +370,11 @@ def bank_from(path: str | Path, vehicle: Vehicle, channels: tuple[str, ...]) -> 
     return bank
 
 
+#: samples a rear-axle template keeps before the rear axle meets its feature (the front axle's hit, a
+#: speed-dependent time earlier, stays out of it but for its tail)
+REAR_PRE = 3
+
+
 def _delay_ms(text: str) -> tuple[float, float]:
     """``--defl-delay``'s text (MS or LO,HI) as a (LO, HI) pair, for comparing two recipes."""
     try:
@@ -381,6 +391,8 @@ def bank_digest(bank: TemplateBank | None) -> str:
     import hashlib
     h = hashlib.sha256()
     arrays = bank.to_arrays()
+    if bank.axle_offset_m == 0.0:        # a front-axle bank, as every bank before rear ones: as then
+        arrays.pop("bank.axle_offset_m")
     if bank.n_features == len(FAMILIES) and bank.noise_classes in ((), ("B",)):
         # one class B group, as every bank before groups existed: the digest of those days, so their
         # caches stay valid
@@ -497,16 +509,28 @@ def cmd_train_detector(args: argparse.Namespace) -> int:
         from replay.sim.template_bank import build_bank
         bank = build_bank(vehicle, channels, jobs=args.jobs, road_classes=classes,
                           defl_delay_s=(delay_s[0] + delay_s[1]) / 2)
+    rear = None
+    if args.rear_bank and not args.no_templates:
+        if args.bank_from:
+            from onboard.detection.trees import read_arrays
+            rear = TemplateBank.from_arrays(read_arrays(args.bank_from), prefix="rear_bank.",
+                                            where=f"--bank-from {args.bank_from}")
+        if rear is None:
+            from replay.sim.template_bank import build_bank
+            rear = build_bank(vehicle, channels, pre=REAR_PRE, jobs=args.jobs, road_classes=classes,
+                              defl_delay_s=(delay_s[0] + delay_s[1]) / 2, rear=True)
     layout = WindowLayout(channels=channels, templates=bank.n_features if bank is not None else 0,
+                          rear_templates=rear.n_features if rear is not None else 0,
                           plant_bands=bands, c0=args.c0)
     key = (args.drives, args.seed0, args.duration, args.off, args.vehicle, layout, renderings, noise,
            bank_digest(bank)) + (("runtime knows the plant",) if args.runtime_knows_plant else ()) + (
            (f"road classes {road_classes}",) if road_classes != ROAD_CLASSES else ()) + (
-           (f"deflections late {delay_s}",) if delay_s[1] > 0 else ())
+           (f"deflections late {delay_s}",) if delay_s[1] > 0 else ()) + (
+           (f"rear bank {bank_digest(rear)}",) if rear is not None else ())
     drives = collect_cached(args.cache, key, args.drives, args.seed0, args.duration, args.off, args.vehicle,
                             layout, args.jobs, renderings=renderings, noise=noise, bank=bank,
                             runtime_knows_plant=args.runtime_knows_plant, road_classes=road_classes,
-                            defl_delay_s=delay_s)
+                            defl_delay_s=delay_s, rear_bank=rear)
     models, figures = train(drives, layout, args.precision,
                             training={"renderings": ",".join(renderings), "noise": args.noise,
                                       "seed0": str(args.seed0), "plant_off": str(args.off),
@@ -516,7 +540,8 @@ def cmd_train_detector(args: argparse.Namespace) -> int:
                             | ({"runtime_knows_plant": "true"} if args.runtime_knows_plant else {}),
                             estimator_outputs=estimator_outputs(vehicle))
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    save_models(args.out, models, bank.to_arrays() if bank is not None else None)
+    extra = (bank.to_arrays() if bank is not None else {}) | (rear.to_arrays("rear_bank.") if rear is not None else {})
+    save_models(args.out, models, extra or None)
     log.info("wrote %s: %s", args.out, figures)
     import json
     print(json.dumps({"model": str(args.out), **figures}))
