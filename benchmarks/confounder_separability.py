@@ -33,7 +33,13 @@ d' = √(Δᵀ Σ⁻¹ Δ) (Mahalanobis distance; the errors of a test halfway a
 These are bounds for a decision that knew the exact response shapes; a real
 one, which must learn them across speeds, sizes and plants, does worse.
 
-Run: python benchmarks/confounder_separability.py [--speeds 8,12,16,20,25]
+With ``--axles`` it prints instead, on class B and C roads, the same two d' for three windows
+(``PRE`` samples before the front axle's arrival on): up to the sample before the rear axle meets
+the feature (what the front-axle template bank reads), on to ``REAR_POST`` samples after the rear
+axle's arrival (both hits), and the rear part alone, from 3 samples before the rear axle's arrival
+(what a rear-axle bank reads, ``v2c2v sim train-detector --rear-bank``).
+
+Run: python benchmarks/confounder_separability.py [--speeds 8,12,16,20,25] [--axles]
 """
 from __future__ import annotations
 
@@ -95,13 +101,47 @@ def speeds(text: str) -> list[float]:
     return vs
 
 
+#: the --axles windows: samples before the front axle's arrival, and after the rear axle's
+PRE, REAR_POST = 15, 30
+
+
+def axle_windows(v, speed: float, potholes: list, manholes: list) -> list[str]:
+    """``--axles``: per road class B and C, the median d' (road, manhole) of the front-axle window,
+    both axles' window and the rear axle's alone (module docstring)."""
+    rear = int(round(v.wheelbase_m / speed / 0.01))
+    wins = {"front": (PRE, rear - 1), "both": (PRE, rear + REAR_POST), "rear": (-(rear - 3), rear + REAR_POST)}
+    pre_all, post_all = PRE + MAX_LAG, rear + REAR_POST + MAX_LAG
+    rp = responses(v, CHANNELS, speed, potholes, pre_all, post_all)
+    rm = responses(v, CHANNELS, speed, manholes, pre_all, post_all)
+    out = []
+    for cls in "BC":
+        cells = []
+        for name, (a, b) in wins.items():       # a samples before the front axle's arrival (< 0: after), b after
+            s0, s1 = pre_all - a - MAX_LAG, pre_all + b + MAX_LAG
+            scale, W = road_noise(v, CHANNELS, speed, cls, a + b)
+            ps, ms = [p[s0:s1] / scale for p in rp], [m[s0:s1] / scale for m in rm]
+            road = np.median([float(np.sqrt(trim(p) @ W @ trim(p))) for p in ps])
+            man = np.median([best_fit(p, ms, W)[1] for p in ps])
+            cells.append(f"{name} {road:.1f} / {man:.2f}")
+        out.append(f"class {cls}: " + ", ".join(cells))
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--speeds", type=speeds, default=[8.0, 12.0, 16.0, 20.0, 25.0], help="m/s, comma list")
+    ap.add_argument("--axles", action="store_true",
+                    help="d' of the front axle's window, both axles' and the rear axle's alone (class B, C)")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     v = load_vehicle()
     potholes, manholes = grids()
+    if args.axles:
+        print(f"{len(potholes)} small potholes x {len(manholes)} sunk manholes, default car, left wheels; "
+              f"d' road / d' manhole, medians over the potholes")
+        for speed in args.speeds:
+            print(f"{speed:4.0f} m/s  " + " | ".join(axle_windows(v, speed, potholes, manholes)), flush=True)
+        return
     print(f"{len(potholes)} small potholes x {len(manholes)} sunk manholes, default car, left wheels; "
           f"window -0.2..+0.8 s, channels {', '.join(CHANNELS)} (deflections as rates); medians over the potholes")
     print(f"{'speed':>6s}  {'corr':>5s}  " + "  ".join(f"d' road {c}  d' manhole {c}" for c in "ABC"))
