@@ -515,6 +515,10 @@ def cmd_train_detector(args: argparse.Namespace) -> int:
             from onboard.detection.trees import read_arrays
             rear = TemplateBank.from_arrays(read_arrays(args.bank_from), prefix="rear_bank.",
                                             where=f"--bank-from {args.bank_from}")
+            if rear is not None and (set(rear.channels) - set(channels)
+                                     or abs(rear.axle_offset_m - vehicle.wheelbase_m) > 1e-9):
+                raise ConfigError(f"--bank-from {args.bank_from}: its rear-axle bank is on {', '.join(rear.channels)}, "
+                                  f"{rear.axle_offset_m} m on, not this car's ({vehicle.wheelbase_m} m wheelbase)")
         if rear is None:
             from replay.sim.template_bank import build_bank
             rear = build_bank(vehicle, channels, pre=REAR_PRE, jobs=args.jobs, road_classes=classes,
