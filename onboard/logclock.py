@@ -9,13 +9,14 @@ a step back would drop every later frame as out of order until the clock caught 
 :class:`SteadyClock` takes the steps out.  A frame more than :data:`STEP_MIN_S` after the latest
 one, or :data:`BACK_S` before it, starts a suspected step; :data:`CONFIRM` frames in a row within
 :data:`CONFIRM_WITHIN_S` of it confirm it (a lone frame with a broken stamp does not, and is
-dropped).  Then the frames' rolling counters say what happened.  Where the first frame's counter
-follows its message's last one, no frame was lost: the clock stepped and the drive went on, so the
-new stamps are shifted to carry on the old clock where that frame's message left off.  Where it does
-not follow, or cannot say, a forward jump of at most :data:`MAX_GAP_S` is a real gap in the frames
-(a logger's pause, a silent bus) and stays as logged; anything else is a new stretch of log whose
-frames are shifted to start :data:`RESTART_GAP_S` after the last, so the pipeline pauses and starts
-afresh, as after any long loss.  :meth:`SteadyClock.to_log_clock` maps a steady time back onto the
+dropped).  Then the frames' rolling counters say what happened.  Where, for the first frame of
+each message among those, the counter follows the message's last one, and the jump is not a whole
+number of the counter's wraps of the message's cycle (16 frames: a gap that long leaves the counter
+following too), no frame was lost: the clock stepped and the drive went on, so the new stamps are
+shifted to carry on the old clock where the messages left off.  Otherwise a forward jump of at most :data:`MAX_GAP_S` is a
+real gap in the frames (a logger's pause, a silent bus) and stays as logged; anything else is a new
+stretch of log whose frames are shifted to start :data:`RESTART_GAP_S` after the last, so the
+pipeline pauses and starts afresh, as after any long loss.  :meth:`SteadyClock.to_log_clock` maps a steady time back onto the
 log's own clock of that moment (report and segment times).
 """
 from __future__ import annotations
@@ -43,6 +44,11 @@ CONFIRM = 8
 CONFIRM_WITHIN_S = 1.0
 #: a stretch whose continuity the counters cannot show starts this long after the last frame
 RESTART_GAP_S = 2.0
+#: a jump within this (plus WRAP_PPM of it, the two clocks' drift) of whole counter wraps may be a gap
+WRAP_TOL_S = 2e-3
+WRAP_PPM = 200e-6
+#: the rolling counters' modulus (can-signals contract: 4 bits)
+COUNTER_MOD = 16
 
 
 @dataclass(frozen=True)
@@ -58,13 +64,14 @@ class ClockStep:
 class SteadyClock:
     """Takes the steps out of a log's frame stamps (module docstring).
 
-    ``next_time(arbitration_id, data, is_extended)`` says when a frame would have come if it is its
-    message's next by its rolling counter (:meth:`~onboard.signals.SignalTracker.next_frame_time`),
-    asked when a step is confirmed: the frames before it must have been applied by then, as a replay
+    ``follows(arbitration_id, data, is_extended)`` gives, where a frame's rolling counter follows its
+    message's last one, that last frame's time and the message's cycle; False where it does not;
+    None where it cannot say (:meth:`~onboard.signals.SignalTracker.counter_follows`).  It is asked
+    when a step is confirmed, so the frames before it must have been applied by then, as a replay
     applies each frame before it reads the next."""
 
-    def __init__(self, next_time: Callable[[int, bytes, bool], float | None]) -> None:
-        self.next_time = next_time
+    def __init__(self, follows: Callable[[int, bytes, bool], tuple[float, float] | bool | None]) -> None:
+        self.follows = follows
         self.steps: list[ClockStep] = []
         self.strays = 0            # frames dropped: a stamp off the clock that no later frame confirmed
         self._rebase = 0.0
@@ -105,10 +112,9 @@ class SteadyClock:
         last = self._last if self._last is not None else 0.0
         r = first.timestamp - self._rebase
         jump = r - last
-        expected = self.next_time(first.arbitration_id, first.data, first.is_extended_id)
-        if expected is not None:
-            new = self._rebase + (r - expected)
-            continuous = True
+        beyond = self._stepped_by(held)      # how far past where the messages left off, if the clock stepped
+        if beyond is not None:
+            new, continuous = self._rebase + beyond, True
         elif 0 < jump <= MAX_GAP_S:
             new, continuous = self._rebase, False        # a real gap: as logged
         else:
@@ -126,6 +132,29 @@ class SteadyClock:
             if self._last is None or rm > self._last:
                 self._last = rm
             yield m if not self._rebase else _restamped(m, rm)
+
+    def _stepped_by(self, held: list[can.Message]) -> float | None:
+        """How far the held frames lie past where their messages left off, where their counters show
+        that no frame was lost (a step of the clock); None where they do not or cannot."""
+        firsts: dict[tuple[int, bool], can.Message] = {}
+        for m in held:
+            firsts.setdefault((m.arbitration_id, m.is_extended_id), m)
+        ds, whole = [], True
+        for m in firsts.values():
+            fol = self.follows(m.arbitration_id, m.data, m.is_extended_id)
+            if fol is False:
+                return None                 # a counter broke: frames were lost
+            if fol is None:
+                continue
+            last_m, cycle = fol
+            d = m.timestamp - self._rebase - (last_m + cycle)
+            wrap = COUNTER_MOD * cycle
+            tol = WRAP_TOL_S + WRAP_PPM * min(abs(d), MAX_GAP_S)
+            whole = whole and d > 0 and abs(d - round(d / wrap) * wrap) <= tol
+            ds.append(d)
+        if not ds or whole:                 # no counter to go by, or a gap of whole wraps for each
+            return None
+        return float(sorted(ds)[len(ds) // 2])
 
     def to_log_clock(self, t: float) -> float:
         """A steady time ``t`` on the log's own clock of that moment."""

@@ -119,7 +119,7 @@ def replay_frames(frames: Iterable[can.Message], vehicle: Vehicle, cfg: Pipeline
             _collect(out, t, recorder, reports, segments, traces_to)
 
     fast = tracker.fast_ids(1.5 * T)
-    steady = SteadyClock(tracker.next_frame_time)       # a step of the log's clock taken out
+    steady = SteadyClock(tracker.counter_follows)       # a step of the log's clock taken out
     frames, phase = probe_phase(steady.frames(frames), T, cfg.runtime.phase_probe_s, fast)
     off = phase.offset_s
     # the fast frames' times of about the last probe's length: to choose the phase again where a

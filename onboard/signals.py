@@ -266,12 +266,14 @@ class SignalTracker:
             log.info("%s back after %.2f s", st.name, t - st.stale_since)
             st.stale_since = None
 
-    def next_frame_time(self, arbitration_id: int, data: bytes | bytearray, is_extended: bool = False) -> float | None:
-        """When this frame would have come if it is its message's next one by its rolling counter (the
-        last frame's time plus the message's cycle), else None: its counter does not follow, or the
-        message has none, is not tracked, has not been seen or the frame does not decode.  Does not
-        apply the frame.  A log's clock that steps between two frames leaves the counters running; a
-        real gap in the frames breaks them (:mod:`onboard.logclock`)."""
+    def counter_follows(self, arbitration_id: int, data: bytes | bytearray,
+                        is_extended: bool = False) -> tuple[float, float] | bool | None:
+        """If this frame's rolling counter is the next after its message's last one: that last frame's
+        time and the message's cycle; False where it is not; None where it cannot say (the message
+        has no counter, is not tracked or not seen yet, or the frame does not decode).  Does not apply
+        the frame.
+        A log's clock that steps between two frames leaves the counters running; a real gap breaks
+        them, but for a gap of a whole number of counter wraps (:mod:`onboard.logclock`)."""
         entry = None if is_extended else self._fast.get(arbitration_id)
         if entry is None:
             return None
@@ -282,7 +284,7 @@ class SignalTracker:
             cnt = int(decode(bytes(data), decode_choices=False)[counter_signal])
         except Exception:       # cantools raises several types on bad payloads
             return None
-        return st.last_t + st.cycle_s if (cnt - st.last_counter) % 16 == 1 else None
+        return (st.last_t, st.cycle_s) if (cnt - st.last_counter) % 16 == 1 else False
 
     def fast_ids(self, max_cycle_s: float) -> set[int]:
         """IDs of the tracked messages sent at least every ``max_cycle_s`` (those a tick must not alias)."""

@@ -373,7 +373,7 @@ def _clock_stepped(frames, step_s, at_s, drop_s=0.0):
     return out
 
 
-@pytest.mark.parametrize("step_s", [56 * 365.25 * 86400, -30.0, 5.0])
+@pytest.mark.parametrize("step_s", [56 * 365.25 * 86400 + 0.437, -30.0, 5.0])
 def test_replay_takes_a_step_of_the_logs_clock_out(vehicle, short_drive, tmp_path, step_s):
     """A candump log whose computer's wall clock was stepped 10 s in (GPS time arriving after a boot in
     1970; or NTP setting it back, or on): the frames' rolling counters run on across the step, so the
@@ -401,7 +401,8 @@ def test_replay_takes_a_step_of_the_logs_clock_out(vehicle, short_drive, tmp_pat
 
 def test_replay_keeps_a_real_gap_and_restarts_after_a_step_the_counters_cannot_join(vehicle, short_drive):
     """3 s of frames lost (the counters break, the stamps go on): a gap, ticked through as logged, with
-    detection paused.  Half a second lost *and* the clock stepped an hour on: the counters cannot join
+    detection paused; so is 1.6 s lost, 160 frames of each message, after which every counter follows
+    again (a whole number of wraps).  Half a second lost *and* the clock stepped an hour on: the counters cannot join
     the two, so the replay starts the second stretch 2 s after the first (a pause and a fresh start),
     not an hour on.  A lone frame stamped 50 s back is dropped and counted."""
     import copy
@@ -415,6 +416,17 @@ def test_replay_keeps_a_real_gap_and_restarts_after_a_step_the_counters_cannot_j
     assert hour.pipeline.paused_ticks < 400 and hour.duration_s == pytest.approx(ref.duration_s + 1.5, abs=0.1)
     assert [r.label for r in hour.reports] == [r.label for r in ref.reports]
     assert hour.reports[-1].time == pytest.approx(ref.reports[-1].time + 3600.0, abs=0.01)
+    cycles = {m.frame_id: m.cycle_time / 1000.0 for m in make_tracker(vehicle, PipelineConfig()).db.messages
+              if m.cycle_time}
+    t0, drop, n_seen = frames[0].timestamp, set(), {}
+    for j, m in enumerate(frames):             # 1.6 s of every message: 160 frames at 100 Hz, 16 at 10 Hz
+        if m.timestamp - t0 >= 11.4 and m.arbitration_id in cycles:
+            n = n_seen.get(m.arbitration_id, 0)
+            if n < round(1.6 / cycles[m.arbitration_id]):
+                drop.add(j)
+            n_seen[m.arbitration_id] = n + 1
+    wraps = _replay([m for j, m in enumerate(frames) if j not in drop], vehicle)
+    assert wraps.clock_steps == [] and wraps.pipeline.paused_ticks > 100     # every counter follows: still a gap
     stray = frames[:500] + [copy.copy(frames[500])] + frames[501:]
     stray[500].timestamp -= 50.0
     one = _replay(stray, vehicle)
@@ -422,13 +434,14 @@ def test_replay_keeps_a_real_gap_and_restarts_after_a_step_the_counters_cannot_j
     assert [r.time for r in one.reports] == [r.time for r in ref.reports]
 
 
-def test_next_frame_time_follows_the_rolling_counter(vehicle, short_drive):
+def test_counter_follows_tells_the_next_frame_by_its_rolling_counter(vehicle, short_drive):
     frames = drive_frames(short_drive)
     tr = make_tracker(vehicle, PipelineConfig())
     body = tr.db.get_message_by_name("BodyMotion").frame_id
-    ms = [m for m in frames if m.arbitration_id == body][:3]
-    assert tr.next_frame_time(body, ms[0].data) is None               # nothing seen yet
+    ms = [m for m in frames if m.arbitration_id == body][:18]
+    assert tr.counter_follows(body, ms[0].data) is None               # nothing seen yet
     tr.update(ms[0].timestamp, body, ms[0].data)
-    assert tr.next_frame_time(body, ms[1].data) == pytest.approx(ms[0].timestamp + 0.01)
-    assert tr.next_frame_time(body, ms[2].data) is None               # one skipped: not the next
-    assert tr.next_frame_time(body, b"\x00") is None and tr.next_frame_time(0x7FF, ms[1].data) is None
+    assert tr.counter_follows(body, ms[1].data) == (ms[0].timestamp, pytest.approx(0.01))
+    assert tr.counter_follows(body, ms[2].data) is False              # one skipped: not the next
+    assert tr.counter_follows(body, ms[17].data) is not None          # 16 skipped: the counter wraps
+    assert tr.counter_follows(body, b"\x00") is None and tr.counter_follows(0x7FF, ms[1].data) is None
