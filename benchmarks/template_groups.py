@@ -39,9 +39,17 @@ def drop_columns(drives, cols: list[int]):
     return [dataclasses.replace(d, X=d.X[:, keep]) for d in drives]
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("cache", help="a candidate cache of v2c2v sim train-detector --noise-classes ... --cache FILE")
+#: (name, which of the trainer's drives k): by road class and plant, as the trainer draws them
+PARTS = [(f"class {c}, {p}", (lambda k, c=c, p=p: "ABC"[k % 3] == c and (k % 2 == 1) == (p == "off")))
+         for c in "ABC" for p in ("nominal", "off")] + [
+         ("plant off", lambda k: k % 2 == 1), ("plant nominal", lambda k: k % 2 == 0)]
+
+
+def read_cache_args(description: str, what: str, argv: list[str] | None, refuse=lambda layout: None):
+    """Parse ``CACHE [--precision P]`` and read the trainer's cache: (args, layout, drives).  A cache
+    whose layout ``refuse`` finds a reason against (a message), or of fewer than 10 drives, exits 2."""
+    ap = argparse.ArgumentParser(description=description)
+    ap.add_argument("cache", help=f"a candidate cache of v2c2v sim train-detector {what} --cache FILE")
     ap.add_argument("--precision", type=float, default=0.97, help="target out-of-fold precision (default 0.97)")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(message)s")
@@ -51,34 +59,44 @@ def main(argv: list[str] | None = None) -> int:
         layout, drives = load_cache(args.cache)
     except ValueError as e:
         ap.error(str(e))
-    n_groups = layout.templates // len(FAMILIES)
-    if n_groups < 2 or layout.templates % len(FAMILIES):
-        ap.error(f"{args.cache}: its layout has {layout.templates} template scores, not two groups or more "
-                 "(train with --noise-classes B,C)")
+    why = refuse(layout)
+    if why:
+        ap.error(f"{args.cache}: {why}")
     if len(drives) < 10:
         ap.error(f"{args.cache}: {len(drives)} drives; need at least 10")
+    return args, layout, drives
+
+
+def refit_line(name: str, ds, layout, precision: float) -> str:
+    """Refit out of fold on ``ds``; one line: threshold, recall and precision, then each of PARTS."""
+    probs = out_of_fold(ds, layout)
+    try:
+        thr, rec, prec = choose_threshold(ds, probs, layout, precision)
+    except RuntimeError:
+        return f"{name}: precision {precision} not reached"
+    parts = []
+    for part, sel in PARTS:
+        idx = [k for k in range(len(ds)) if sel(k)]
+        tp, fp, n = score([ds[k] for k in idx], [probs[k] for k in idx], thr, layout)
+        parts.append(f"{part} {tp / max(n, 1):.3f} / {tp / max(tp + fp, 1):.3f}")
+    return f"{name}: threshold {thr:.2f} recall {rec:.4f} precision {prec:.4f} | " + " | ".join(parts)
+
+
+def main(argv: list[str] | None = None) -> int:
+    def refuse(lay):
+        if lay.templates // len(FAMILIES) < 2 or lay.templates % len(FAMILIES):
+            return (f"its layout has {lay.templates} template scores, not two groups or more "
+                    "(train with --noise-classes B,C)")
+        return None
+    args, layout, drives = read_cache_args(__doc__.splitlines()[0], "--noise-classes ...", argv, refuse)
+    n_groups = layout.templates // len(FAMILIES)
     g0 = (2 + len(layout.channels)) * len(layout.grid) + CONTEXT_FEATURES
     print(f"{args.cache}: {len(drives)} drives, {n_groups} groups of template scores; out of fold at "
           f"precision {args.precision}")
     subsets = [c for r in range(n_groups, 0, -1) for c in itertools.combinations(range(n_groups), r)]
     for keep in subsets:
         cols = [g0 + g * len(FAMILIES) + j for g in range(n_groups) if g not in keep for j in range(len(FAMILIES))]
-        ds = drop_columns(drives, cols)
-        probs = out_of_fold(ds, layout)
-        try:
-            thr, rec, prec = choose_threshold(ds, probs, layout, args.precision)
-        except RuntimeError:
-            print(f"groups {keep}: precision {args.precision} not reached")
-            continue
-        parts = []
-        for name, sel in [(f"class {c}, {p}", (lambda k, c=c, p=p: "ABC"[k % 3] == c and (k % 2 == 1) == (p == "off")))
-                          for c in "ABC" for p in ("nominal", "off")] + [
-                          ("plant off", lambda k: k % 2 == 1), ("plant nominal", lambda k: k % 2 == 0)]:
-            idx = [k for k in range(len(ds)) if sel(k)]
-            tp, fp, n = score([ds[k] for k in idx], [probs[k] for k in idx], thr, layout)
-            parts.append(f"{name} {tp / max(n, 1):.3f} / {tp / max(tp + fp, 1):.3f}")
-        print(f"groups {keep}: threshold {thr:.2f} recall {rec:.4f} precision {prec:.4f} | " + " | ".join(parts),
-              flush=True)
+        print(refit_line(f"groups {keep}", drop_columns(drives, cols), layout, args.precision), flush=True)
     return 0
 
 

@@ -270,7 +270,8 @@ def test_benchmarks_read_a_trainer_cache_and_refuse_anything_else(tmp_path):
 def test_candidate_coverage_counts_the_anomalies_a_candidate_would_be_positive_for(tmp_path, capsys, monkeypatch):
     """benchmarks/candidate_coverage.py: an anomaly is covered when a candidate lies where the trainer
     calls it positive (its odometer 2.5 m before to 1 m after the candidate), counted by kind and by the
-    drive's road class and plant; template_groups.py refuses a cache of one group of template scores."""
+    drive's road class and plant; template_groups.py refuses a cache of one group of template scores,
+    rear_templates.py one without rear-axle scores."""
     import pickle
     from pathlib import Path
     monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1]))
@@ -290,6 +291,10 @@ def test_candidate_coverage_counts_the_anomalies_a_candidate_would_be_positive_f
     with pytest.raises(SystemExit) as e:
         template_groups.main([str(path)])
     assert e.value.code == 2 and "not two groups" in capsys.readouterr().err
+    from benchmarks import rear_templates
+    with pytest.raises(SystemExit) as e:
+        rear_templates.main([str(path)])
+    assert e.value.code == 2 and "no rear-axle template scores" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         candidate_coverage.main([str(tmp_path / "missing.pkl")])
 
