@@ -85,6 +85,25 @@ def test_vectorised_and_scalar_dynamics_agree():
             assert np.allclose(A, acc, rtol=1e-9, atol=1e-9) and fx[0] == pytest.approx(Fx)
 
 
+def test_float_contact_is_the_array_contacts():
+    """Road.contact (the integrator's plain-float path) finds what Road.contacts finds, at every ring
+    centre across a pothole with a raised rear edge and a sunk one: flats, walls, both corners, none."""
+    R = 0.31
+    for pothole in (Pothole(0.0, 0.3, 0.1, 0.03), Pothole(0.0, 0.5, 0.05, -0.02), None):
+        road = Road(pothole)
+        seen = set()
+        for X in np.linspace(-0.6, 1.2, 181):
+            for Z in np.linspace(R - 0.16, R + 0.05, 43):
+                arr = road.contacts(np.array([X, Z]), R)
+                got = road.contact(float(X), float(Z), R)
+                assert (got is None) == (not arr)
+                if arr:
+                    n, a, kind = arr[0]
+                    seen.add(kind)
+                    assert got == pytest.approx((n[0], n[1], a), rel=1e-12, abs=1e-15)
+        assert FLAT in seen and (pothole is None or FRONT_EDGE in seen)
+
+
 def test_ukf_mode_confidence_detects_a_small_pothole_at_1khz_with_noise():
     """Fig. 2.14: at 1 kHz the interval modes run 1 → 2 → 3 → 1 at the crossing (most noise draws); a flat
     road gives no detection; at 100 Hz the crossing falls inside one or two intervals and is missed (§2.5)."""

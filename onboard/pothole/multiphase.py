@@ -115,6 +115,11 @@ class Road:
             if din[0] * dout[1] - din[1] * dout[0] < -1e-12:
                 name = FRONT_EDGE if self.pothole is not None and abs(self.P[i][0] - self.pothole.x_m) < 1e-9 else REAR_EDGE
                 self.corners.append((i, name))
+        # the same geometry as plain floats, for :meth:`contact` (the integrator's hot path)
+        self._segs = [(float(a[0]), float(a[1]), float(d[0]), float(d[1]), float(L))
+                      for a, d, L in zip(self.A, self.D, self.L)]
+        self._corner_geom = [(float(self.P[i][0]), float(self.P[i][1]), *map(float, self.D[i - 1]),
+                              *map(float, self.D[i])) for i, _ in self.corners]
 
     def height(self, x: np.ndarray) -> np.ndarray:
         """Road surface height below x (the upper envelope of the polyline)."""
@@ -150,6 +155,26 @@ class Road:
                 if dist - R < 0:
                     out.append((rel / dist, dist - R, name))
         return [min(out, key=lambda c: c[1])] if out else []
+
+    def contact(self, X: float, Z: float, R: float) -> tuple[float, float, float] | None:
+        """:meth:`contacts` for one ring centre in plain floats: (n_x, n_z, a) of the deepest
+        penetration, or None (the same tests in the same order, a tenth of the time)."""
+        best = None
+        for ax, az, dx, dz, L in self._segs:
+            rx, rz = X - ax, Z - az
+            t = rx * dx + rz * dz
+            if not 0.0 < t < L:
+                continue
+            side = dx * rz - dz * rx
+            if 0 < side < R and (best is None or side - R < best[2]):
+                best = (-dz, dx, side - R)
+        for vx, vz, d0x, d0z, d1x, d1z in self._corner_geom:
+            rx, rz = X - vx, Z - vz
+            if rx * d0x + rz * d0z > 0 and rx * d1x + rz * d1z < 0:
+                dist = math.hypot(rx, rz)
+                if dist < R and (best is None or dist - R < best[2]):
+                    best = (rx / dist, rz / dist, dist - R)
+        return best
 
 
 @dataclass
@@ -200,10 +225,11 @@ def accelerations(Y: np.ndarray, Fx: np.ndarray, Fz: np.ndarray, f: np.ndarray, 
 def _forces(y: np.ndarray, p: WheelParams, road: Road, tau: float) -> tuple[np.ndarray, float, float, float]:
     """Scalar form of :func:`contact_force` + :func:`accelerations` for one state (the integrator's
     hot path: plain floats are three times faster than one-row arrays; a test checks they agree)."""
-    xb, zb, zr, X, Z, th, vxb, vzb, vzr, vX, vZ, om = y
+    xb, zb, zr, X, Z, th, vxb, vzb, vzr, vX, vZ, om = y.tolist()   # plain floats: the fast arithmetic
     Fx = Fz = torque_f = 0.0
-    for n, a, _ in road.contacts(np.array([X, Z]), p.radius):
-        nx, nz = float(n[0]), float(n[1])
+    c = road.contact(X, Z, p.radius)
+    if c is not None:
+        nx, nz, a = c
         N = max(0.0, -p.k4 * a - p.c4 * (vX * nx + vZ * nz))
         vt = vX * nz - vZ * nx
         f = float(p.mu(-(vt - om * (p.radius + a)) / max(abs(vt), 0.5))) * N
