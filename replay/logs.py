@@ -119,14 +119,20 @@ class FrameEncoder:
                            data=data, dlc=msg.length, channel=self.channel)
 
 
-def sensor_values(sig: dict, k: int) -> dict[str, dict[str, float]]:
-    """Per-message signal values of sample ``k`` (quantised to the DBC resolution)."""
-    return {
-        "BodyMotion": {"BodyAccelZ": _q(sig["BodyAccelZ"][k], 0.002), "RollRate": _q(sig["RollRate"][k], 0.0002)},
-        "VehicleMotion": {"VehicleSpeed": _q(sig["VehicleSpeed"][k], 0.01)},
-        "SuspensionDeflection": {f"SuspDefl{c}": _q(sig[f"SuspDefl{c}"][k], 5e-5) for c in ("FL", "FR", "RL", "RR")},
-        "WheelSpeeds": {f"WheelSpeed{c}": _q(sig[f"WheelSpeed{c}"][k], 0.01) for c in ("FL", "FR", "RL", "RR")},
-    }
+#: per periodic sensor message, its signals and their DBC resolutions (what the encoder rounds to)
+SENSOR_SIGNALS: dict[str, dict[str, float]] = {
+    "BodyMotion": {"BodyAccelZ": 0.002, "RollRate": 0.0002},
+    "VehicleMotion": {"VehicleSpeed": 0.01},
+    "SuspensionDeflection": {f"SuspDefl{c}": 5e-5 for c in ("FL", "FR", "RL", "RR")},
+    "WheelSpeeds": {f"WheelSpeed{c}": 0.01 for c in ("FL", "FR", "RL", "RR")},
+}
+
+
+def quantised_signals(sig: dict) -> dict[str, dict[str, list[float]]]:
+    """Per message, each signal's samples rounded to its DBC resolution, as plain floats (the whole
+    drive at once: the same values as rounding sample by sample, at a fraction of the cost)."""
+    return {msg: {name: (np.round(np.asarray(sig[name], float) / res) * res).tolist() for name, res in sigs.items()}
+            for msg, sigs in SENSOR_SIGNALS.items()}
 
 
 #: transmit phase of each periodic message within its 10 ms slot
@@ -148,10 +154,11 @@ def drive_frames(result, db: cantools.database.Database | None = None, rng_seed:
     K = len(result.t)
     jitter = rng.uniform(0, 0.0001, K)
     phase = {name: p + getattr(result, "delays_s", {}).get(name, 0.0) for name, p in PHASE.items()}
+    cols = quantised_signals(sig)
     for k in range(K):
         t = result.t[k]
-        for name, values in sensor_values(sig, k).items():
-            frames.append(enc.encode(name, t + phase[name] + jitter[k], values))
+        for name, col in cols.items():
+            frames.append(enc.encode(name, t + phase[name] + jitter[k], {s: v[k] for s, v in col.items()}))
         if k % 10 == 0:
             frames.append(enc.encode("DampingModeStatus", t + PHASE["DampingModeStatus"] + jitter[k],
                                      {"DampingModeActual": int(sig["DampingModeActual"][k])}))

@@ -445,3 +445,24 @@ def test_counter_follows_tells_the_next_frame_by_its_rolling_counter(vehicle, sh
     assert tr.counter_follows(body, ms[2].data) is False              # one skipped: not the next
     assert tr.counter_follows(body, ms[17].data) is not None          # 16 skipped: the counter wraps
     assert tr.counter_follows(body, b"\x00") is None and tr.counter_follows(0x7FF, ms[1].data) is None
+
+
+def test_quantised_signals_round_each_sample_to_its_dbc_resolution():
+    """drive_frames quantises a whole drive at once: every sample is what rounding it alone to the
+    DBC resolution gives (replay.logs._q), and what the DBC decodes back from the frame."""
+    import cantools
+
+    from replay.logs import DBC_PATH, SENSOR_SIGNALS, FrameEncoder, _q, quantised_signals
+    rng = np.random.default_rng(3)
+    sig = {name: rng.uniform(0, 40, 200) if name.startswith(("Vehicle", "Wheel")) else rng.normal(0, 0.02, 200)
+           for sigs in SENSOR_SIGNALS.values() for name in sigs}
+    q = quantised_signals(sig)
+    db = cantools.database.load_file(str(DBC_PATH))
+    enc = FrameEncoder(db)
+    for msg, sigs in SENSOR_SIGNALS.items():
+        for k in range(200):
+            values = {name: q[msg][name][k] for name in sigs}
+            assert values == {name: _q(sig[name][k], res) for name, res in sigs.items()}
+            back = db.decode_message(msg, bytes(enc.encode(msg, 0.0, values).data))
+            assert all(back[name] == pytest.approx(v, abs=res * 1e-6) for (name, res), v
+                       in zip(sigs.items(), values.values()))

@@ -97,8 +97,7 @@ def speed_profile(spec: DriveSpec, rng: np.random.Generator, n: int, dt: float) 
             target = rng.uniform(lo, hi)
             hold = int(rng.uniform(8.0, 20.0) / dt)
         hold -= 1
-        step = np.clip(target - cur, -1.2 * dt, 1.2 * dt)
-        cur += step
+        cur += min(max(target - cur, -1.2 * dt), 1.2 * dt)    # np.clip's result, without its per-call cost
         v[k] = cur
     return v
 
