@@ -108,15 +108,34 @@ class FrameEncoder:
         self._cname = {m.name: next((s.name for s in m.signals if s.name.endswith("Counter")), None)
                        for m in self.db.messages}
 
-    def encode(self, msg_name: str, t: float, values: dict[str, float]) -> can.Message:
+    def encode(self, msg_name: str, t: float, values: dict[str, float], checked: bool = False) -> can.Message:
+        """The frame of ``values`` (by signal name) at ``t``, with the message's next rolling counter.
+        Values out of the DBC's range raise cantools' ``EncodeError``, unless ``checked``: their
+        columns already passed :meth:`check_range`."""
         msg = self._msgs[msg_name]
         cname = self._cname[msg_name]
         if cname is not None:
             values = {**values, cname: self._counters[msg_name] % 16}
             self._counters[msg_name] += 1
-        data = msg.encode(values, strict=True)
+        data = msg.encode(values, strict=not checked)
         return can.Message(timestamp=float(t), arbitration_id=msg.frame_id, is_extended_id=False,
                            data=data, dlc=msg.length, channel=self.channel)
+
+    def check_range(self, msg_name: str, columns: dict[str, list[float]]) -> None:
+        """Refuse, as cantools' strict encoding would, a column of values (by signal name) any of
+        which lies outside its signal's DBC range (the same tolerance of 1e-6 resolutions): one
+        check for a whole drive instead of one per frame."""
+        msg = self._msgs[msg_name]
+        for name, col in columns.items():
+            sig = msg.get_signal_by_name(name)
+            x = np.asarray(col, float)
+            tol = abs(sig.conversion.scale) * 1e-6
+            for bound, bad, word in ((sig.minimum, lambda b: x < b - tol, "greater"),
+                                     (sig.maximum, lambda b: x > b + tol, "smaller")):
+                if bound is not None and (hit := np.nonzero(bad(bound))[0]).size:
+                    raise cantools.database.EncodeError(
+                        f'Expected signal "{name}" value {word} than or equal to {bound} in message '
+                        f'"{msg_name}", but got {col[hit[0]]} (sample {hit[0]}).')
 
 
 #: per periodic sensor message, its signals and their DBC resolutions (what the encoder rounds to)
@@ -155,10 +174,13 @@ def drive_frames(result, db: cantools.database.Database | None = None, rng_seed:
     jitter = rng.uniform(0, 0.0001, K)
     phase = {name: p + getattr(result, "delays_s", {}).get(name, 0.0) for name, p in PHASE.items()}
     cols = quantised_signals(sig)
+    for name, col in cols.items():
+        enc.check_range(name, col)
     for k in range(K):
         t = result.t[k]
         for name, col in cols.items():
-            frames.append(enc.encode(name, t + phase[name] + jitter[k], {s: v[k] for s, v in col.items()}))
+            frames.append(enc.encode(name, t + phase[name] + jitter[k], {s: v[k] for s, v in col.items()},
+                                     checked=True))
         if k % 10 == 0:
             frames.append(enc.encode("DampingModeStatus", t + PHASE["DampingModeStatus"] + jitter[k],
                                      {"DampingModeActual": int(sig["DampingModeActual"][k])}))

@@ -466,3 +466,20 @@ def test_quantised_signals_round_each_sample_to_its_dbc_resolution():
             back = db.decode_message(msg, bytes(enc.encode(msg, 0.0, values).data))
             assert all(back[name] == pytest.approx(v, abs=res * 1e-6) for (name, res), v
                        in zip(sigs.items(), values.values()))
+
+
+def test_range_check_of_a_drive_refuses_what_strict_encoding_refuses():
+    """FrameEncoder.check_range (drive_frames' one check per drive) refuses a column holding a value
+    out of the DBC's range as cantools' strict encoding refuses its frame, and passes the range ends."""
+    import cantools
+
+    from replay.logs import FrameEncoder
+    enc = FrameEncoder()
+    sig = enc.db.get_message_by_name("BodyMotion").get_signal_by_name("BodyAccelZ")
+    ok = {"BodyAccelZ": [0.0, sig.minimum, sig.maximum], "RollRate": [0.0, 0.0, 0.0]}
+    enc.check_range("BodyMotion", ok)
+    for bad in (sig.maximum + 0.01, sig.minimum - 0.01):
+        with pytest.raises(cantools.database.EncodeError, match="BodyAccelZ.*sample 1"):
+            enc.check_range("BodyMotion", {"BodyAccelZ": [0.0, bad, 0.0], "RollRate": [0.0] * 3})
+        with pytest.raises(cantools.database.EncodeError, match="BodyAccelZ"):
+            enc.encode("BodyMotion", 0.0, {"BodyAccelZ": bad, "RollRate": 0.0})
