@@ -193,11 +193,6 @@ def drive_frames(result, db: cantools.database.Database | None = None, rng_seed:
     return frames
 
 
-def _q(x: float, res: float) -> float:
-    """Round to the DBC resolution (what the encoder does) as a plain float."""
-    return float(np.round(x / res) * res)
-
-
 def write_log(frames: list[can.Message], path: str | Path) -> None:
     """Write frames with python-can's writer for the file's suffix (.log/.candump, .asc, .blf)."""
     p = Path(path)

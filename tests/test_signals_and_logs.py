@@ -449,10 +449,10 @@ def test_counter_follows_tells_the_next_frame_by_its_rolling_counter(vehicle, sh
 
 def test_quantised_signals_round_each_sample_to_its_dbc_resolution():
     """drive_frames quantises a whole drive at once: every sample is what rounding it alone to the
-    DBC resolution gives (replay.logs._q), and what the DBC decodes back from the frame."""
+    DBC resolution gives, and what the DBC decodes back from the frame."""
     import cantools
 
-    from replay.logs import DBC_PATH, SENSOR_SIGNALS, FrameEncoder, _q, quantised_signals
+    from replay.logs import DBC_PATH, SENSOR_SIGNALS, FrameEncoder, quantised_signals
     rng = np.random.default_rng(3)
     sig = {name: rng.uniform(0, 40, 200) if name.startswith(("Vehicle", "Wheel")) else rng.normal(0, 0.02, 200)
            for sigs in SENSOR_SIGNALS.values() for name in sigs}
@@ -462,7 +462,7 @@ def test_quantised_signals_round_each_sample_to_its_dbc_resolution():
     for msg, sigs in SENSOR_SIGNALS.items():
         for k in range(200):
             values = {name: q[msg][name][k] for name in sigs}
-            assert values == {name: _q(sig[name][k], res) for name, res in sigs.items()}
+            assert values == {name: float(np.round(sig[name][k] / res) * res) for name, res in sigs.items()}
             back = db.decode_message(msg, bytes(enc.encode(msg, 0.0, values).data))
             assert all(back[name] == pytest.approx(v, abs=res * 1e-6) for (name, res), v
                        in zip(sigs.items(), values.values()))

@@ -158,7 +158,7 @@ class Road:
 
     def contact(self, X: float, Z: float, R: float) -> tuple[float, float, float] | None:
         """:meth:`contacts` for one ring centre in plain floats: (n_x, n_z, a) of the deepest
-        penetration, or None (the same tests in the same order, a tenth of the time)."""
+        penetration, or None (the same tests in the same order, about a quarter of the time)."""
         best = None
         for ax, az, dx, dz, L in self._segs:
             rx, rz = X - ax, Z - az
