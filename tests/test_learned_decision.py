@@ -207,7 +207,7 @@ def test_trainer_labels_and_scores_by_the_positive_span():
 
 @pytest.mark.parametrize("bands,rear", [((), False), ((0.5, 0.88, 1.25), False), ((), True)],
                          ids=["plain", "wheel-hop bands", "rear-axle bank"])
-def test_a_model_trained_by_the_trainer_runs_in_the_pipeline(tmp_path, vehicle, bands, rear):
+def test_a_model_trained_by_the_trainer_runs_in_the_pipeline(tmp_path, vehicle, bands, rear, caplog):
     """Collect → fit → export → load → decide: the whole path on two short drives (and with the
     wheel-hop bands of onboard/detection/plantid.py appended to the window, or a rear-axle bank's
     scores, its bank stored in the model file)."""
@@ -223,8 +223,12 @@ def test_a_model_trained_by_the_trainer_runs_in_the_pipeline(tmp_path, vehicle, 
     assert all(len(d.s) > 10 and len(d.truth_s) > 5 for d in drives)
     assert [d.road_class for d in drives] == ["A", "B"] == [d.road_class_of(k) for k, d in enumerate(drives)]
     from onboard.detection.select import estimator_outputs
-    models, figures = train(drives, lay, target_precision=0.8, folds=2, training={"renderings": "envelope"},
-                            estimator_outputs=estimator_outputs(vehicle))
+    with caplog.at_level("INFO", logger="replay.sim.train_detector"):
+        models, figures = train(drives, lay, target_precision=0.8, folds=2, training={"renderings": "envelope"},
+                                estimator_outputs=estimator_outputs(vehicle))
+    stages = [r.getMessage() for r in caplog.records if r.name == "replay.sim.train_detector"]
+    assert [m.split(":")[0] for m in stages] == ["decision"] * 4 + ["labels"] * 3, stages  # every stage shows
+    assert f"threshold {figures['threshold']:.2f}" in stages[3] and "fold 2/2" in stages[-2]
     save_models(tmp_path / "m.npz", models, rear_bank.to_arrays("rear_bank.") if rear else None)
     assert models["decide"].meta["estimator_outputs"] == "SuspDeflFL,BodyAccelZ,RollRate"
     assert models["decide"].meta["training.renderings"] == "envelope"

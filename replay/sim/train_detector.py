@@ -219,7 +219,9 @@ def train_labels(drives: list[DriveCandidates], layout: WindowLayout, folds: int
     for f in range(folds):
         test = g % folds == f
         pred[test] = make_label_classifier(f).fit(X[~test], y[~test]).predict(X[test])
+        log.info("labels: fold %d/%d fitted", f + 1, folds)
     acc = float(np.mean(pred == y))
+    log.info("labels: fitting on all %d positives (out of fold %.4f)", len(y), acc)
     return TreeEnsemble.from_sklearn(make_label_classifier().fit(X, y), {"oof_label_accuracy": f"{acc:.4f}"}), acc
 
 
@@ -230,10 +232,11 @@ def out_of_fold(drives: list[DriveCandidates], layout: WindowLayout, folds: int 
     y = np.concatenate([labels(d, layout) for d in drives])
     g = np.concatenate([np.full(len(d.s), i) for i, d in enumerate(drives)])
     oof = np.zeros(len(y))
+    log.info("decision: %d folds over %d candidates of %d drives", folds, len(y), len(drives))
     for f in range(folds):
         test = g % folds == f
         oof[test] = make_classifier(f).fit(X[~test], y[~test]).predict_proba(X[test])[:, 1]
-        log.info("fold %d/%d fitted", f + 1, folds)
+        log.info("decision: fold %d/%d fitted", f + 1, folds)
     probs, k = [], 0
     for d in drives:
         probs.append(oof[k:k + len(d.s)])
@@ -250,6 +253,8 @@ def train(drives: list[DriveCandidates], layout: WindowLayout, target_precision:
     X = np.concatenate([d.X for d in drives])
     y = np.concatenate([labels(d, layout) for d in drives])
     thr, rec, prec = choose_threshold(drives, probs, layout, target_precision)
+    log.info("decision: threshold %.2f (out of fold recall %.4f, precision %.4f); fitting on all %d candidates",
+             thr, rec, prec, len(y))
     clf = make_classifier().fit(X, y)
     curve = []
     for t in np.round(np.arange(0.3, 0.96, 0.05), 2):
