@@ -681,3 +681,23 @@ def test_bridge_fills_the_ticks_missed_in_a_short_pause():
     det.bridge(20)
     det.step(0.01 * (n0 + 20), 1e-4 * (n0 + 20), 15.0, 0.0, 0.0, [0.0] * C)
     assert det._n == n0 + 21 and np.allclose(np.diff(det._buf[:det._n, 0]), 0.01)
+
+
+def test_averaged_models_score_the_mean_log_odds_and_refuse_other_layouts():
+    """benchmarks/average_models.py: the trees of two models in one ensemble score the mean of their
+    log-odds (here the shipped default and FL-FR models, which read the same 327 features); models
+    reading different features are refused."""
+    from benchmarks.average_models import average
+    models = MODELS_DIR
+    a = load_models(models / "window_jdp.npz")["decide"]
+    b = load_models(models / "window_jdp_front.npz")["decide"]
+    e = average([a, b], dict(b.meta))
+    assert len(e.tree_class) == len(a.tree_class) + len(b.tree_class)
+    rng = np.random.default_rng(3)
+    for x in rng.normal(size=(40, a.n_features)) * 2:
+        x[rng.random(len(x)) < 0.05] = np.nan
+        assert e.scores(x) == pytest.approx((a.scores(x) + b.scores(x)) / 2, abs=1e-9)
+        assert a.scores(x) != pytest.approx(b.scores(x))          # two models that differ: a real mean
+    four = load_models(models / "window_jdp_4corner.npz")["decide"]
+    with pytest.raises(ValueError, match="different feature counts"):
+        average([a, four], dict(a.meta))
