@@ -1,7 +1,8 @@
 """Replay speed of the onboard pipeline: frames/s and × real time for a 2-minute drive.
 
 Measures, in the same run: reading + decoding the candump log alone (the
-baseline: python-can + cantools, no estimation), and the full replay with the
+baseline: python-can + cantools, no estimation; and reading alone, so the two
+split), and the full replay with the
 JDP estimator (default decision: learned), the JDP with Algorithm 3.1's
 thresholds, and the Kalman filter.  Each replay is timed by the wall clock and
 by the process's CPU time (what one core spends on it, less the time other
@@ -164,15 +165,23 @@ def _main(args: argparse.Namespace) -> None:
                 n += 1
             return n
 
-        base = base_cpu = float("inf")
+        def read_only() -> int:
+            return sum(1 for _ in read_log(log))
+
+        base = base_cpu = read_cpu = float("inf")
         for _ in range(5):
             t, p = time.perf_counter(), time.process_time()
             n = decode_only()
             base = min(base, time.perf_counter() - t)
             base_cpu = min(base_cpu, time.process_time() - p)
+            p = time.process_time()
+            read_only()
+            read_cpu = min(read_cpu, time.process_time() - p)
         print(f"drive: 120 s, {n} frames")
         print(f"read + decode only (baseline): {base:.3f} s  {n / base:,.0f} frames/s  {120 / base:.0f}x real time; "
               f"CPU {base_cpu:.3f} s = {120 / base_cpu:.0f}x real time on one core")
+        print(f"  of which reading the log (python-can) {read_cpu:.3f} s CPU = {read_cpu / n * 1e6:.1f} us a frame, "
+              f"decoding (tracker, cantools) the other {max(base_cpu - read_cpu, 0.0):.3f} s")
         thresholds = dataclasses.replace(cfg, detector=dataclasses.replace(cfg.detector, decision="thresholds"))
         runs = (("JDP", cfg), ("JDP, thresholds", thresholds), ("KF", cfg.with_estimator("kf")))
         best = {name: float("inf") for name, _ in runs}
