@@ -26,7 +26,7 @@ import copy
 import logging
 import math
 from dataclasses import dataclass
-from typing import Callable, Iterable, Iterator
+from typing import Callable, Iterable, Iterator, Literal
 
 import can
 
@@ -70,7 +70,7 @@ class SteadyClock:
     when a step is confirmed, so the frames before it must have been applied by then, as a replay
     applies each frame before it reads the next."""
 
-    def __init__(self, follows: Callable[[int, bytes, bool], tuple[float, float] | bool | None]) -> None:
+    def __init__(self, follows: Callable[[int, bytes | bytearray, bool], tuple[float, float] | Literal[False] | None]) -> None:
         self.follows = follows
         self.steps: list[ClockStep] = []
         self.strays = 0            # frames dropped: a stamp off the clock that no later frame confirmed

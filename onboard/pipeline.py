@@ -33,9 +33,10 @@ from typing import Mapping
 import numpy as np
 
 from onboard.config import PipelineConfig
-from onboard.detection.algorithm31 import Detection
+from onboard.detection.algorithm31 import AnomalyDetector, Detection
 from onboard.detection.roughness import RoughnessAccumulator, RoughnessSegment
 from onboard.detection.select import make_detector
+from onboard.detection.window import WindowDetector
 from onboard.estimation import InputObserver, make_estimator
 from onboard.positioning import GpsTrack, Odometer
 from onboard.reports import Report, make_report_id
@@ -76,7 +77,8 @@ class PipelineStats:
 class OnboardPipeline:
     """Estimation and detection for one vehicle at a fixed tick period."""
 
-    def __init__(self, vehicle: Vehicle, cfg: PipelineConfig, detector=None) -> None:
+    def __init__(self, vehicle: Vehicle, cfg: PipelineConfig,
+                 detector: AnomalyDetector | WindowDetector | None = None) -> None:
         """``detector`` replaces the one ``cfg.detector.decision`` selects (the detector trainer
         passes a :class:`~onboard.detection.window.WindowDetector` that collects candidates)."""
         self.vehicle = vehicle
@@ -159,12 +161,9 @@ class OnboardPipeline:
             s = self.odometer.now
             v = vals["VehicleSpeed"][0]
             w1, w2 = float(w_hat[0]), float(w_hat[1])
-            if self.channels:
-                hs = snap.held                   # no frame for this tick: the value repeats
-                held = tuple(c in hs for c in self.channels) if hs else None
-                dets = self.detector.step(t, s, v, w1, w2, [vals[c][0] for c in self.channels], held)
-            else:
-                dets = self.detector.step(t, s, v, w1, w2)
+            hs = snap.held                       # no frame for this tick: the value repeats
+            held = tuple(c in hs for c in self.channels) if hs else None
+            dets = self.detector.step(t, s, v, w1, w2, [vals[c][0] for c in self.channels], held)
             if dets:
                 st.detections += len(dets)
                 self._pending.extend(dets)

@@ -106,8 +106,9 @@ def replay_frames(frames: Iterable[can.Message], vehicle: Vehicle, cfg: Pipeline
     reports: list[Report] = []
     segments: list[RoughnessSegment] = []
     tr: dict[str, list] = {"t": [], "x": [], "w": [], "mode": []} if keep_traces else {}
-    next_tick = None
-    t_first = t_last = None
+    # m: ticks on the grid so far (0: no frame yet, so no grid); t_last: the latest frame time
+    next_tick = t_first = math.nan
+    t_last = -math.inf
     n = m = 0
 
     update, snapshot, step = tracker.update, tracker.snapshot, pipe.step
@@ -132,7 +133,7 @@ def replay_frames(frames: Iterable[can.Message], vehicle: Vehicle, cfg: Pipeline
         if not math.isfinite(ts):
             tracker.stats.decode_error += 1
             continue
-        if next_tick is None:
+        if m == 0:
             # the tick grid: at the quiet phase after the first frame, then every period, each tick
             # computed from the first (drift-free: summing periods onto an epoch timestamp drifts by
             # ~0.1 µs a tick).  Every fast message then lands between two ticks, not on one, where
@@ -161,9 +162,9 @@ def replay_frames(frames: Iterable[can.Message], vehicle: Vehicle, cfg: Pipeline
         update(ts, msg.arbitration_id, msg.data, msg.is_extended_id, msg.is_remote_frame, msg.is_error_frame)
         if seen is not None and msg.arbitration_id in fast:
             seen(ts)
-        if t_last is None or ts > t_last:
+        if ts > t_last:
             t_last = ts
-    if next_tick is not None:
+    if m:
         tick(next_tick)
         out = pipe.finish(next_tick)
         reports.extend(out.reports)
@@ -177,7 +178,7 @@ def replay_frames(frames: Iterable[can.Message], vehicle: Vehicle, cfg: Pipeline
             tr["t"] = [back(t) for t in tr["t"]]
     traces = {k: np.asarray(v) for k, v in tr.items()} if keep_traces else {}
     return ReplayResult(reports, segments, pipe.stats, tracker.stats, n,
-                        (t_last - t_first) if t_first is not None else 0.0, traces, list(steady.steps))
+                        (t_last - t_first) if m else 0.0, traces, list(steady.steps))
 
 
 def probe_phase(frames: Iterable[can.Message], period_s: float, probe_s: float,

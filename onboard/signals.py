@@ -18,7 +18,7 @@ import logging
 import math
 from collections import Counter
 from dataclasses import dataclass, field
-from typing import Callable, Iterable, Mapping, NamedTuple
+from typing import Callable, Iterable, Literal, Mapping, NamedTuple
 
 import cantools
 
@@ -267,7 +267,7 @@ class SignalTracker:
             st.stale_since = None
 
     def counter_follows(self, arbitration_id: int, data: bytes | bytearray,
-                        is_extended: bool = False) -> tuple[float, float] | bool | None:
+                        is_extended: bool = False) -> tuple[float, float] | Literal[False] | None:
         """If this frame's rolling counter is the next after its message's last one: that last frame's
         time and the message's cycle; False where it is not; None where it cannot say (the message
         has no counter, is not tracked or not seen yet, or the frame does not decode).  Does not apply
@@ -343,11 +343,14 @@ def _message_of(db: cantools.database.Database, signal: str) -> cantools.databas
 def load_dbc(path) -> cantools.database.Database:
     """Load a DBC non-strictly (foreign DBCs often overlap signals); a bad file raises ValueError."""
     try:
-        return cantools.database.load_file(str(path), strict=False)
+        db = cantools.database.load_file(str(path), strict=False)
     except FileNotFoundError:
         raise ValueError(f"{path}: DBC file not found") from None
     except Exception as exc:
         raise ValueError(f"{path}: cannot load DBC: {exc}") from None
+    if not isinstance(db, cantools.database.can.Database):       # a diagnostics (.cdd) file loads too
+        raise ValueError(f"{path}: not a CAN database (DBC, KCD, SYM or ARXML)")
+    return db
 
 
 #: type of a frame source in replay: yields (t, id, data, is_extended, is_remote, is_error)

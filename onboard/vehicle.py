@@ -9,6 +9,7 @@ A missing key, an unknown key, a wrong type or a non-physical value raises
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -79,7 +80,7 @@ class Vehicle:
         Used to build plants that are off the file (robustness tests).  Damping
         modes scale together under the key ``damping_modes_ns_per_m``.
         """
-        changes: dict[str, object] = {}
+        changes: dict[str, Any] = {}
         for key, f in factors.items():
             value = getattr(self, key)
             if key == "damping_modes_ns_per_m":

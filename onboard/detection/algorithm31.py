@@ -63,6 +63,7 @@ import bisect
 import math
 from collections import deque
 from dataclasses import dataclass, field
+from typing import Sequence
 
 import numpy as np
 
@@ -257,8 +258,12 @@ class AnomalyDetector:
     def _open_threshold(self, v: float) -> float:
         return self.cfg.open_fraction * self.cfg.th2(v)
 
-    def step(self, t: float, s: float, v: float, w1: float, w2: float) -> list[Detection]:
-        """Feed one sample (time, odometer, speed, v̂₁, v̂₂); return the detections now decided."""
+    def step(self, t: float, s: float, v: float, w1: float, w2: float, channels: Sequence[float] = (),
+             held: tuple[bool, ...] | None = None) -> list[Detection]:
+        """Feed one sample (time, odometer, speed, v̂₁, v̂₂); return the detections now decided.
+
+        ``channels`` and ``held`` are the learned decision's (:meth:`WindowDetector.step
+        <onboard.detection.window.WindowDetector.step>`, the same call); Algorithm 3.1 decides on ŵ alone."""
         cfg = self.cfg
         self._s = s
         sample = (t, s, v, w1, w2)
@@ -282,7 +287,7 @@ class AnomalyDetector:
         else:
             ev.samples.append(sample)
             if mag < cfg.release_fraction * cfg.th2(v):
-                if ev.quiet_since_t is None:
+                if ev.quiet_since_t is None or ev.quiet_since_s is None:
                     ev.quiet_since_t, ev.quiet_since_s = t, s
                 if t - ev.quiet_since_t >= cfg.quiet_s and s - ev.quiet_since_s >= cfg.quiet_m:
                     self._close(ev)

@@ -89,11 +89,10 @@ class HopBands:
             raise ValueError(f"plant bands: expected (n, {self.channels}) rates, got {rates.shape}")
         rates = np.nan_to_num(rates)
         warming = self._zi is None
-        if warming:
-            self._zi = [np.zeros((len(sos), 2, self.channels)) for sos in self._sos]
+        zi = self._zi = self._zi or [np.zeros((len(sos), 2, self.channels)) for sos in self._sos]
         power = np.empty_like(self._sum)
         for b, sos in enumerate(self._sos):
-            y, self._zi[b] = sosfilt(sos, rates, axis=0, zi=self._zi[b])
+            y, zi[b] = sosfilt(sos, rates, axis=0, zi=zi[b])
             power[b] = np.mean(y * y, axis=0)
         if warming:                   # the filters' start-up transient: not the car's answer
             return

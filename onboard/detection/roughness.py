@@ -187,6 +187,7 @@ class RoughnessAccumulator:
     def _finish(self, s_end: float, t: float) -> RoughnessSegment | None:
         if self._n < 10:
             return None
+        assert self._t0 is not None             # set by the segment's first sample
         ri = 0.5 * (math.sqrt(self._sq[0] / self._n) + math.sqrt(self._sq[1] / self._n))
         iri_val = None
         S = np.asarray(self._prof_s)

@@ -37,7 +37,7 @@ Pure: arrays in, arrays out.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.lib.stride_tricks import as_strided
@@ -77,6 +77,14 @@ class TemplateBank:
     # where the templates are aligned: the car this far past the candidate (0: the front axle at the
     # feature; the wheelbase: a *rear-axle* bank, its templates aligned where the rear axle meets it)
     axle_offset_m: float = 0.0
+    # the product's forms, made once from the arrays (``__post_init__``)
+    _n_groups: int = field(init=False, repr=False, compare=False)
+    _used: list[int] = field(init=False, repr=False, compare=False)
+    _gT: list[np.ndarray] = field(init=False, repr=False, compare=False)
+    _gsumT: list[np.ndarray] = field(init=False, repr=False, compare=False)
+    _order: np.ndarray = field(init=False, repr=False, compare=False)
+    _starts: np.ndarray = field(init=False, repr=False, compare=False)
+    _present: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         B, C = len(self.speeds), len(self.channels)

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -54,6 +55,9 @@ class TreeEnsemble:
     tree_class: np.ndarray     # (T,) int32, in [0, K)
     depth: int
     meta: dict[str, str] = field(default_factory=dict)
+    # evaluation forms, made once from the arrays (``__post_init__``)
+    _flat: tuple = field(init=False, repr=False, compare=False)
+    _qs: tuple | None = field(init=False, repr=False, compare=False)
 
     @property
     def n_features(self) -> int:
@@ -254,7 +258,8 @@ def save_models(path: str | Path, models: dict[str, "TreeEnsemble"], extra: dict
     clash = set(arrs) & set(extra or {})
     if clash:
         raise ValueError(f"extra arrays clash with the ensembles' keys: {sorted(clash)}")
-    np.savez_compressed(path, **arrs, **(extra or {}))
+    stored: dict[str, Any] = arrs | (extra or {})      # Any: numpy's stubs type the keywords as its flags
+    np.savez_compressed(path, **stored)
 
 
 def read_meta(path: str | Path, name: str = "decide") -> dict[str, str]:

@@ -46,6 +46,7 @@ import math
 from collections import deque
 from dataclasses import asdict, dataclass, field
 from functools import cached_property
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -144,7 +145,7 @@ class WindowLayout:
 
     @classmethod
     def from_meta(cls, meta: dict[str, str]) -> "WindowLayout":
-        kw = {}
+        kw: dict[str, Any] = {}
         for k, v in meta.items():
             if not k.startswith("layout."):
                 continue
@@ -364,7 +365,7 @@ class WindowDetector:
             self.plant.restart()
 
     # ------------------------------------------------------------------
-    def step(self, t: float, s: float, v: float, w1: float, w2: float, channels,
+    def step(self, t: float, s: float, v: float, w1: float, w2: float, channels: Sequence[float],
              held: tuple[bool, ...] | None = None) -> list[Detection]:
         """Feed one tick (time, odometer, speed, v̂₁, v̂₂, raw channel values); return what is decided.
 
@@ -437,6 +438,7 @@ class WindowDetector:
     def _rear_ready(self, c: _Pending, s_now: float) -> bool:
         """Whether the rows the rear-axle bank reads for ``c`` are all in."""
         rb = self.rear_bank
+        assert rb is not None                   # asked only of a detector with a rear-axle bank
         if s_now < c.s + rb.axle_offset_m:
             return False
         if c.rear_idx is None:
@@ -465,6 +467,7 @@ class WindowDetector:
             self.collected.append(CollectedCandidate(float(t[i]), float(s[i]), x))
             return []
         p = self.model.probability(x)
+        assert self.threshold is not None       # a model's threshold is set in __init__
         if p < self.threshold:
             return []
         self.stats.accepted += 1
@@ -558,6 +561,7 @@ class WindowDetector:
         rows = self._buf[max(i0 - 1, 0):self._n]          # with the row before, for the first difference
         q = rows[:, 6 + self.layout.defl_columns]
         dt = np.diff(rows[:, 0])
+        assert self.plant is not None           # fed only where the detector has the bands
         self.plant.push(np.diff(q, axis=0) / np.where(dt > 0, dt, np.nan)[:, None])
         self._plant_next = self._base + self._n
 

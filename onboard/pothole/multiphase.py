@@ -41,7 +41,8 @@ the centre passes over ``w2``; then 1.  Pure numerics.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from collections.abc import Callable
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.integrate import solve_ivp
@@ -182,12 +183,12 @@ class Trajectory:
     t: np.ndarray
     y: np.ndarray                    # (n, 12)
     mode: np.ndarray                 # (n,) mode label per sample
-    switches: list = field(default_factory=list)   # (t, from, to)
-    params: WheelParams | None = None
-    road: Road | None = None
-    fx: np.ndarray | None = None     # longitudinal contact force
-    fz: np.ndarray | None = None     # vertical contact force
-    az: np.ndarray | None = None     # body vertical acceleration
+    switches: list[tuple[float, int, int]]   # (t, from, to)
+    params: WheelParams
+    road: Road
+    fx: np.ndarray                   # longitudinal contact force
+    fz: np.ndarray                   # vertical contact force
+    az: np.ndarray                   # body vertical acceleration
 
     @property
     def sequence(self) -> list[int]:
@@ -260,6 +261,15 @@ def equilibrium(p: WheelParams, v0: float, ground: float = 0.0) -> tuple[np.ndar
     return y, Fd * (p.radius + a0)
 
 
+def _terminal(direction: int) -> Callable[[Callable[..., float]], Callable[..., float]]:
+    """Mark an event function for ``solve_ivp``: integration stops where it crosses zero in ``direction``."""
+    def mark(fn: Callable[..., float]) -> Callable[..., float]:
+        setattr(fn, "terminal", True)
+        setattr(fn, "direction", direction)
+        return fn
+    return mark
+
+
 def simulate(pothole: Pothole | None, v0: float, p: WheelParams | None = None, t_end: float | None = None,
              x_start: float = -1.0, sample_dt: float = 1e-4, max_step: float = 2e-4,
              rtol: float = 1e-7, atol: float = 1e-9) -> Trajectory:
@@ -283,32 +293,35 @@ def simulate(pothole: Pothole | None, v0: float, p: WheelParams | None = None, t
         acc = _forces(y, p, road, tau)[0]
         return np.concatenate([y[6:], acc])
 
+    @_terminal(1)
     def ev_front(t, y):                    # mode 1 → 2: the centre passes over w1
         return y[3] - xp
-    ev_front.terminal, ev_front.direction = True, 1
 
+    @_terminal(-1)
     def ev_rear_contact(t, y):             # → 3: the ring touches w2 (or the rear wall)
         return math.hypot(y[3] - w2[0], y[4] - w2[1]) - R if y[4] >= w2[1] else (w2[0] - y[3]) - R
-    ev_rear_contact.terminal, ev_rear_contact.direction = True, -1
 
+    @_terminal(-1)
     def ev_bottom(t, y):                   # 2 → 1 (large pothole): the ring touches the bottom
         return y[4] - R + h
-    ev_bottom.terminal, ev_bottom.direction = True, -1
 
+    @_terminal(1)
     def ev_out(t, y):                      # 3 → 1: the centre passes over w2
         return y[3] - w2[0]
-    ev_out.terminal, ev_out.direction = True, 1
 
+    @_terminal(1)
     def ev_over(t, y):                     # 2 → 1: flew over the rear edge without touching its corner
         return y[3] - w2[0] - R
-    ev_over.terminal, ev_over.direction = True, 1
 
     events_by_mode = {("flat-before",): [ev_front], (FRONT_EDGE,): [ev_rear_contact, ev_bottom, ev_over],
                       ("bottom",): [ev_rear_contact, ev_out], (REAR_EDGE,): [ev_out], ("flat-after",): []}
-    state = "flat-before" if pothole is not None and road.corners else "flat-after"
+    state: str | int = "flat-before" if pothole is not None and road.corners else "flat-after"
     label = {"flat-before": FLAT, FRONT_EDGE: FRONT_EDGE, "bottom": FLAT, REAR_EDGE: REAR_EDGE, "flat-after": FLAT}
     t0, y = 0.0, y0
-    T, Y, M, switches = [], [], [], []
+    T: list[np.ndarray] = []
+    Y: list[np.ndarray] = []
+    M: list[np.ndarray] = []
+    switches: list[tuple[float, int, int]] = []
     while t0 < t_end - 1e-12:
         evs = events_by_mode[(state,)]
         sol = solve_ivp(rhs, (t0, t_end), y, method="RK45", events=evs or None, dense_output=True,
@@ -327,8 +340,10 @@ def simulate(pothole: Pothole | None, v0: float, p: WheelParams | None = None, t
         y = sol.y_events[k][0]
         t0 = float(sol.t_events[k][0])
         ev = evs[k]
-        new = {ev_front: FRONT_EDGE, ev_rear_contact: REAR_EDGE, ev_bottom: "bottom", ev_out: "flat-after",
-               ev_over: "flat-after"}[ev]
+        after_event: dict[Callable[..., float], str | int] = {
+            ev_front: FRONT_EDGE, ev_rear_contact: REAR_EDGE, ev_bottom: "bottom", ev_out: "flat-after",
+            ev_over: "flat-after"}
+        new = after_event[ev]
         if new == FRONT_EDGE and y[4] - R + h <= 0:          # no drop at all (depth 0): straight onto the bottom
             new = "bottom"
         switches.append((t0, label[state], label[new]))

@@ -102,7 +102,7 @@ class Detection:
 
     @property
     def sequence(self) -> list[int]:
-        out = []
+        out: list[int] = []
         for _, m, _ in self.modes:
             if not out or out[-1] != m:
                 out.append(m)

@@ -14,6 +14,7 @@ from __future__ import annotations
 import logging
 import queue
 from dataclasses import dataclass
+from typing import Any
 
 import can
 
@@ -63,7 +64,7 @@ class CanPort:
         if interface not in INTERFACES:
             raise BusUnavailable(f"interface must be one of {', '.join(INTERFACES)}, got {interface!r}")
         self.stats = BusStats()
-        kwargs = {"receive_own_messages": receive_own_messages}
+        kwargs: dict[str, Any] = {"receive_own_messages": receive_own_messages}
         if interface == "virtual":
             kwargs["preserve_timestamps"] = False
         try:

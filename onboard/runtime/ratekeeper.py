@@ -91,9 +91,8 @@ class Ratekeeper:
         late for it."""
         if not 0.0 <= delay_s < self.interval:
             raise ValueError(f"rephase: delay must be in [0, {self.interval}), got {delay_s}")
-        if self._t0 is None:
-            self.start()
-        self._t0 += delay_s
+        t0 = self.start() if self._t0 is None else self._t0
+        self._t0 = t0 + delay_s
         if self._last_start is not None:
             self._last_start += delay_s       # the longer interval is the move, not jitter
 
