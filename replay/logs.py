@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import logging
 from pathlib import Path
-from typing import Iterator
+from typing import Any, Generator, Iterator
 
 import can
 import cantools
@@ -17,6 +17,7 @@ import numpy as np
 
 from dbc import DBC_PATH
 from onboard.errors import LogFormatError
+from onboard.signals import load_dbc
 
 log = logging.getLogger(__name__)
 
@@ -36,6 +37,7 @@ def read_log(path: str | Path) -> Iterator[can.Message]:
     if suffix in CANDUMP_SUFFIXES:
         yield from _read_candump(p)
         return
+    reader: can.io.generic.MessageReader
     try:
         if suffix == ".asc":   # python-can's ASC reader defaults to timestamps relative to the file start
             reader = can.ASCReader(str(p), relative_timestamp=False)
@@ -66,9 +68,9 @@ def _read_candump(p: Path) -> Iterator[can.Message]:
     wrong length) is the signal tracker's to count.
     """
     fh = p.open("r", errors="replace")
-    last = [0, ""]            # number and text of the last line given to python-can
+    last: list[Any] = [0, ""]            # number and text of the last line given to python-can
 
-    def lines() -> Iterator[str]:
+    def lines() -> Generator[str, None, None]:
         for last[0], last[1] in enumerate(fh, 1):
             yield last[1]
 
@@ -100,7 +102,7 @@ class FrameEncoder:
     """Encode contract signals into frames through the DBC by signal name; rolling counters per message."""
 
     def __init__(self, db: cantools.database.Database | None = None, channel: str = "vcan0", seed: int = 0) -> None:
-        self.db = db or cantools.database.load_file(str(DBC_PATH))
+        self.db = db or load_dbc(DBC_PATH)
         self.channel = channel
         rng = np.random.default_rng(seed)
         self._counters = {m.name: int(rng.integers(0, 16)) for m in self.db.messages}
@@ -198,6 +200,7 @@ def write_log(frames: list[can.Message], path: str | Path) -> None:
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
     suffix = p.suffix.lower()
+    writer: can.io.generic.MessageWriter
     if suffix in CANDUMP_SUFFIXES:
         writer = can.CanutilsLogWriter(str(p), channel="vcan0")
     else:

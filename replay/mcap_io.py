@@ -30,19 +30,19 @@ FRAME_TOPIC = "/can/frames"
 TICK_TOPIC = "/v2c2v/tick"
 REPORT_TOPIC = "/v2c2v/report"
 
-_FRAME_SCHEMA = {
+_FRAME_SCHEMA: dict[str, Any] = {
     "title": "v2c2v.CanFrame", "type": "object",
     "properties": {"timestamp": {"type": "number"}, "id": {"type": "integer"}, "extended": {"type": "boolean"},
                    "dlc": {"type": "integer"}, "data": {"type": "string"}, "tick": {"type": "integer"}},
 }
-_TICK_SCHEMA = {
+_TICK_SCHEMA: dict[str, Any] = {
     "title": "v2c2v.Tick", "type": "object",
     "properties": {"t": {"type": "number"}, "tick": {"type": "integer"}, "active": {"type": "boolean"},
                    "x_hat": {"type": "array", "items": {"type": "number"}},
                    "w_hat": {"type": "array", "items": {"type": "number"}},
                    "mode": {"type": "integer"}, "lag_ms": {"type": "number"}},
 }
-_REPORT_SCHEMA = {
+_REPORT_SCHEMA: dict[str, Any] = {
     "title": "v2c2v.AnomalyReport", "type": "object",
     "properties": {k: {"type": t} for k, t in [("schema", "integer"), ("report_id", "string"),
                                                 ("vehicle_id", "string"), ("time", "number"), ("lat", "number"),
@@ -150,7 +150,7 @@ class McapWriter(can.io.generic.BinaryIOMessageWriter):
     def __init__(self, file, **kwargs: Any) -> None:  # noqa: ARG002
         path = file if isinstance(file, (str, Path)) else file.name
         self._rec = McapRecorder(path)
-        self.file = None
+        self.file = None      # type: ignore[assignment]  # the recorder owns the file: python-can's stop() closes none
 
     def on_message_received(self, msg: can.Message) -> None:
         self._rec.frame(msg)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -31,10 +31,7 @@ class EcuStats:
     frames_sent: int = 0
     commands_seen: int = 0
     mode_changes: int = 0
-    mode_history: list = None   # (t, mode) when the plant's damping changed
-
-    def __post_init__(self) -> None:
-        self.mode_history = []
+    mode_history: list[tuple[float, int]] = field(default_factory=list)   # (t, mode) when the plant's damping changed
 
 
 class SimEcu:
@@ -77,7 +74,11 @@ class SimEcu:
             if m.arbitration_id != 0x200 or m.is_error_frame:
                 continue
             try:
-                mode = int(self.enc.db.decode_message(m.arbitration_id, m.data)["DampingModeCmd"])
+                decoded = self.enc.db.decode_message(m.arbitration_id, bytes(m.data), decode_choices=False)
+                value = decoded.get("DampingModeCmd") if isinstance(decoded, dict) else None
+                if not isinstance(value, (int, float)):
+                    continue
+                mode = int(value)
             except Exception:
                 continue
             self.stats.commands_seen += 1

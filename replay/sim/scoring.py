@@ -26,7 +26,7 @@ def score(truth: list[dict], reports: list[dict], match_m: float = 8.0, attribut
     anomalies = [f for f in truth if f["anomaly"] and f["time"] is not None]
     used = set()
     tp = 0; correct = 0; errs = []
-    per_class = defaultdict(lambda: [0, 0])
+    per_class: defaultdict[str, list[int]] = defaultdict(lambda: [0, 0])
     matched: list[tuple[str, float, bool]] = []      # (kind, speed at the anomaly, found)
     for f in anomalies:
         per_class[f["kind"]][1] += 1
@@ -61,7 +61,7 @@ def merge(a: dict, b: dict) -> dict:
     if not a:
         return b
     out = {k: a[k] + b[k] for k in ("tp", "fp", "n_true", "correct", "errs", "matched")}
-    pc = defaultdict(lambda: [0, 0])
+    pc: defaultdict[str, list[int]] = defaultdict(lambda: [0, 0])
     for src in (a["per_class"], b["per_class"]):
         for k, (h, n) in src.items():
             pc[k][0] += h; pc[k][1] += n

@@ -70,7 +70,7 @@ class _ChannelRecorder(WindowDetector):
         super().__init__(PipelineConfig().detector, None, WindowLayout(channels=channels))
         self.rows: list[tuple[float, ...]] = []
 
-    def step(self, t, s, v, w1, w2, channels, held=None):    # type: ignore[override]
+    def step(self, t, s, v, w1, w2, channels, held=None):
         self.rows.append((t, *channels))
         return []
 
@@ -191,6 +191,7 @@ def speed_bin(v: Vehicle, channels: tuple[str, ...], speed: float, pre: int, pos
     G = np.concatenate(Gs)
     Gp = np.zeros((len(G), (pre + post) * C))
     Gp[:, :(pre + n_post) * C] = G          # sample-major: the samples kept come first
+    assert scale0 is not None               # road_classes is not empty
     return scale0, Gp, np.concatenate(Ns), fams, groups
 
 

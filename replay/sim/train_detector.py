@@ -123,7 +123,7 @@ def collect_drive(spec: DriveSpec, plant: Vehicle, vehicle: Vehicle, cfg: Pipeli
                          plant=plant_bands(layout, vehicle, cfg.runtime.period_s))
     pipe = OnboardPipeline(vehicle, cfg, detector=det)
     replay_frames(drive_frames(sim), vehicle, cfg, make_tracker(vehicle, cfg), pipeline=pipe)
-    cands = pipe.detector.collected
+    cands = det.collected
     truth = [(pipe.odometer.at(f["time"]), f["kind"]) for f in sim.truth_features
              if f["anomaly"] and f["time"] is not None]
     X = np.array([c.features for c in cands]).reshape(len(cands), layout.n_features)
@@ -208,13 +208,15 @@ def make_label_classifier(seed: int = 0):
 
 def train_labels(drives: list[DriveCandidates], layout: WindowLayout, folds: int = 5) -> tuple[TreeEnsemble, float]:
     """The label ensemble on the positive candidates, and its out-of-fold accuracy."""
-    X, y, g = [], [], []
+    Xs: list[np.ndarray] = []
+    ys: list[str] = []
+    gs: list[np.ndarray] = []
     for i, d in enumerate(drives):
         idx, kinds = true_kinds(d, layout)
-        X.append(d.X[idx])
-        y += kinds
-        g.append(np.full(len(idx), i))
-    X, y, g = np.concatenate(X), np.array(y), np.concatenate(g)
+        Xs.append(d.X[idx])
+        ys += kinds
+        gs.append(np.full(len(idx), i))
+    X, y, g = np.concatenate(Xs), np.array(ys), np.concatenate(gs)
     pred = np.empty(len(y), dtype=object)
     for f in range(folds):
         test = g % folds == f
@@ -293,7 +295,7 @@ def collect_cached(cache: str | Path | None, key: tuple, n: int, *args, **kw) ->
     holds ``key``'s, grown when it holds the first drives of the same recipe, written when collected."""
     drives = (read_cache(cache, key, grow=True) if cache else None) or []
     if len(drives) < n:
-        drives = drives + collect(n, *args, start=len(drives), **kw)
+        drives = drives + collect(n, *args, **(kw | {"start": len(drives)}))
         if cache:      # written beside and moved into place: an interrupted write leaves the old cache whole
             import os
             import pickle
