@@ -102,7 +102,7 @@ def run_cluster(lines: Iterable[str], cfg: ArscaConfig, snapshot_dir: Path | Non
             continue
         seen.add(rid)
         day_idx = int(math.floor(rep["time"] / DAY))
-        if first_day_idx is None:
+        if first_day_idx is None or cur_day is None:      # the first report (both set together)
             first_day_idx = day_idx
             run.day0_epoch = day_idx * DAY
             cur_day = 1

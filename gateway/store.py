@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import json
 import threading
-from typing import Protocol
+from typing import Any, Callable, Protocol
 
 from gateway.sqlite_db import ThreadLocalSqlite
 
@@ -59,6 +59,13 @@ def _seg_row(g: dict, received: float) -> tuple:
 
 class _Reads:
     """Reads shared by both stores (``_con()`` gives this thread's connection)."""
+
+    # what each store defines for itself (declared here for the type checker only)
+    _PH: str
+    _SEG_INSERT: str
+    _con: Callable[[], Any]
+    _insert_many: Callable[[str, list[tuple]], list[bool]]
+    put_many: Callable[[list[dict], float], list[bool]]
 
     def put_segments_many(self, segments: list[dict], received: float) -> list[bool]:
         """Insert roughness segments once each (by ``segment_id``); per segment, True if new."""

@@ -378,10 +378,13 @@ class Arsca:
 
     def _merge_overlapping(self) -> None:
         """Only clusters updated since the last maintenance can newly overlap another."""
+        day = self.day
+        if day is None:                 # no maintenance ran yet: nothing to merge
+            return
         seen = set()
         for cid in list(self._touched):
             c = self.clusters.get(cid)
-            if c is None or cid in seen or not self._catch_up(c, self.day):
+            if c is None or cid in seen or not self._catch_up(c, day):
                 continue
             cx, cy = c.cell
             for ix in (cx - 1, cx, cx + 1):
@@ -390,7 +393,7 @@ class Arsca:
                         if oid == cid or oid not in self.clusters:
                             continue
                         o = self.clusters[oid]
-                        if o.day < self.day and not self._catch_up(o, self.day):
+                        if o.day < day and not self._catch_up(o, day):
                             continue
                         if c.cid not in self.clusters:
                             break

@@ -60,7 +60,8 @@ class PgClusterMap:
         with self.con.transaction():
             self.con.execute("SELECT pg_advisory_xact_lock(724012)")
             self.con.execute(SCHEMA)
-            if self.con.execute("SELECT COUNT(*) FROM map_schema_version").fetchone()[0] == 0:
+            row = self.con.execute("SELECT COUNT(*) FROM map_schema_version").fetchone()
+            if row is None or row[0] == 0:
                 self.con.execute("INSERT INTO map_schema_version VALUES (1)")
 
     def _state(self, t: float, lat: float) -> tuple[int, float, float]:

@@ -44,7 +44,7 @@ class ClusterService:
 
     def _add(self, rep: dict) -> int:
         t = float(rep["time"])
-        if self.day0_epoch is None:
+        if self.day0_epoch is None or self.cur_day is None:      # the first report (both set together)
             self.day0_epoch = math.floor(t / DAY) * DAY
             self.cur_day = 1
         day = int((t - self.day0_epoch) // DAY) + 1
@@ -84,9 +84,10 @@ class ClusterService:
         cid = _parse_id(cluster_id)
         with self.lock:
             c = self.arsca.clusters.get(cid) if cid is not None else None
-            if c is None:
+            if c is None or cid is None:
                 return None
-            self.arsca._catch_up(c, self.arsca.day) if self.arsca.day is not None else None
+            if self.arsca.day is not None:
+                self.arsca._catch_up(c, self.arsca.day)
             c = self.arsca.clusters.get(cid)
             return cluster_feature(self.arsca, c, self.day0_epoch or 0.0) if c else None
 

@@ -65,10 +65,10 @@ def cmd_upload(args) -> int:
 
 def cmd_ingest(args) -> int:
     from gateway.link.ingest import IngestWorker
-    from gateway.store import open_store
+    from gateway.store import ReportSink, open_store
     broker = parse_broker_url(args.broker)
     store = open_store(args.store)
-    sink = store
+    sink: ReportSink = store
     if args.map:
         from gateway.clustering.pgmap import PgClusterMap, PgMapSink
         sink = PgMapSink(store, PgClusterMap(args.map))

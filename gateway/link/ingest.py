@@ -87,23 +87,28 @@ class IngestWorker(SubscriberThread):
         """Validate one message; the report (or segment), or None (refused and counted)."""
         self.stats.received += 1
         if len(payload) > self.max_payload:
-            return self._refuse(f"too large: {len(payload)} bytes > {self.max_payload}", topic)
+            self._refuse(f"too large: {len(payload)} bytes > {self.max_payload}", topic)
+            return None
         try:
             obj = json.loads(payload)
         except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-            return self._refuse(f"not JSON: {exc}", topic)
+            self._refuse(f"not JSON: {exc}", topic)
+            return None
         try:
             if topic.endswith("/up/roughness"):
                 rep = validate_segment(obj)
             else:
                 rep = validate_report(obj, now=now)
         except (ReportError, SegmentError) as exc:
-            return self._refuse(f"invalid: {exc}", topic)
+            self._refuse(f"invalid: {exc}", topic)
+            return None
         vid = contract.vehicle_of(topic)
-        if vid != rep["vehicle_id"]:
-            return self._refuse(f"vehicle mismatch: topic {vid!r}, report {rep['vehicle_id']!r}", topic)
+        if vid is None or vid != rep["vehicle_id"]:
+            self._refuse(f"vehicle mismatch: topic {vid!r}, report {rep['vehicle_id']!r}", topic)
+            return None
         if not self.limiter.allow(vid, now):
-            return self._refuse(f"rate limited: {vid}", topic)
+            self._refuse(f"rate limited: {vid}", topic)
+            return None
         return rep
 
     def handle(self, topic: str, payload: bytes, now: float) -> None:

@@ -95,11 +95,13 @@ class Responder(SubscriberThread, ABC):
         """The JSON object of a request, or None (refused: too large, not JSON)."""
         self.stats.received += 1
         if len(payload) > contract.MAX_PAYLOAD_BYTES:
-            return self._refuse(f"too large: {len(payload)} bytes", topic)
+            self._refuse(f"too large: {len(payload)} bytes", topic)
+            return None
         try:
             return json.loads(payload)
         except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-            return self._refuse(f"not JSON: {exc}", topic)
+            self._refuse(f"not JSON: {exc}", topic)
+            return None
 
     def _sent(self, msg: dict) -> None:
         """Stamp an answer just before it goes out (subclasses add their fields)."""
@@ -136,9 +138,11 @@ class ModeResponder(Responder):
         try:
             req = parse_request(obj)
         except ModeRequestError as exc:
-            return self._refuse(f"invalid: {exc}", topic)
+            self._refuse(f"invalid: {exc}", topic)
+            return None
         if contract.vehicle_of(topic) != req["vehicle_id"]:
-            return self._refuse(f"vehicle mismatch: topic {contract.vehicle_of(topic)!r}", topic)
+            self._refuse(f"vehicle mismatch: topic {contract.vehicle_of(topic)!r}", topic)
+            return None
         t0 = time.perf_counter()
         index, clusters = self.source.get(now)
         dist = preview_distance(self.cfg, req["speed_mps"], max(0.0, now - req["t_v2c"]))
@@ -146,7 +150,8 @@ class ModeResponder(Responder):
         try:
             dec = decide(req, preview, self.qc, self.l1, now, self.cfg, self.reset_table)
         except ModeRequestError as exc:
-            return self._refuse(f"unanswerable: {exc}", topic)
+            self._refuse(f"unanswerable: {exc}", topic)
+            return None
         self.stats.compute_s.append(time.perf_counter() - t0)
         if len(self.stats.compute_s) > 100_000:
             del self.stats.compute_s[:50_000]

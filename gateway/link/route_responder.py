@@ -51,15 +51,18 @@ class RouteResponder(Responder):
         try:
             req, cond = parse_route_request(obj)
         except ValueError as exc:
-            return self._refuse(f"invalid: {exc}", topic)
+            self._refuse(f"invalid: {exc}", topic)
+            return None
         if contract.vehicle_of(topic) != req["vehicle_id"]:
-            return self._refuse(f"vehicle mismatch: topic {contract.vehicle_of(topic)!r}", topic)
+            self._refuse(f"vehicle mismatch: topic {contract.vehicle_of(topic)!r}", topic)
+            return None
         t0 = time.perf_counter()
         prof = req.get("profile", "balanced")
         try:
             r = self.network.route(tuple(req["from"]), tuple(req["to"]), PROFILES[prof], cond)
         except RouteError as exc:
-            return self._refuse(f"unanswerable: {exc}", topic)
+            self._refuse(f"unanswerable: {exc}", topic)
+            return None
         self.stats.compute_s.append(time.perf_counter() - t0)
         gj = self.network.geojson(r, prof)
         return {"schema": 1, "vehicle_id": req["vehicle_id"], "request_id": req["request_id"], "profile": prof,

@@ -23,6 +23,7 @@ import random
 import threading
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import paho.mqtt.client as mqtt
 from paho.mqtt.enums import CallbackAPIVersion
@@ -147,7 +148,7 @@ class Uploader(NetworkThread):
         while not self._stop.is_set():
             client = make_client(f"v2c2v-{self.vehicle_id}", self.broker)
             client.max_inflight_messages_set(self.window)      # paho's own default is 20
-            state = {"up": False, "down": False, "inflight": {}, "acks": [], "unrouted": []}
+            state: dict[str, Any] = {"up": False, "down": False, "inflight": {}, "acks": [], "unrouted": []}
 
             def on_connect(c, userdata, flags, rc, props):
                 if rc.is_failure:

@@ -77,8 +77,8 @@ class CostProblem:
 
 
 # ------------------------------------------------------------------ exact
-def _foh_aug(A: np.ndarray, h: float) -> np.ndarray:
-    """expm of the 6×6 augmented system z = [x; u; u̇] with ẋ = Ax + B_r u, u̇ constant."""
+def _foh_aug(A: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
+    """expm of the 6×6 augmented system z = [x; u; u̇] with ẋ = Ax + B_r u, u̇ constant (and that system)."""
     F = np.zeros((6, 6))
     F[:4, :4] = A
     F[:4, 4] = B_ROAD
@@ -206,7 +206,7 @@ def cost_rk4(prob: CostProblem, mode: int, h: float | None = None) -> float:
     T = prob.horizon_s
     h = h or prob.dt
     knots = sorted({0.0, T, *[p.t for p in prob.potholes]})
-    resets = {}
+    resets: dict[float, list[Pothole]] = {}
     for p in prob.potholes:
         resets.setdefault(p.t, []).append(p)
     t_grid = np.arange(len(prob.rdot)) * prob.dt
@@ -269,7 +269,7 @@ def cost_monte_carlo(prob: CostProblem, mode: int, n_paths: int = 4000, h: float
     S0 = np.asarray(prob.sigma0, float)
     L0 = np.linalg.cholesky(S0 + 1e-30 * np.eye(4)) if np.any(S0) else np.zeros((4, 4))
     x = np.asarray(prob.mu0, float)[None, :] + rng.standard_normal((n_paths, 4)) @ L0.T
-    jumps = {}
+    jumps: dict[int, list[tuple[np.ndarray, np.ndarray]]] = {}
     for p in prob.potholes:
         k = int(round(p.t / h))
         hits = rng.random(n_paths) < p.prob

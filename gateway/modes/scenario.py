@@ -62,7 +62,7 @@ def thesis_5_5(pothole: bool) -> CostProblem:
     horizon, dt = 10.0, 0.01
     r = _rdot([{"t0": 0.25, "t1": 0.75, "kind": "cos", "amp": -0.2, "freq_hz": 1.0},
                {"t0": 6.25, "t1": 6.75, "kind": "sin", "amp": 0.05, "freq_hz": 1.0}], horizon, dt)
-    pots = ()
+    pots: tuple[Pothole, ...] = ()
     if pothole:
         pots = (Pothole(2.0, tuple(pothole_reset(THESIS_QC, 0.3, 0.05, 15.0)), 1.0),)
     return CostProblem(THESIS_QC, 1e6, 1e3, horizon, dt, r, 0.01 * 15.0 / 20.0, potholes=pots)

@@ -92,14 +92,20 @@ def quarter_state(x_hat: np.ndarray, sigma: np.ndarray, l1: float, v1: float | N
     return mu, 0.5 * (S + S.T)
 
 
-def _finite(req: dict, key: str, shape: tuple[int, ...] = ()) -> np.ndarray | float:
+def _finite(req: dict, key: str) -> float:
+    """``req[key]`` as a finite number; :class:`ModeRequestError` otherwise."""
+    return float(_finite_array(req, key, ()))
+
+
+def _finite_array(req: dict, key: str, shape: tuple[int, ...]) -> np.ndarray:
+    """``req[key]`` as a finite array of ``shape``; :class:`ModeRequestError` otherwise."""
     try:
         a = np.asarray(req[key], float)
     except (KeyError, TypeError, ValueError):
         raise ModeRequestError(f"{key}: missing or not numeric") from None
     if a.shape != shape or not np.all(np.isfinite(a)):
         raise ModeRequestError(f"{key}: must be finite with shape {shape or 'scalar'}")
-    return float(a) if shape == () else a
+    return a
 
 
 def parse_request(req: object) -> dict:
@@ -112,8 +118,8 @@ def parse_request(req: object) -> dict:
         if not isinstance(req.get(k), str) or not req[k]:
             raise ModeRequestError(f"{k}: must be a non-empty string")
     out = {"request_id": req["request_id"], "vehicle_id": req["vehicle_id"],
-           "t_v2c": _finite(req, "t_v2c"), "x_hat": _finite(req, "x_hat", (4,)),
-           "sigma": _finite(req, "sigma", (4, 4)), "speed_mps": _finite(req, "speed_mps")}
+           "t_v2c": _finite(req, "t_v2c"), "x_hat": _finite_array(req, "x_hat", (4,)),
+           "sigma": _finite_array(req, "sigma", (4, 4)), "speed_mps": _finite(req, "speed_mps")}
     mode = req.get("mode_now")
     if not isinstance(mode, int) or isinstance(mode, bool) or mode < 0:
         raise ModeRequestError("mode_now: must be a mode index >= 0")
@@ -126,7 +132,7 @@ def parse_request(req: object) -> dict:
         raise ModeRequestError("lat/lon out of range")
     out["odometer_m"] = _finite(req, "odometer_m") if req.get("odometer_m") is not None else None
     w = req.get("w_hat")
-    out["v1"] = float(_finite(req, "w_hat", (2,))[0]) if w is not None else None
+    out["v1"] = float(_finite_array(req, "w_hat", (2,))[0]) if w is not None else None
     return out
 
 

@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Sequence
 
 import numpy as np
 from scipy.ndimage import gaussian_filter1d
@@ -191,7 +192,7 @@ class PreviewIndex:
         cand = np.flatnonzero(ok)
         return int(idx[cand[np.argmax(cos_h[cand])]])
 
-    def query(self, lat: float, lon: float, heading_deg: float, distance_m: float, clusters: list[dict] = (),
+    def query(self, lat: float, lon: float, heading_deg: float, distance_m: float, clusters: Sequence[dict] = (),
               gps_sigma_m: float = 2.0) -> RoadPreview:
         """The preview over ``distance_m`` ahead of a car at (lat, lon) heading ``heading_deg`` (from north)."""
         cfg = self.cfg
@@ -263,7 +264,7 @@ class PreviewIndex:
         return RoadPreview(step, slope, covered, float(b0), cfg.v0_mps,
                            self._potholes(path, clusters, gps_sigma_m), path, cfg.noise_speed_exponent)
 
-    def _potholes(self, path: np.ndarray, clusters: list[dict], gps_sigma_m: float) -> tuple[PotholeAhead, ...]:
+    def _potholes(self, path: np.ndarray, clusters: Sequence[dict], gps_sigma_m: float) -> tuple[PotholeAhead, ...]:
         cfg = self.cfg
         if len(path) < 2:
             return ()

@@ -28,10 +28,10 @@ def parse_weights(text: str | None, sigmoid: str | None) -> Weights:
     sg = Sigmoid()
     if sigmoid:
         try:
-            a, b, x0, k = (float(x) for x in sigmoid.split(","))
+            a, b, x0, kk = (float(x) for x in sigmoid.split(","))
         except ValueError:
             raise ValueError(f"--sigmoid: want a,b,x0,k, got {sigmoid!r}") from None
-        sg = Sigmoid(a, b, x0, k)
+        sg = Sigmoid(a, b, x0, kk)
     return Weights(vals["time"], vals["risk"], vals["anomaly"], vals["turn"], sg)
 
 

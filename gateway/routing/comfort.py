@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Sequence
 
 import numpy as np
 from scipy.special import ndtr
@@ -89,7 +90,7 @@ def _dist(S: _Segs, px: float, py: float) -> np.ndarray:
     return np.hypot(S.ax + t * dx - px, S.ay + t * dy - py)
 
 
-def edge_roughness(g: RoadGraph, segments: list[dict] = (), match_m: float = 15.0) -> tuple[np.ndarray, np.ndarray]:
+def edge_roughness(g: RoadGraph, segments: Sequence[dict] = (), match_m: float = 15.0) -> tuple[np.ndarray, np.ndarray]:
     """(RI per edge, True where crowdsourced) — the surface prior elsewhere."""
     ri = np.array([SURFACE_RI.get(s, RI_ISO["B"]) for s in g.surface], float)
     got = np.zeros(g.n_edges, bool)
@@ -147,7 +148,7 @@ def edge_anomaly_cost(g: RoadGraph, clusters: list[dict], match_m: float = 10.0,
 
 def intersection_cost(g: RoadGraph, tr: Transitions) -> np.ndarray:
     """IIC (Table 7.2) per transition."""
-    nb = [set() for _ in range(g.n_nodes)]
+    nb: list[set[int]] = [set() for _ in range(g.n_nodes)]
     for a, b in zip(g.u, g.v):
         nb[a].add(int(b)); nb[b].add(int(a))
     inter = np.array([len(s) >= 3 for s in nb])

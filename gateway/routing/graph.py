@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -72,7 +73,8 @@ class RoadGraph:
 
     def pieces(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[str]]:
         """(edge index, length, speed, class) of every homogeneous piece (an edge is one when not merged)."""
-        if self.piece_edge is None:
+        if (self.piece_edge is None or self.piece_length_m is None or self.piece_speed_mps is None
+                or self.piece_highway is None):
             return np.arange(self.n_edges), self.length_m, self.speed_mps, list(self.highway)
         return self.piece_edge, self.piece_length_m, self.piece_speed_mps, list(self.piece_highway)
 
@@ -126,13 +128,14 @@ def classify_turn(delta_deg: np.ndarray, back: np.ndarray) -> np.ndarray:
 def build_transitions(g: RoadGraph, allow_uturn: bool = True) -> Transitions:
     order = np.argsort(g.u, kind="stable")
     starts = np.searchsorted(g.u[order], np.arange(g.n_nodes + 1))
-    src, dst = [], []
+    srcs: list[np.ndarray] = []
+    dsts: list[np.ndarray] = []
     for e in range(g.n_edges):
         outs = order[starts[g.v[e]]:starts[g.v[e] + 1]]
-        src.append(np.full(len(outs), e))
-        dst.append(outs)
-    src = np.concatenate(src) if src else np.zeros(0, int)
-    dst = np.concatenate(dst) if dst else np.zeros(0, int)
+        srcs.append(np.full(len(outs), e))
+        dsts.append(outs)
+    src = np.concatenate(srcs) if srcs else np.zeros(0, int)
+    dst = np.concatenate(dsts) if dsts else np.zeros(0, int)
     delta = (g.bearing_out[dst] - g.bearing_in[src] + 180.0) % 360.0 - 180.0
     delta[delta == -180.0] = 180.0
     back = g.v[dst] == g.u[src]
@@ -167,8 +170,10 @@ def graph_from_ways(ways: list[dict], node_tags: dict[int, dict], control_reach_
         for k, nid in enumerate(ids):
             use[nid] = use.get(nid, 0) + (2 if k in (0, len(ids) - 1) else 1)
     idx: dict[int, int] = {}
-    lat, lon, nids = [], [], []
-    cols = {k: [] for k in ("u", "v", "length", "speed", "lanes", "highway", "surface", "curv", "b_out", "b_in",
+    lat: list[float] = []
+    lon: list[float] = []
+    nids: list[int] = []
+    cols: dict[str, list[Any]] = {k: [] for k in ("u", "v", "length", "speed", "lanes", "highway", "surface", "curv", "b_out", "b_in",
                             "geom", "name", "way")}
 
     def node(nid, la, lo):
@@ -239,13 +244,13 @@ def contract(g: RoadGraph) -> RoadGraph:
     OSM ways meet end to end.  Lengths and times add (speed = length / time), the lanes are the
     fewest, class and surface those of the longest piece, curvature counts the turns at the joints;
     the pieces are kept (``pieces()``) so an edge's risk index sums theirs (6.9)."""
-    nb = [set() for _ in range(g.n_nodes)]
+    nb: list[set[int]] = [set() for _ in range(g.n_nodes)]
     for a, b in zip(g.u, g.v):
         nb[a].add(int(b)); nb[b].add(int(a))
     n_in = np.bincount(g.v, minlength=g.n_nodes)
     n_out = np.bincount(g.u, minlength=g.n_nodes)
     through = np.array([len(nb[m]) == 2 for m in range(g.n_nodes)]) & ~g.signals & ~g.stop & (n_in == n_out)
-    outs = [[] for _ in range(g.n_nodes)]
+    outs: list[list[int]] = [[] for _ in range(g.n_nodes)]
     for e in range(g.n_edges):
         outs[g.u[e]].append(e)
     used = np.zeros(g.n_edges, bool)
@@ -272,7 +277,7 @@ def contract(g: RoadGraph) -> RoadGraph:
             chains.append(follow(e))
     keep_nodes = sorted({int(g.u[c[0]]) for c in chains} | {int(g.v[c[-1]]) for c in chains})
     remap = {n: i for i, n in enumerate(keep_nodes)}
-    cols = {k: [] for k in ("u", "v", "L", "t", "lanes", "hw", "surf", "curv", "bo", "bi", "geom", "name", "way")}
+    cols: dict[str, list[Any]] = {k: [] for k in ("u", "v", "L", "t", "lanes", "hw", "surf", "curv", "bo", "bi", "geom", "name", "way")}
     for c in chains:
         c = np.asarray(c)
         L = g.length_m[c]

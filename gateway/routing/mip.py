@@ -34,11 +34,11 @@ def mip_cost(p: Planner, s: int, d: int, w: Weights) -> float:
     for k in range(T):
         A[p.t_dst[k], E + k] = -1.0
         A[E + p.t_src[k], E + k] = -1.0
-    for j, e in enumerate(starts):
-        A[e, E + T + j] = -1.0
+    for j, es in enumerate(starts):
+        A[es, E + T + j] = -1.0
         A[2 * E, E + T + j] = 1.0                        # (6.12): one edge out of s
-    for j, e in enumerate(ends):
-        A[E + e, E + T + nS + j] = -1.0
+    for j, ed in enumerate(ends):
+        A[E + ed, E + T + nS + j] = -1.0
         A[2 * E + 1, E + T + nS + j] = 1.0               # (6.13) corrected: one edge into d
     b = np.zeros(2 * E + 2)
     b[2 * E:] = 1.0

@@ -84,7 +84,7 @@ class RoadNetwork:
 
     def geojson(self, r: Route, name: str = "") -> dict:
         g = self.graph
-        coords = []
+        coords: list[list[float]] = []
         for e in r.edges:
             pts = [[float(lo), float(la)] for la, lo in g.geometry[e]]
             coords.extend(pts if not coords else pts[1:])

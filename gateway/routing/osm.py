@@ -56,10 +56,10 @@ def load_osm(path: str | Path) -> RoadGraph:
     try:
         fp = osmium.FileProcessor(str(p)).with_locations().with_filter(osmium.filter.KeyFilter("highway"))
         for o in fp:
-            if o.is_node():
+            if isinstance(o, osmium.osm.Node):
                 node_tags[o.id] = {"highway": o.tags.get("highway", ""), "crossing": o.tags.get("crossing", "")}
                 continue
-            if not o.is_way():
+            if not isinstance(o, osmium.osm.Way):
                 continue
             hw = o.tags.get("highway", "")
             if hw not in DEFAULT_SPEED_KMH or o.tags.get("access") in ("no", "private") or o.tags.get("area") == "yes":
@@ -72,7 +72,7 @@ def load_osm(path: str | Path) -> RoadGraph:
                 nodes = [(n.ref, n.location.lat, n.location.lon) for n in o.nodes if n.location.valid()]
             except osmium.InvalidLocationError:
                 continue
-            lanes_tag = o.tags.get("lanes", "")
+            lanes_tag = o.tags.get("lanes") or ""
             lanes = float(lanes_tag) if lanes_tag.replace(".", "", 1).isdigit() else 1.0
             if oneway == 0 and lanes_tag:
                 lanes = max(1.0, lanes / 2.0)
