@@ -7,8 +7,12 @@ at a past time is found by odometer, not by clock:
 * between fixes (the common case) a local straight-line fit of east/north
   against ``s`` over the fixes within ``fit_half_window_m`` — it averages GPS
   white noise and stays right through a speed change;
-* across an outage up to ``max_bridge_m`` long, the same fit over the fixes on
-  both sides (interpolation);
+* across an outage up to ``max_bridge_m`` long, a cubic Hermite curve in ``s``
+  between the two sides of the outage: each side's point and direction come
+  from a straight-line fit over its fixes within ``2 · fit_half_window_m`` of
+  the outage, taken at the middle of those fixes, so the bridge follows a bend
+  the road takes during the outage (a chord across 250 m of a 400 m-radius
+  bend misses the road by 20 m in its middle; the curve by 0.4 m);
 * after the last fix (outage not yet over, or longer than that), dead
   reckoning along the heading of the last fixes by the distance travelled.
 
@@ -19,7 +23,7 @@ ran out.  Pure numerics; time is passed in.
 from __future__ import annotations
 
 import math
-from bisect import bisect_left
+from bisect import bisect_left, bisect_right
 from collections import deque
 from dataclasses import dataclass
 
@@ -128,11 +132,12 @@ class GpsTrack:
         w = self.fit_half_window_m
         if len(before) and len(after):
             gap = after[0] - before[-1]
-            if gap <= self.max_bridge_m:
+            if gap < 2 * w:
                 lo = np.searchsorted(S, s - max(w, 0.5 * gap + w * 0.5))
                 hi = np.searchsorted(S, s + max(w, 0.5 * gap + w * 0.5))
-                lo, hi = min(lo, i - 1), max(hi, i + 1)
-                return self._fit(lo, hi, s, "fit" if gap < 2 * w else "bridge")
+                return self._fit(min(lo, i - 1), max(hi, i + 1), s, "fit")
+            if gap <= self.max_bridge_m:
+                return self._bridge(i, s)
         # extrapolate from the fixes before (or after) s
         if len(before):
             hi = i
@@ -141,6 +146,38 @@ class GpsTrack:
         lo = 0
         hi = int(np.searchsorted(S, S[0] + 2 * w)) + 1
         return self._fit(lo, hi, s, "dead_reckoning")
+
+    def _line(self, lo: int, hi: int, s: float) -> tuple[float, float, float, float] | None:
+        """(east, north, d east/ds, d north/ds) at ``s`` of the straight-line fit over fixes ``lo:hi``;
+        None with fewer than two fixes 0.5 m apart."""
+        S = np.asarray(self._s[lo:hi])
+        if len(S) < 2 or np.ptp(S) < 0.5:
+            return None
+        A = np.column_stack([np.ones_like(S), S - s])
+        ce, *_ = np.linalg.lstsq(A, np.asarray(self._e[lo:hi]), rcond=None)
+        cn, *_ = np.linalg.lstsq(A, np.asarray(self._n[lo:hi]), rcond=None)
+        return float(ce[0]), float(cn[0]), float(ce[1]), float(cn[1])
+
+    def _bridge(self, i: int, s: float) -> Position:
+        """Across the outage between fixes ``i - 1`` and ``i``: the cubic Hermite curve between the
+        fixes on either side.  Each side's straight-line fit (over ``2 · fit_half_window_m`` of fixes)
+        gives a point and a direction at the middle of its fixes, where a line fitted to a bend has
+        the bend's own direction (at the outage's edge it would lag by half the window's turn); a
+        side with a single fix gives that fix and the chord's direction."""
+        w2 = 2 * self.fit_half_window_m
+        lo = bisect_left(self._s, self._s[i - 1] - w2)
+        hi = bisect_right(self._s, self._s[i] + w2)
+        c0, c1 = float(np.mean(self._s[lo:i])), float(np.mean(self._s[i:hi]))
+        left, right = self._line(lo, i, c0), self._line(i, hi, c1)
+        e0, n0 = (left[0], left[1]) if left else (self._e[i - 1], self._n[i - 1])
+        e1, n1 = (right[0], right[1]) if right else (self._e[i], self._n[i])
+        chord = ((e1 - e0) / (c1 - c0), (n1 - n0) / (c1 - c0))
+        de0, dn0 = (left[2], left[3]) if left else chord
+        de1, dn1 = (right[2], right[3]) if right else chord
+        e, n, de, dn = hermite(s, c0, (e0, n0, de0, dn0), c1, (e1, n1, de1, dn1))
+        heading = math.degrees(math.atan2(de, dn)) % 360.0 if math.hypot(de, dn) > 0.2 else None
+        lat, lon = self._to_latlon(e, n)
+        return Position(lat, lon, "bridge", heading)
 
     def _fit(self, lo: int, hi: int, s: float, method: str) -> Position:
         S = np.asarray(self._s[lo:hi]); E = np.asarray(self._e[lo:hi]); N = np.asarray(self._n[lo:hi])
@@ -156,3 +193,20 @@ class GpsTrack:
                 heading = math.degrees(math.atan2(ce[1], cn[1])) % 360.0
         lat, lon = self._to_latlon(e, n)
         return Position(lat, lon, method, heading)
+
+
+def hermite(s: float, s0: float, end0: tuple[float, float, float, float], s1: float,
+            end1: tuple[float, float, float, float]) -> tuple[float, float, float, float]:
+    """(east, north, d east/ds, d north/ds) at ``s`` on the cubic Hermite curve that leaves ``end0``
+    = (east, north, d east/ds, d north/ds) at ``s0`` and arrives at ``end1`` at ``s1`` (s0 < s1)."""
+    L = s1 - s0
+    u = (s - s0) / L
+    u2, u3 = u * u, u * u * u
+    h00, h10, h01, h11 = 2 * u3 - 3 * u2 + 1, u3 - 2 * u2 + u, -2 * u3 + 3 * u2, u3 - u2
+    d00, d10, d01, d11 = (6 * u2 - 6 * u) / L, 3 * u2 - 4 * u + 1, (-6 * u2 + 6 * u) / L, 3 * u2 - 2 * u
+    e0, n0, de0, dn0 = end0
+    e1, n1, de1, dn1 = end1
+    return (h00 * e0 + h10 * L * de0 + h01 * e1 + h11 * L * de1,
+            h00 * n0 + h10 * L * dn0 + h01 * n1 + h11 * L * dn1,
+            d00 * e0 + d10 * de0 + d01 * e1 + d11 * de1,
+            d00 * n0 + d10 * dn0 + d01 * n1 + d11 * dn1)

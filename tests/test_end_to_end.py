@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from onboard.config import PipelineConfig
-from onboard.positioning import GpsTrack
+from onboard.positioning import EARTH_R, GpsTrack
 from onboard.replay_run import make_tracker, replay_file, replay_frames
 from onboard.reports import ReportError, validate_report
 from onboard.signalmap import load_signal_map
@@ -140,6 +140,36 @@ def test_gps_outage_is_bridged_by_odometer():
     p = tr.position(260.0)
     assert p.method == "dead_reckoning" and abs(p.lat - (lat0 + 260 / 111_000)) * 111_000 < 1.0
     assert GpsTrack().position(5.0) is None
+
+
+def test_gps_outage_on_a_bend_is_bridged_along_the_bend():
+    """A 250 m outage on a 400 m-radius bend: the chord between its ends misses the road by 20 m in
+    the middle; the bridge follows the bend (ends' directions from the fixes on either side)."""
+    R, lat0, lon0 = 400.0, 42.3, -83.2
+    m_lat = np.radians(1.0) * EARTH_R                     # the track's own local plane
+    m_lon = m_lat * np.cos(np.radians(lat0))
+
+    def on_bend(s):         # east/north of odometer s along the bend, heading north at s = 0
+        a = s / R
+        return R * (1 - np.cos(a)), R * np.sin(a)
+
+    rng = np.random.default_rng(3)
+    for noise in (0.0, 0.5):
+        tr = GpsTrack()
+        for s in np.arange(0.0, 500.0, 2.0):
+            if 100.0 < s < 350.0:
+                continue   # outage
+            e, n = on_bend(s)
+            e, n = e + noise * rng.normal(), n + noise * rng.normal()
+            tr.add_fix(s, lat0 + n / m_lat, lon0 + e / m_lon)
+        for s in (150.0, 225.0, 300.0):
+            p = tr.position(s)
+            e, n = on_bend(s)
+            err = np.hypot((p.lon - lon0) * m_lon - e, (p.lat - lat0) * m_lat - n)
+            assert p.method == "bridge" and err < (0.5 if noise == 0 else 1.5), (s, noise, err)
+            assert abs((p.heading_deg - np.degrees(s / R) + 180) % 360 - 180) < 2.0
+    chord_mid = np.hypot(*np.subtract(np.add(on_bend(100.0), on_bend(350.0)) / 2, on_bend(225.0)))
+    assert chord_mid > 19.0      # what a straight bridge would miss by
 
 
 FORD_LOGS = ["acc_on_going_at_50km_per_hour.candump", "acc_on_speed_changing_from_30km_to_80km_per_hour.candump",
