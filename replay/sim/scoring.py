@@ -22,6 +22,9 @@ def score(truth: list[dict], reports: list[dict], match_m: float = 8.0, attribut
     Each false report is put down to the road feature nearest to it within ``attribute_m``
     (a confounder such as ``manhole``, or an anomaly already matched: a duplicate) or to
     ``road`` (the random roughness) in ``false_near``: what the detector mistakes, by kind.
+    ``bridged``: the reports placed across a GPS outage (``position_method`` "bridge") and how
+    many of them matched nothing: a report found at the right time but placed too far off counts
+    as a miss and a false report.
     """
     anomalies = [f for f in truth if f["anomaly"] and f["time"] is not None]
     used = set()
@@ -53,8 +56,10 @@ def score(truth: list[dict], reports: list[dict], match_m: float = 8.0, attribut
         near = min(((dist_m(f["lat"], f["lon"], r["lat"], r["lon"]), f["kind"]) for f in located),
                    default=(math.inf, "road"))
         false_near[near[1] if near[0] <= attribute_m else "road"] += 1
+    bridged = [i for i, r in enumerate(reports) if r.get("position_method") == "bridge"]
     return {"tp": tp, "fp": fp, "n_true": len(anomalies), "correct": correct, "errs": errs, "per_class": per_class,
-            "matched": matched, "false_near": false_near}
+            "matched": matched, "false_near": false_near,
+            "bridged": [len(bridged), sum(i not in used for i in bridged)]}
 
 
 def merge(a: dict, b: dict) -> dict:
@@ -67,6 +72,7 @@ def merge(a: dict, b: dict) -> dict:
             pc[k][0] += h; pc[k][1] += n
     out["per_class"] = pc
     out["false_near"] = a.get("false_near", Counter()) + b.get("false_near", Counter())
+    out["bridged"] = [x + y for x, y in zip(a.get("bridged", (0, 0)), b.get("bridged", (0, 0)))]
     return out
 
 
@@ -98,6 +104,9 @@ def fmt(name: str, s: dict, width: int = 28) -> str:
                    f" ({h}/{n})" for k, (h, n) in sorted(s["per_class"].items()))
     fn = s.get("false_near")
     false = (f"\n{'':{width}s} false reports near: " + " ".join(f"{k}={n}" for k, n in fn.most_common())) if fn else ""
+    nb, nb_false = s.get("bridged", (0, 0))
+    if nb:
+        false += f"\n{'':{width}s} placed across a GPS outage: {nb} reports, {nb_false} of them matching nothing"
     return (f"{name:{width}s} recall {rec:.3f} [{rl:.2f}, {rh:.2f}]  precision {prec:.3f} [{pl:.2f}, {ph:.2f}]  "
             f"label acc {lab:.3f}{loc}  (tp {s['tp']}, fp {s['fp']}, true {s['n_true']})"
             f"\n{'':{width}s} per class: {pcs}{false}")
