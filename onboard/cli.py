@@ -377,6 +377,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_sim_drive)
     from replay.sim.train_detector import add_parser as _train_parser
     _train_parser(sm)
+    from replay.sim.rethreshold import add_parser as _threshold_parser
+    _threshold_parser(sm)
     return ap
 
 

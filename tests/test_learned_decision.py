@@ -701,3 +701,31 @@ def test_averaged_models_score_the_mean_log_odds_and_refuse_other_layouts():
     four = load_models(models / "window_jdp_4corner.npz")["decide"]
     with pytest.raises(ValueError, match="different feature counts"):
         average([a, four], dict(a.meta))
+
+
+def test_set_threshold_moves_a_model_along_its_stored_out_of_fold_curve(vehicle, tmp_path):
+    """`v2c2v sim set-threshold`: the lowest point of the model's own out-of-fold curve that reaches the
+    target precision becomes its threshold; the trees, labels and banks are untouched."""
+    from onboard.cli import main
+    from onboard.detection.trees import read_arrays, read_meta
+    from replay.sim.rethreshold import parse_curve, threshold_for
+    curve = parse_curve("0.40:0.853:0.956 0.30:0.867:0.935 0.45:0.846:0.962 0.50:0.839:0.969")
+    assert [p.threshold for p in curve] == [0.30, 0.40, 0.45, 0.50]
+    assert threshold_for(curve, 0.96).threshold == 0.45 and threshold_for(curve, 0.95).threshold == 0.40
+    with pytest.raises(ConfigError, match="reaches precision 0.99"):
+        threshold_for(curve, 0.99)
+    for bad in ("", "0.3:0.8", "0.3:x:0.9", "1.5:0.8:0.9"):
+        with pytest.raises(ConfigError, match="oof_curve"):
+            parse_curve(bad)
+    src = SHIPPED_MODEL
+    want = threshold_for(parse_curve(read_meta(src)["oof_curve"]), 0.9)
+    out = tmp_path / "m.npz"
+    assert main(["sim", "set-threshold", str(src), "--precision", "0.9", "--out", str(out)]) == 0
+    meta = read_meta(out)
+    assert float(meta["threshold"]) == want.threshold and meta["target_precision"] == "0.9"
+    assert meta["threshold_from"].startswith(f"oof_curve (was {read_meta(src)['threshold']}")
+    a, b = read_arrays(src), read_arrays(out)
+    assert set(a) == set(b) and all(np.array_equal(a[k], b[k]) for k in a if "meta" not in k)
+    det = make_detector(dataclasses.replace(DetectorConfig(), model=str(out)), vehicle, "jdp")
+    assert isinstance(det, WindowDetector) and det.threshold == want.threshold
+    assert main(["sim", "set-threshold", str(src), "--precision", "1.5", "--out", str(out)]) == 2   # refused, clearly
