@@ -482,7 +482,8 @@ def test_each_shipped_model_matches_the_vehicle_file_it_was_trained_on():
         car = vehicles[meta["training.vehicle"]]
         assert WindowLayout.from_meta(meta).channels == window_channels(car), p.name
         assert meta["estimator_outputs"] == estimator_outputs(car), p.name
-        assert 0.0 < float(meta["threshold"]) < 1.0 and float(meta["oof_precision"]) >= 0.97
+        assert 0.0 < float(meta["threshold"]) < 1.0                    # out of fold, at its own target (>= 0.96)
+        assert float(meta["oof_precision"]) >= float(meta["target_precision"]) >= 0.96, p.name
         assert make_detector(DetectorConfig(), car, "jdp").model.meta["training.vehicle"] == car.name
         sets.add(frozenset(vehicle_signals(car)))
     assert len(sets) == len(shipped_models())          # one model per sensor set

@@ -313,7 +313,9 @@ def test_short_bursts_of_lost_frames_resume_without_a_restart(vehicle):
     never = dataclasses.replace(cfg, runtime=dataclasses.replace(cfg.runtime, coast_s=0.0))
     c = _replay(lost, vehicle, never)
     assert c.pipeline.restarts == 4 and c.pipeline.resumes == 0
-    assert len(c.reports) < len(a.reports)                  # the large pothole at 22.5 s fell in a warm-up
+    def found_at(res, t: float) -> bool:
+        return any(abs(r.time - (t0 + t)) < 0.5 for r in res.reports)
+    assert found_at(a, 22.5) and not found_at(c, 22.5)     # the large pothole at 22.5 s fell in a warm-up
 
 
 def test_replay_follows_a_message_whose_clock_drifts_onto_the_tick_phase(vehicle, short_drive, caplog):
