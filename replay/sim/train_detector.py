@@ -246,7 +246,7 @@ def out_of_fold(drives: list[DriveCandidates], layout: WindowLayout, folds: int 
     return probs
 
 
-def train(drives: list[DriveCandidates], layout: WindowLayout, target_precision: float = 0.96,
+def train(drives: list[DriveCandidates], layout: WindowLayout, target_precision: float = 0.97,
           folds: int = 5, training: dict[str, str] | None = None,
           estimator_outputs: str | None = None) -> tuple[dict[str, TreeEnsemble], dict]:
     """Fit on all drives; the threshold from out-of-fold probabilities grouped by drive.  Returns the
@@ -313,10 +313,10 @@ def add_parser(sub) -> None:
     t.add_argument("--seed0", type=int, default=1000)
     t.add_argument("--off", type=float, default=0.2, help="every second drive's plant this far off the file")
     t.add_argument("--vehicle", help="vehicle file (default: the shipped one)")
-    t.add_argument("--precision", type=float, default=0.96,
+    t.add_argument("--precision", type=float, default=0.97,
                    help="target precision of the threshold on the training drives (out of fold); above the "
-                        "0.95 wanted on the road: the benchmarks' plant-off precision runs about 0.01 below it "
-                        "(docs/estimation.md)")
+                        "0.95 wanted on the road, which the benchmarks measure to about ±0.02 (a lower target, "
+                        "checked on the benchmarks: v2c2v sim set-threshold; docs/estimation.md)")
     t.add_argument("--renderings", default="envelope",
                    help="pothole renderings of the simulator the drives take in turn (envelope, multiphase); "
                         "the thesis-car model ships trained on envelope, the four-corner one on both")
