@@ -180,17 +180,14 @@ class GpsTrack:
         return Position(lat, lon, "bridge", heading)
 
     def _fit(self, lo: int, hi: int, s: float, method: str) -> Position:
-        S = np.asarray(self._s[lo:hi]); E = np.asarray(self._e[lo:hi]); N = np.asarray(self._n[lo:hi])
         heading = None
-        if len(S) == 1 or np.ptp(S) < 0.5:
-            e, n = float(E.mean()), float(N.mean())
+        line = self._line(lo, hi, s)
+        if line is None:                            # one fix, or fixes on one spot: their mean
+            e, n = float(np.mean(self._e[lo:hi])), float(np.mean(self._n[lo:hi]))
         else:
-            A = np.column_stack([np.ones_like(S), S - s])
-            ce, *_ = np.linalg.lstsq(A, E, rcond=None)
-            cn, *_ = np.linalg.lstsq(A, N, rcond=None)
-            e, n = float(ce[0]), float(cn[0])
-            if math.hypot(ce[1], cn[1]) > 0.2:      # metres of track per metre of odometer: a usable direction
-                heading = math.degrees(math.atan2(ce[1], cn[1])) % 360.0
+            e, n, de, dn = line
+            if math.hypot(de, dn) > 0.2:            # metres of track per metre of odometer: a usable direction
+                heading = math.degrees(math.atan2(de, dn)) % 360.0
         lat, lon = self._to_latlon(e, n)
         return Position(lat, lon, method, heading)
 

@@ -730,3 +730,6 @@ def test_set_threshold_moves_a_model_along_its_stored_out_of_fold_curve(vehicle,
     det = make_detector(dataclasses.replace(DetectorConfig(), model=str(out)), vehicle, "jdp")
     assert isinstance(det, WindowDetector) and det.threshold == want.threshold
     assert main(["sim", "set-threshold", str(src), "--precision", "1.5", "--out", str(out)]) == 2   # refused, clearly
+    assert main(["sim", "set-threshold", str(src), "--precision", "0.9", "--out", str(tmp_path / "no" / "m.npz")]) == 2
+    assert main(["sim", "set-threshold", str(tmp_path / "absent.npz"), "--precision", "0.9"]) == 2
+    assert read_meta(out)["target_precision"] == "0.9"                # a refused run changed nothing

@@ -75,8 +75,12 @@ def set_threshold(path: str | Path, target_precision: float, out: str | Path | N
     arrs[prefix + "meta_values"] = np.array(list(meta.values()), dtype=str)
     dest = Path(out if out is not None else path)
     tmp = dest.with_name(dest.name + ".part.npz")
-    np.savez_compressed(tmp, **arrs)
-    os.replace(tmp, dest)         # a failed write leaves the old file whole
+    try:
+        np.savez_compressed(tmp, **arrs)
+        os.replace(tmp, dest)     # a failed write leaves the old file whole
+    except OSError as e:
+        tmp.unlink(missing_ok=True)
+        raise ConfigError(f"detector model {dest}: cannot write ({e.strerror or e})") from None
     return pt
 
 
