@@ -26,7 +26,7 @@ from onboard.detection.algorithm31 import AnomalyDetector, DetectorConfig
 from onboard.detection.plantid import HopBands, hop_frequency_hz
 from onboard.detection.templates import TemplateBank
 from onboard.detection.trees import TreeEnsemble, load_models, read_arrays, read_meta
-from onboard.detection.window import WindowDetector, WindowLayout
+from onboard.detection.window import WindowDetector, WindowLayout, trained_wheelbase
 from onboard.errors import ConfigError
 from onboard.vehicle import Vehicle
 
@@ -90,8 +90,16 @@ def _applicable(loaded: tuple[dict[str, TreeEnsemble], TemplateBank | None, Temp
     model = models["decide"]
     _fit(model.meta, vehicle, estimator_kind)
     layout = WindowLayout.from_meta(model.meta)
-    return WindowDetector(cfg, model, layout, cfg.model_threshold or None, models.get("label"), bank,
-                          plant_bands(layout, vehicle, period_s), rear_bank=rear)
+    det = WindowDetector(cfg, model, layout, cfg.model_threshold or None, models.get("label"), bank,
+                         plant_bands(layout, vehicle, period_s), rear_bank=rear, wheelbase_m=vehicle.wheelbase_m)
+    trained = trained_wheelbase(model, rear)
+    if trained is None:
+        log.info("detector model records no training wheelbase: vehicle %r's rear axle is read where the "
+                 "training car's was", vehicle.name)
+    elif det.rear_shift_m:
+        log.info("detector: vehicle %r's wheelbase %.2f m, the model's training car's %.2f m: the rear axle's "
+                 "signals are read %+.2f m on", vehicle.name, vehicle.wheelbase_m, trained, det.rear_shift_m)
+    return det
 
 
 def estimator_outputs(vehicle: Vehicle) -> str:

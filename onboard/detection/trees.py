@@ -292,6 +292,31 @@ def read_arrays(path: str | Path) -> dict[str, np.ndarray]:
         raise ConfigError(f"detector model {path}: unreadable ({e})") from None
 
 
+def update_meta(path: str | Path, changes: dict[str, str], out: str | Path | None = None,
+                name: str = "decide") -> dict[str, str]:
+    """Set metadata keys of ensemble ``name`` in a model file (or write the result to ``out``); its trees,
+    other ensembles and banks are copied unchanged.  Returns the metadata before the change.  A failed
+    write leaves the old file whole (written aside, then renamed over it)."""
+    import os
+    arrs: dict[str, Any] = read_arrays(path)      # Any: numpy's stubs type savez's keywords as its flags
+    prefix = f"{name}." if "names" in arrs and name in arrs["names"].tolist() else ""
+    if prefix + "meta_keys" not in arrs:
+        raise ConfigError(f"detector model {path}: no ensemble {name!r}")
+    meta = dict(zip(arrs[prefix + "meta_keys"].tolist(), arrs[prefix + "meta_values"].tolist()))
+    new = meta | {str(k): str(v) for k, v in changes.items()}
+    arrs[prefix + "meta_keys"] = np.array(list(new.keys()), dtype=str)
+    arrs[prefix + "meta_values"] = np.array(list(new.values()), dtype=str)
+    dest = Path(out if out is not None else path)
+    tmp = dest.with_name(dest.name + ".part.npz")
+    try:
+        np.savez_compressed(tmp, **arrs)
+        os.replace(tmp, dest)
+    except OSError as e:
+        tmp.unlink(missing_ok=True)
+        raise ConfigError(f"detector model {dest}: cannot write ({e.strerror or e})") from None
+    return meta
+
+
 def load_models(path: str | Path, arrs: dict[str, np.ndarray] | None = None) -> dict[str, TreeEnsemble]:
     """Read what :func:`save_models` wrote (from ``arrs`` where already read); a missing or broken
     file is a :class:`ConfigError`."""

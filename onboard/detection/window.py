@@ -60,6 +60,7 @@ DEFAULT_CHANNELS = ("SuspDeflFL", "SuspDeflRL", "BodyAccelZ", "RollRate")
 LABELS = {"large_pothole_left", "large_pothole_right", "small_pothole_left", "small_pothole_right",
           "speed_bump", "road_joint"}
 CONTEXT_FEATURES = 7
+REAR_DEFLECTIONS = ("SuspDeflRL", "SuspDeflRR")
 PLANT_BLOCK = 100                      # rows handed to the wheel-hop bands at a time (1 s at 100 Hz)
 
 
@@ -191,18 +192,22 @@ def _diff(f: np.ndarray) -> np.ndarray:
 
 
 def window_features(layout: WindowLayout, i: int, t: np.ndarray, s: np.ndarray, v: np.ndarray, w: np.ndarray,
-                    ch: np.ndarray, a: np.ndarray) -> np.ndarray:
+                    ch: np.ndarray, a: np.ndarray, rear_shift_m: float = 0.0) -> np.ndarray:
     """The model's input for the candidate at sample ``i`` of the buffered arrays.
 
     ``w`` (K, 2) is ŵ, ``ch`` (K, C) the raw channels of ``layout.channels``, ``a`` the
     normalised ŵ magnitude max(|v̂₁|, |v̂₂|)/th₂(v).  Deflections enter as rates
-    (m/s), the other channels less their mean over the window.
+    (m/s), the other channels less their mean over the window.  ``rear_shift_m``: the
+    rear deflections (``SuspDeflRL``, ``SuspDeflRR``) are read that much further on, so
+    that on a car whose wheelbase is not the training car's the rear wheel's hit lands
+    where the model learned it (the car's wheelbase less the training car's).
     """
     sc = s[i]
     xs = sc + layout.grid
+    xr = xs + rear_shift_m if rear_shift_m else xs
     # the window's own stretch (1 m of margin keeps the rates' one-sided ends out of the interpolation)
-    g0 = max(int(np.searchsorted(s, xs[0] - 1.0, 'left')) - 1, 0)
-    g1 = min(int(np.searchsorted(s, xs[-1] + 1.0, 'right')) + 1, len(s))
+    g0 = max(int(np.searchsorted(s, min(xs[0], xr[0]) - 1.0, 'left')) - 1, 0)
+    g1 = min(int(np.searchsorted(s, max(xs[-1], xr[-1]) + 1.0, 'right')) + 1, len(s))
     sg, tg = s[g0:g1], t[g0:g1]
     parts = [np.interp(xs, sg, w[g0:g1, 0]), np.interp(xs, sg, w[g0:g1, 1])]
     dt = _diff(tg) if len(tg) > 1 else np.ones(1)
@@ -215,7 +220,7 @@ def window_features(layout: WindowLayout, i: int, t: np.ndarray, s: np.ndarray, 
     r = 0
     for c, name in enumerate(layout.channels):
         if r < len(dcols) and dcols[r] == c:
-            parts.append(np.interp(xs, sg, rates[:, r]))
+            parts.append(np.interp(xr if name in REAR_DEFLECTIONS else xs, sg, rates[:, r]))
             r += 1
         else:
             g = np.interp(xs, sg, ch[g0:g1, c])
@@ -254,6 +259,23 @@ class WindowStats:
     reported: int = 0
 
 
+def trained_wheelbase(model: TreeEnsemble, rear_bank: TemplateBank | None = None) -> float | None:
+    """The wheelbase of the car a model was trained on: its ``training.wheelbase_m``, else its
+    rear-axle bank's offset; None where the model file records neither (an older model)."""
+    text = model.meta.get("training.wheelbase_m")
+    if text is not None:
+        try:
+            wb = float(text)
+        except ValueError:
+            raise ConfigError(f"detector model: bad training.wheelbase_m {text!r}") from None
+        if not (math.isfinite(wb) and wb > 0):
+            raise ConfigError(f"detector model: training.wheelbase_m must be positive, got {text!r}")
+        return wb
+    if rear_bank is not None and rear_bank.axle_offset_m > 0:
+        return rear_bank.axle_offset_m
+    return None
+
+
 @dataclass
 class CollectedCandidate:
     """A candidate as the trainer sees it (collect mode: no model)."""
@@ -281,11 +303,14 @@ class WindowDetector:
     def __init__(self, cfg: DetectorConfig, model: TreeEnsemble | None, layout: WindowLayout | None = None,
                  threshold: float | None = None, label_model: TreeEnsemble | None = None,
                  bank: TemplateBank | None = None, plant: HopBands | None = None,
-                 rear_bank: TemplateBank | None = None) -> None:
+                 rear_bank: TemplateBank | None = None, wheelbase_m: float | None = None) -> None:
         """``plant``: the car's wheel-hop bands, where the layout reads them
         (:func:`~onboard.detection.plantid.HopBands` on the vehicle file's wheel-hop frequency).
         ``rear_bank``: a bank aligned where the rear axle meets the feature (its ``axle_offset_m``
-        past the candidate), on some of the layout's channels, where the layout reads one."""
+        past the candidate), on some of the layout's channels, where the layout reads one.
+        ``wheelbase_m``: the car's (vehicle file); where it is not the wheelbase the model was
+        trained on (:func:`trained_wheelbase`), the rear axle's signals are read that much further
+        on (:attr:`rear_shift_m`) and a rear-axle echo is merged that much further on."""
         lay = layout or (WindowLayout.from_meta(model.meta) if model is not None else WindowLayout())
         if lay.n_plant != (plant.n_features if plant is not None else 0) or (
                 plant is not None and plant.channels != len(lay.defl_columns)):
@@ -334,6 +359,14 @@ class WindowDetector:
             self._rear_all = tuple(rear_bank.channels) == tuple(self.layout.channels)
         self.plant = plant
         self.threshold = threshold
+        trained = trained_wheelbase(model, rear_bank) if model is not None else None
+        if wheelbase_m is not None and not (math.isfinite(wheelbase_m) and wheelbase_m > 0):
+            raise ConfigError(f"detector: wheelbase must be a positive number of metres, got {wheelbase_m}")
+        #: how much further on than the training car's the car's rear axle meets what the front met
+        self.rear_shift_m = (wheelbase_m - trained) if (wheelbase_m is not None and trained is not None) else 0.0
+        self._rear_offset_m = (rear_bank.axle_offset_m + self.rear_shift_m) if rear_bank is not None else 0.0
+        self._nms_m = self.layout.nms_m + max(self.rear_shift_m, 0.0)
+        self._lag_m = self.layout.lag_m + max(self.rear_shift_m, 0.0)    # the shifted rear rows are in too
         self.stats = WindowStats()
         self.collected: list[CollectedCandidate] = []
         self.reset()
@@ -391,11 +424,11 @@ class WindowDetector:
             self._test_peak(untested.popleft()[0])
         out: list[Detection] = []
         after = self.bank.rows_after if self.bank is not None else 0
-        while (self._pending and s >= self._pending[0].s + lay.lag_m
+        while (self._pending and s >= self._pending[0].s + self._lag_m
                and self._base + self._n - 1 - self._pending[0].idx >= after
                and (self.rear_bank is None or self._rear_ready(self._pending[0], s))):
             out += self._judge(self._pending.popleft())
-        if self._group and s > self._group_last_s + lay.nms_m + lay.lag_m + lay.peak_m:
+        if self._group and s > self._group_last_s + self._nms_m + self._lag_m + lay.peak_m:
             out += self._emit_group()
         if self.plant is not None and self._base + self._n - self._plant_next >= PLANT_BLOCK:
             self._feed_plant()
@@ -439,10 +472,10 @@ class WindowDetector:
         """Whether the rows the rear-axle bank reads for ``c`` are all in."""
         rb = self.rear_bank
         assert rb is not None                   # asked only of a detector with a rear-axle bank
-        if s_now < c.s + rb.axle_offset_m:
+        if s_now < c.s + self._rear_offset_m:
             return False
         if c.rear_idx is None:
-            k = int(np.searchsorted(self._buf[:self._n, 1], c.s + rb.axle_offset_m, "left"))
+            k = int(np.searchsorted(self._buf[:self._n, 1], c.s + self._rear_offset_m, "left"))
             c.rear_idx = self._base + min(k, self._n - 1)
         return self._base + self._n - 1 - c.rear_idx >= rb.rows_after
 
@@ -453,12 +486,12 @@ class WindowDetector:
         b = buf[lo:]
         t, s, v, w, ch, a = b[:, 0], b[:, 1], b[:, 2], b[:, 3:5], b[:, 6:], b[:, 5]
         i -= lo
-        x = window_features(self.layout, i, t, s, v, w, ch, a)
+        x = window_features(self.layout, i, t, s, v, w, ch, a, self.rear_shift_m)
         if self.bank is not None:
             x = np.concatenate([x, self.bank.features(t, ch, self.layout.defl_columns, i, float(v[i]))])
         if self.rear_bank is not None:
             rb = self.rear_bank
-            k = min(int(np.searchsorted(s, s[i] + rb.axle_offset_m, "left")), len(s) - 1)
+            k = min(int(np.searchsorted(s, s[i] + self._rear_offset_m, "left")), len(s) - 1)
             rch = ch if self._rear_all else ch[:, self._rear_cols]
             x = np.concatenate([x, rb.features(t, rch, self._rear_defl, k, float(v[i]))])
         if self.plant is not None:
@@ -473,7 +506,7 @@ class WindowDetector:
         self.stats.accepted += 1
         det = self._detection(i, t, s, v, w, x)
         out: list[Detection] = []
-        if self._group and c.s - self._group_last_s > self.layout.nms_m:
+        if self._group and c.s - self._group_last_s > self._nms_m:
             out = self._emit_group()
         self._group.append((p, det))
         self._group_last_s = c.s

@@ -12,13 +12,10 @@ from __future__ import annotations
 
 import argparse
 import logging
-import os
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
-import numpy as np
-
-from onboard.detection.trees import read_arrays
+from onboard.detection.trees import read_meta, update_meta
 from onboard.errors import ConfigError
 
 log = logging.getLogger(__name__)
@@ -59,28 +56,14 @@ def set_threshold(path: str | Path, target_precision: float, out: str | Path | N
                   name: str = "decide") -> CurvePoint:
     """Rewrite ensemble ``name``'s threshold in the model file ``path`` (or write the result to ``out``)
     to the point of its stored curve that :func:`threshold_for` picks; returns that point."""
-    arrs: dict[str, Any] = read_arrays(path)      # Any: numpy's stubs type savez's keywords as its flags
-    prefix = f"{name}." if "names" in arrs and name in arrs["names"].tolist() else ""
-    if prefix + "meta_keys" not in arrs:
-        raise ConfigError(f"detector model {path}: no ensemble {name!r}")
-    meta = dict(zip(arrs[prefix + "meta_keys"].tolist(), arrs[prefix + "meta_values"].tolist()))
+    meta = read_meta(path, name)
     if "oof_curve" not in meta:
         raise ConfigError(f"detector model {path}: no out-of-fold curve recorded (oof_curve)")
     pt = threshold_for(parse_curve(meta["oof_curve"]), target_precision)
     was = meta.get("threshold", "?"), meta.get("target_precision", "?")
-    meta |= {"threshold": f"{pt.threshold:g}", "target_precision": f"{target_precision:g}",
-             "oof_recall": f"{pt.recall:g}", "oof_precision": f"{pt.precision:g}",
-             "threshold_from": f"oof_curve (was {was[0]} at target precision {was[1]})"}
-    arrs[prefix + "meta_keys"] = np.array(list(meta.keys()), dtype=str)
-    arrs[prefix + "meta_values"] = np.array(list(meta.values()), dtype=str)
-    dest = Path(out if out is not None else path)
-    tmp = dest.with_name(dest.name + ".part.npz")
-    try:
-        np.savez_compressed(tmp, **arrs)
-        os.replace(tmp, dest)     # a failed write leaves the old file whole
-    except OSError as e:
-        tmp.unlink(missing_ok=True)
-        raise ConfigError(f"detector model {dest}: cannot write ({e.strerror or e})") from None
+    update_meta(path, {"threshold": f"{pt.threshold:g}", "target_precision": f"{target_precision:g}",
+                       "oof_recall": f"{pt.recall:g}", "oof_precision": f"{pt.precision:g}",
+                       "threshold_from": f"oof_curve (was {was[0]} at target precision {was[1]})"}, out, name)
     return pt
 
 

@@ -546,7 +546,7 @@ def cmd_train_detector(args: argparse.Namespace) -> int:
     models, figures = train(drives, layout, args.precision,
                             training={"renderings": ",".join(renderings), "noise": args.noise,
                                       "seed0": str(args.seed0), "plant_off": str(args.off),
-                                      "vehicle": vehicle.name}
+                                      "vehicle": vehicle.name, "wheelbase_m": f"{vehicle.wheelbase_m:g}"}
                             | ({"road_classes": road_classes} if road_classes != ROAD_CLASSES else {})
                             | ({"defl_delay_ms": args.defl_delay} if delay_s[1] > 0 else {})
                             | ({"runtime_knows_plant": "true"} if args.runtime_knows_plant else {}),

@@ -1,0 +1,100 @@
+"""A car whose wheelbase is not the training car's: the learned decision reads its rear axle where
+the rear wheel meets what the front met (onboard/detection/window.py, ``rear_shift_m``)."""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from onboard.detection.algorithm31 import DetectorConfig
+from onboard.detection.select import SHIPPED_MODEL, make_detector
+from onboard.detection.trees import load_models, read_meta, update_meta
+from onboard.detection.window import WindowDetector, WindowLayout, trained_wheelbase, window_features
+from onboard.errors import ConfigError
+
+
+def _drive_past(wheelbase_m: float, seed: int = 3):
+    """Buffered arrays of a car at 12 m/s past a candidate at s = 20 m (the front axle's odometer):
+    rough channels, and a smooth dip in the road that the rear deflection meets one wheelbase on (the
+    rear wheel at odometer s is at s − wheelbase)."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(0.0, 3.5, 0.01)
+    s = 12.0 * t
+    i = int(np.searchsorted(s, 20.0))
+    w = rng.normal(scale=0.05, size=(len(t), 2))
+    fl = 0.002 * np.sin(2 * np.pi * s / 1.7) + 0.01 * np.exp(-((s - s[i]) / 0.3) ** 2)
+    under_rear = s - wheelbase_m
+    rl = 0.002 * np.sin(2 * np.pi * under_rear / 2.3) - 0.02 * np.exp(-((under_rear - s[i]) / 0.3) ** 2)
+    acc, roll = rng.normal(size=len(t)), rng.normal(size=len(t))
+    ch = np.stack([fl, rl, acc, roll], axis=1)
+    a = np.abs(w).max(axis=1) / 0.25
+    return i, t, s, np.full(len(t), 12.0), w, ch, a
+
+
+def test_rear_deflection_is_read_one_wheelbase_on_whatever_the_cars_wheelbase():
+    """The rear wheel's hit of a car with a 2.60 m wheelbase, read with the shift 2.60 − 2.87, gives the
+    rear-rate features the training car (2.87 m) gives for the same hit; the front and body channels are
+    read where they were.  Read without the shift, the rear features are off."""
+    lay = WindowLayout()
+    n = len(lay.grid)
+    rear = slice(3 * n, 4 * n)         # v̂₁, v̂₂, FL rate, RL rate, BodyAccelZ, RollRate, context
+    train = window_features(lay, *_drive_past(2.87))
+    short = _drive_past(2.60)
+    aligned = window_features(lay, *short, rear_shift_m=2.60 - 2.87)
+    plain = window_features(lay, *short)
+    scale = np.abs(train[rear]).max()
+    assert scale > 0.05                                        # the hit is in the window
+    assert np.abs(aligned[rear] - train[rear]).max() < 0.1 * scale      # linear interpolation between samples
+    assert np.abs(plain[rear] - train[rear]).max() > 1.0 * scale
+    others = np.r_[0:3 * n, 4 * n:len(plain)]
+    np.testing.assert_array_equal(aligned[others], plain[others])
+
+
+def test_the_shift_is_the_cars_wheelbase_less_the_training_cars(vehicle, tmp_path, caplog):
+    """The shipped models record their training car's wheelbase; the detector takes the car's from its
+    vehicle file and reads the rear axle that much further on (0 for the training car itself).  A model
+    that records none reads it where it is; a bad record or wheelbase is refused."""
+    for path in sorted(SHIPPED_MODEL.parent.glob("window_jdp*.npz")):
+        assert float(read_meta(path)["training.wheelbase_m"]) == vehicle.wheelbase_m
+    assert make_detector(DetectorConfig(), vehicle, "jdp").rear_shift_m == 0.0
+    hatch = dataclasses.replace(vehicle, name="hatch", wheelbase_m=2.60)
+    with caplog.at_level("INFO", logger="onboard.detection.select"):
+        det = make_detector(DetectorConfig(), hatch, "jdp")
+    assert isinstance(det, WindowDetector) and det.rear_shift_m == pytest.approx(-0.27)
+    assert "wheelbase 2.60 m" in caplog.text and "-0.27 m on" in caplog.text
+
+    models = load_models(SHIPPED_MODEL)
+    decide = models["decide"]
+    old = dataclasses.replace(decide, meta={k: v for k, v in decide.meta.items() if k != "training.wheelbase_m"})
+    assert trained_wheelbase(old) is None
+    assert WindowDetector(DetectorConfig(), old, bank=_bank(), wheelbase_m=2.6).rear_shift_m == 0.0
+    bad = dataclasses.replace(decide, meta=decide.meta | {"training.wheelbase_m": "long"})
+    with pytest.raises(ConfigError, match="training.wheelbase_m"):
+        WindowDetector(DetectorConfig(), bad, bank=_bank(), wheelbase_m=2.6)
+    with pytest.raises(ConfigError, match="wheelbase"):
+        WindowDetector(DetectorConfig(), decide, bank=_bank(), wheelbase_m=float("nan"))
+
+
+def _bank():
+    from onboard.detection.select import _load
+    return _load(SHIPPED_MODEL)[1]
+
+
+def test_update_meta_sets_keys_and_keeps_the_trees(tmp_path):
+    """update_meta rewrites one ensemble's metadata and copies every array else unchanged; a write that
+    fails leaves the file as it was."""
+    out = tmp_path / "m.npz"
+    was = update_meta(SHIPPED_MODEL, {"training.wheelbase_m": "3.1", "note": "x"}, out)
+    assert was == read_meta(SHIPPED_MODEL)
+    new = read_meta(out)
+    assert new["training.wheelbase_m"] == "3.1" and new["note"] == "x"
+    assert {k: v for k, v in new.items() if k not in ("training.wheelbase_m", "note")} == \
+        {k: v for k, v in was.items() if k != "training.wheelbase_m"}
+    a, b = np.load(SHIPPED_MODEL), np.load(out)
+    assert set(a.files) == set(b.files)
+    assert all(np.array_equal(a[k], b[k]) for k in a.files if not k.startswith("decide.meta_"))
+    before = out.read_bytes()
+    with pytest.raises(ConfigError, match="cannot write"):
+        update_meta(out, {"x": "1"}, tmp_path / "no" / "such" / "dir" / "m.npz")
+    assert out.read_bytes() == before
