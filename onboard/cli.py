@@ -379,6 +379,8 @@ def build_parser() -> argparse.ArgumentParser:
     _train_parser(sm)
     from replay.sim.rethreshold import add_parser as _threshold_parser
     _threshold_parser(sm)
+    from replay.sim.fit_bank import add_parser as _fit_bank_parser
+    _fit_bank_parser(sm)
     return ap
 
 

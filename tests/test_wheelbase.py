@@ -62,7 +62,7 @@ def test_the_shift_is_the_cars_wheelbase_less_the_training_cars(vehicle, tmp_pat
     with caplog.at_level("INFO", logger="onboard.detection.select"):
         det = make_detector(DetectorConfig(), hatch, "jdp")
     assert isinstance(det, WindowDetector) and det.rear_shift_m == pytest.approx(-0.27)
-    assert "wheelbase 2.60 m" in caplog.text and "-0.27 m on" in caplog.text
+    assert "has a 2.60 m wheelbase, the model's training car 2.87 m" in caplog.text and "-0.27 m on" in caplog.text
 
     models = load_models(SHIPPED_MODEL)
     decide = models["decide"]
@@ -98,3 +98,58 @@ def test_update_meta_sets_keys_and_keeps_the_trees(tmp_path):
     with pytest.raises(ConfigError, match="cannot write"):
         update_meta(out, {"x": "1"}, tmp_path / "no" / "such" / "dir" / "m.npz")
     assert out.read_bytes() == before
+
+
+def test_fit_bank_builds_a_models_templates_for_another_car(vehicle, tmp_path, caplog):
+    """sim fit-bank: the same trees, labels and threshold with a bank simulated on the other car's file
+    (here a small one: one speed bin, one template per family, one phase); the runtime runs it on that
+    car and says when a model's banks are another car's.  A model without a bank, a car without the
+    bank's channels and --out over the model itself are refused."""
+    from onboard.cli import main
+    from onboard.detection.templates import FAMILIES
+    from replay.sim.fit_bank import fit_bank
+    from replay.sim.template_bank import template_features
+    hatch = dataclasses.replace(vehicle, name="hatch", wheelbase_m=2.60, unsprung_mass_kg=34.0,
+                                tire_stiffness_n_per_m=210000.0)
+    one_each = [next(f for f in template_features() if f[0] == fam) for fam in FAMILIES]
+    out = tmp_path / "hatch.npz"
+    small = dict(progress=False, speeds=(12.5,), features=one_each, phases_s=(0.0,), noise_s=30.0)
+    changes = fit_bank(SHIPPED_MODEL, hatch, out, **small)
+    assert changes["bank.vehicle"] == "hatch" and changes["bank.wheelbase_m"] == "2.6"
+    old, new = load_models(SHIPPED_MODEL), load_models(out)
+    for name in ("decide", "label"):
+        assert all(np.array_equal(getattr(old[name], k), getattr(new[name], k))
+                   for k in ("feature", "threshold", "value", "left", "right"))
+    assert new["decide"].meta["threshold"] == old["decide"].meta["threshold"]
+    assert "sim fit-bank for hatch (trees trained on midsize-sedan)" == new["decide"].meta["bank_from"]
+    shipped_bank, bank = _bank(), _bank_of(out)
+    assert bank.speeds.tolist() == [12.5] and set(bank.families) == set(FAMILIES)
+    fit_bank(SHIPPED_MODEL, vehicle, tmp_path / "sedan.npz", **small)        # the same small bank, for the sedan
+    sedan = _bank_of(tmp_path / "sedan.npz")
+    assert bank.filters.shape == sedan.filters.shape and len(shipped_bank.speeds) > 1
+    assert np.abs(bank.norms - sedan.norms).max() > 0.05 * sedan.norms.max()   # the hatch's responses
+
+    cfg = dataclasses.replace(DetectorConfig(), model=str(out))
+    with caplog.at_level("INFO", logger="onboard.detection.select"):
+        det = make_detector(cfg, hatch, "jdp")
+        assert isinstance(det, WindowDetector) and det.bank is not None and det.rear_shift_m == pytest.approx(-0.27)
+        assert "fit-bank" not in caplog.text
+        make_detector(DetectorConfig(), hatch, "jdp")                      # the shipped model on the hatch
+    assert "built for vehicle 'midsize-sedan', not 'hatch'" in caplog.text and "sim fit-bank" in caplog.text
+
+    bare = tmp_path / "bare.npz"
+    from onboard.detection.trees import read_arrays, write_arrays
+    write_arrays(bare, {k: v for k, v in read_arrays(SHIPPED_MODEL).items() if not k.startswith("bank.")})
+    with pytest.raises(ConfigError, match="no template bank"):
+        fit_bank(bare, hatch, tmp_path / "x.npz", progress=False)
+    blind = dataclasses.replace(hatch, sensors=dataclasses.replace(hatch.sensors, susp_defl=("FL",)))
+    with pytest.raises(ConfigError, match="SuspDeflRL"):
+        fit_bank(SHIPPED_MODEL, blind, tmp_path / "x.npz", progress=False)
+    assert main(["sim", "fit-bank", str(out), "--vehicle", "x.toml", "--out", str(out)]) == 2
+    assert not (tmp_path / "x.npz").exists()
+
+
+def _bank_of(path):
+    from onboard.detection.templates import TemplateBank
+    from onboard.detection.trees import read_arrays
+    return TemplateBank.from_arrays(read_arrays(path))

@@ -92,12 +92,17 @@ def _applicable(loaded: tuple[dict[str, TreeEnsemble], TemplateBank | None, Temp
     layout = WindowLayout.from_meta(model.meta)
     det = WindowDetector(cfg, model, layout, cfg.model_threshold or None, models.get("label"), bank,
                          plant_bands(layout, vehicle, period_s), rear_bank=rear, wheelbase_m=vehicle.wheelbase_m)
+    bank_car = model.meta.get("bank.vehicle", model.meta.get("training.vehicle"))
+    if bank is not None and bank_car is not None and bank_car != vehicle.name:
+        log.info("detector model's template banks were built for vehicle %r, not %r: `v2c2v sim fit-bank "
+                 "MODEL --vehicle FILE --out OUT` builds them for this car (docs/estimation.md)", bank_car,
+                 vehicle.name)
     trained = trained_wheelbase(model, rear)
     if trained is None:
         log.info("detector model records no training wheelbase: vehicle %r's rear axle is read where the "
                  "training car's was", vehicle.name)
     elif det.rear_shift_m:
-        log.info("detector: vehicle %r's wheelbase %.2f m, the model's training car's %.2f m: the rear axle's "
+        log.info("detector: vehicle %r has a %.2f m wheelbase, the model's training car %.2f m: the rear axle's "
                  "signals are read %+.2f m on", vehicle.name, vehicle.wheelbase_m, trained, det.rear_shift_m)
     return det
 

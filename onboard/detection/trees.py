@@ -23,6 +23,7 @@ class scores (multi-class).  One file may hold several named ensembles
 """
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -292,21 +293,23 @@ def read_arrays(path: str | Path) -> dict[str, np.ndarray]:
         raise ConfigError(f"detector model {path}: unreadable ({e})") from None
 
 
-def update_meta(path: str | Path, changes: dict[str, str], out: str | Path | None = None,
-                name: str = "decide") -> dict[str, str]:
-    """Set metadata keys of ensemble ``name`` in a model file (or write the result to ``out``); its trees,
-    other ensembles and banks are copied unchanged.  Returns the metadata before the change.  A failed
-    write leaves the old file whole (written aside, then renamed over it)."""
-    import os
-    arrs: dict[str, Any] = read_arrays(path)      # Any: numpy's stubs type savez's keywords as its flags
+def with_meta(arrs: dict[str, Any], changes: dict[str, str], name: str = "decide",
+              where: str = "model") -> dict[str, Any]:
+    """A model file's arrays (:func:`read_arrays`) with metadata keys of ensemble ``name`` set; the rest
+    is the same arrays."""
     prefix = f"{name}." if "names" in arrs and name in arrs["names"].tolist() else ""
     if prefix + "meta_keys" not in arrs:
-        raise ConfigError(f"detector model {path}: no ensemble {name!r}")
+        raise ConfigError(f"detector model {where}: no ensemble {name!r}")
     meta = dict(zip(arrs[prefix + "meta_keys"].tolist(), arrs[prefix + "meta_values"].tolist()))
     new = meta | {str(k): str(v) for k, v in changes.items()}
-    arrs[prefix + "meta_keys"] = np.array(list(new.keys()), dtype=str)
-    arrs[prefix + "meta_values"] = np.array(list(new.values()), dtype=str)
-    dest = Path(out if out is not None else path)
+    return arrs | {prefix + "meta_keys": np.array(list(new.keys()), dtype=str),
+                   prefix + "meta_values": np.array(list(new.values()), dtype=str)}
+
+
+def write_arrays(dest: str | Path, arrs: dict[str, Any]) -> None:
+    """Write a model file's arrays to ``dest``: aside first, then renamed over it, so a failed write
+    leaves the old file whole; a :class:`ConfigError` says why it failed."""
+    dest = Path(dest)
     tmp = dest.with_name(dest.name + ".part.npz")
     try:
         np.savez_compressed(tmp, **arrs)
@@ -314,7 +317,16 @@ def update_meta(path: str | Path, changes: dict[str, str], out: str | Path | Non
     except OSError as e:
         tmp.unlink(missing_ok=True)
         raise ConfigError(f"detector model {dest}: cannot write ({e.strerror or e})") from None
-    return meta
+
+
+def update_meta(path: str | Path, changes: dict[str, str], out: str | Path | None = None,
+                name: str = "decide") -> dict[str, str]:
+    """Set metadata keys of ensemble ``name`` in a model file (or write the result to ``out``); its trees,
+    other ensembles and banks are copied unchanged.  Returns the metadata before the change."""
+    arrs: dict[str, Any] = read_arrays(path)      # Any: numpy's stubs type savez's keywords as its flags
+    before = read_meta(path, name)
+    write_arrays(out if out is not None else path, with_meta(arrs, changes, name, str(path)))
+    return before
 
 
 def load_models(path: str | Path, arrs: dict[str, np.ndarray] | None = None) -> dict[str, TreeEnsemble]:

@@ -1,0 +1,95 @@
+"""Build a learned-decision model's template banks for another car (``v2c2v sim fit-bank``).
+
+A model's trees judge the family scores of its template bank (:mod:`onboard.detection.templates`):
+whitened matched filters of the *training car's* responses to small potholes, manholes, bumps and
+joints, against *its* road noise.  On a car that is not the training car (another plant, another
+wheelbase) those filters no longer fit: its responses and its road noise differ, its rear axle meets
+the road's own bumps at another delay, and the rough road scores higher.  This rebuilds the banks by
+simulation of the new car's vehicle file (:func:`~replay.sim.template_bank.build_bank`, the same
+speeds, windows, road classes and deflection delay as the model's), so that the family scores keep
+their meaning; the trees, the label model and the threshold are kept.  About 11 minutes on two cores
+(twice that with a rear-axle bank), against an hour or more to train a model for the car.
+
+The model records the car (``bank.vehicle``, ``bank.wheelbase_m``, and ``bank_from``); the runtime
+says when a model's banks were built for another car than the one it runs on
+(:func:`onboard.detection.select.make_detector`).  docs/estimation.md, "A car that is not the
+training car", has the figures.
+"""
+from __future__ import annotations
+
+import argparse
+import logging
+from pathlib import Path
+from typing import Any
+
+from onboard.detection.select import vehicle_signals
+from onboard.detection.templates import TemplateBank
+from onboard.detection.trees import read_arrays, read_meta, with_meta, write_arrays
+from onboard.errors import ConfigError
+from onboard.vehicle import Vehicle, load_vehicle
+from replay.sim.road import Feature
+
+log = logging.getLogger(__name__)
+
+
+def fit_bank(path: str | Path, vehicle: Vehicle, out: str | Path, jobs: int = 1, progress: bool = True,
+             speeds: tuple[float, ...] | None = None, features: list[tuple[str, Feature]] | None = None,
+             phases_s: tuple[float, ...] | None = None, noise_s: float = 300.0) -> dict[str, str]:
+    """Write to ``out`` the model file ``path`` with its template banks built for ``vehicle``; returns the
+    metadata keys it set.  ``speeds``, ``features``, ``phases_s`` and ``noise_s`` replace the bank's
+    speed bins and :func:`~replay.sim.template_bank.build_bank`'s defaults (smaller banks, for tests)."""
+    from replay.sim.template_bank import NOISE_CLASSES, PHASES_S, build_bank
+    from replay.sim.train_detector import _delay_ms
+    arrs: dict[str, Any] = read_arrays(path)
+    meta = read_meta(path)
+    front = TemplateBank.from_arrays(arrs, where=f"detector model {path}")
+    rear = TemplateBank.from_arrays(arrs, prefix="rear_bank.", where=f"detector model {path}")
+    if front is None:
+        raise ConfigError(f"detector model {path}: it reads no template bank, so there is none to build")
+    lacking = sorted(set(front.channels) - vehicle_signals(vehicle))
+    if lacking:
+        raise ConfigError(f"detector model {path} reads {', '.join(lacking)}, which vehicle {vehicle.name!r} "
+                          "does not have")
+    lo, hi = _delay_ms(meta.get("training.defl_delay_ms", "0"))
+    if not (0.0 <= lo <= hi):
+        raise ConfigError(f"detector model {path}: bad training.defl_delay_ms {meta['training.defl_delay_ms']!r}")
+    kw: dict[str, Any] = dict(jobs=jobs, progress=progress, features=features, noise_s=noise_s,
+                              phases_s=PHASES_S if phases_s is None else phases_s,
+                              defl_delay_s=(lo + hi) / 2000.0)
+    new = {k: v for k, v in arrs.items() if not k.startswith(("bank.", "rear_bank."))}
+    for prefix, old in (("bank.", front), ("rear_bank.", rear)):
+        if old is None:
+            continue
+        log.info("building the %s bank for %s (%d speed bins)", "rear-axle" if prefix == "rear_bank." else "front",
+                 vehicle.name, len(old.speeds) if speeds is None else len(speeds))
+        bank = build_bank(vehicle, old.channels, speeds=tuple(old.speeds) if speeds is None else speeds,
+                          pre=old.pre, post=old.post, lag_lo=old.lag_lo, lag_hi=old.lag_hi,
+                          road_classes=old.noise_classes or NOISE_CLASSES, rear=prefix == "rear_bank.", **kw)
+        new |= bank.to_arrays(prefix)
+    changes = {"bank.vehicle": vehicle.name, "bank.wheelbase_m": f"{vehicle.wheelbase_m:g}",
+               "bank_from": f"sim fit-bank for {vehicle.name} (trees trained on "
+                            f"{meta.get('training.vehicle', 'a car not recorded')})"}
+    write_arrays(out, with_meta(new, changes, where=str(path)))
+    return changes
+
+
+def add_parser(sub) -> None:
+    t = sub.add_parser("fit-bank", help="build a learned-decision model's template banks for another car "
+                                        "(the trees kept)")
+    t.add_argument("model", help="model file (.npz), e.g. onboard/detection/models/window_jdp.npz")
+    t.add_argument("--vehicle", required=True, help="the car's vehicle file (shared/contracts/vehicle.md)")
+    t.add_argument("--out", required=True, help="where to write the model for that car")
+    t.add_argument("--jobs", type=int, default=2, help="processes (default 2)")
+    t.set_defaults(func=cmd_fit_bank)
+
+
+def cmd_fit_bank(args: argparse.Namespace) -> int:
+    if args.jobs < 1:
+        raise ConfigError(f"--jobs must be at least 1, got {args.jobs}")
+    if Path(args.out).resolve() == Path(args.model).resolve():
+        raise ConfigError("--out: give another file than MODEL (the model's own banks are for its training car)")
+    vehicle = load_vehicle(args.vehicle)
+    changes = fit_bank(args.model, vehicle, args.out, jobs=args.jobs)
+    log.info("wrote %s: %s; run it with detector.model = %r and --vehicle %s", args.out, changes["bank_from"],
+             str(args.out), args.vehicle)
+    return 0
