@@ -24,7 +24,10 @@ thesis proposes "machine learning techniques to determine optimal thresholds"
    small pothole from a sunk manhole where a plain window of samples cannot;
    the model's probability against its threshold;
 3. accepted candidates closer than ``nms_m`` (a pothole and its rear-axle
-   echo, 2.87 m on) keep the most probable one;
+   echo, 2.87 m on) keep the most probable one; on a car whose wheelbase is
+   longer than the training car's, ``nms_m`` grows by the difference, and the
+   rear deflections are read one wheelbase on whatever the car's
+   (:attr:`WindowDetector.rear_shift_m`);
 4. **the label** comes from a second, multi-class ensemble on the same window
    where the model file has one (trained on the true kinds of the positive
    candidates); else it is Algorithm 3.1's rule
