@@ -153,3 +153,41 @@ def _bank_of(path):
     from onboard.detection.templates import TemplateBank
     from onboard.detection.trees import read_arrays
     return TemplateBank.from_arrays(read_arrays(path))
+
+
+def _always(layout: WindowLayout, trained_wb: float):
+    """A one-leaf ensemble that accepts every candidate (probability 0.99), trained 'on' ``trained_wb``."""
+    from onboard.detection.trees import TreeEnsemble
+    one = lambda v, dt: np.array([[v]], dt)
+    meta = layout.to_meta() | {"threshold": "0.5", "n_features": str(layout.n_features),
+                               "training.wheelbase_m": f"{trained_wb:g}"}
+    return TreeEnsemble(one(0, np.int32), one(0.0, float), one(0, np.int32), one(0, np.int32), one(False, bool),
+                        one(True, bool), one(4.6, float), np.array([0.0]), np.array([0], np.int32), 1, meta)
+
+
+def _reports(det: WindowDetector, peaks_m: list[float]) -> list[float]:
+    """Drive at 12 m/s over ŵ pulses peaking at ``peaks_m``; the odometer of each report's peak."""
+    th2 = det.layout.th2(12.0)
+    out = []
+    for k in range(int(60.0 / 0.12)):
+        s = 0.12 * k
+        w = sum(3.0 * th2 * np.exp(-((s - p) / 0.25) ** 2) for p in peaks_m)
+        out += det.step(0.01 * k, s, 12.0, float(w), 0.0, (0.0,))
+    out += det.flush()
+    return [d.s_onset for d in out]
+
+
+def test_on_a_longer_car_the_rear_axles_echo_is_not_a_second_report():
+    """A 3.60 m car on a model trained at 2.87 m: the rear axle's echo of a feature, 0.9 m past one
+    wheelbase, joins the feature's report, where a second feature 2 m further still makes its own.  On
+    the training car's wheelbase (its trees turn such echoes down) the same accepting model reports the
+    echo, and the second feature merges into it."""
+    lay = WindowLayout(channels=("BodyAccelZ",))
+    peaks = [20.0, 20.0 + 3.6 + 0.9, 20.0 + 3.6 + 2.9]
+    long_car = WindowDetector(DetectorConfig(), _always(lay, 2.87), lay, wheelbase_m=3.60)
+    found = _reports(long_car, peaks)
+    assert len(found) == 2 and abs(found[0] - 20.0) < 1.0 and abs(found[1] - peaks[2]) < 1.0, found
+    assert long_car.stats.echoes_suppressed == 1
+    same = WindowDetector(DetectorConfig(), _always(lay, 2.87), lay, wheelbase_m=2.87)
+    found = _reports(same, peaks)
+    assert len(found) == 2 and abs(found[1] - peaks[1]) < 1.0 and same.stats.echoes_suppressed == 0, found

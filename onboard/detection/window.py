@@ -25,9 +25,10 @@ thesis proposes "machine learning techniques to determine optimal thresholds"
    the model's probability against its threshold;
 3. accepted candidates closer than ``nms_m`` (a pothole and its rear-axle
    echo, 2.87 m on) keep the most probable one; on a car whose wheelbase is
-   longer than the training car's, ``nms_m`` grows by the difference, and the
-   rear deflections are read one wheelbase on whatever the car's
-   (:attr:`WindowDetector.rear_shift_m`);
+   longer than the training car's, ``nms_m`` grows by the difference and an
+   accepted candidate up to one wheelbase + ``ECHO_TAIL_M`` after a group's
+   first is the rear axle's echo (Algorithm 3.1's echo test), and on any car the
+   rear deflections are read one wheelbase on (:attr:`WindowDetector.rear_shift_m`);
 4. **the label** comes from a second, multi-class ensemble on the same window
    where the model file has one (trained on the true kinds of the positive
    candidates); else it is Algorithm 3.1's rule
@@ -65,6 +66,10 @@ LABELS = {"large_pothole_left", "large_pothole_right", "small_pothole_left", "sm
 CONTEXT_FEATURES = 7
 REAR_DEFLECTIONS = ("SuspDeflRL", "SuspDeflRR")
 PLANT_BLOCK = 100                      # rows handed to the wheel-hop bands at a time (1 s at 100 Hz)
+#: on a car with a longer wheelbase than the training car's, an accepted candidate up to this far past one
+#: wheelbase after a group's first one is the rear axle meeting the same feature: its peak in ŵ lay
+#: 0.4–1.35 m past the wheelbase for bumps and large potholes (3.60 m wheelbase, docs/estimation.md)
+ECHO_TAIL_M = 1.5
 
 
 @dataclass(frozen=True)
@@ -260,6 +265,7 @@ class WindowStats:
     accepted: int = 0
     suppressed: int = 0
     reported: int = 0
+    echoes_suppressed: int = 0     # accepted where the rear axle met a reported one (a longer car than the training car)
 
 
 def trained_wheelbase(model: TreeEnsemble, rear_bank: TemplateBank | None = None) -> float | None:
@@ -369,6 +375,10 @@ class WindowDetector:
         self.rear_shift_m = (wheelbase_m - trained) if (wheelbase_m is not None and trained is not None) else 0.0
         self._rear_offset_m = (rear_bank.axle_offset_m + self.rear_shift_m) if rear_bank is not None else 0.0
         self._nms_m = self.layout.nms_m + max(self.rear_shift_m, 0.0)
+        # the trees learned to turn the rear axle's echo down at the training car's wheelbase; past it
+        # (a longer car) the echo test of Algorithm 3.1 does: how far after a group's first candidate
+        self._echo_to_m = (wheelbase_m + ECHO_TAIL_M) if (wheelbase_m is not None and self.rear_shift_m > 0) \
+            else -math.inf
         self._lag_m = self.layout.lag_m + max(self.rear_shift_m, 0.0)    # the shifted rear rows are in too
         self.stats = WindowStats()
         self.collected: list[CollectedCandidate] = []
@@ -391,6 +401,7 @@ class WindowDetector:
         self._pending: deque[_Pending] = deque()
         self._group: list[tuple[float, Detection]] = []
         self._group_last_s = -math.inf
+        self._group_first_s = -math.inf
         self._s_now = 0.0
         self._plant_next = 0           # absolute index of the first row the wheel-hop bands have not had
         # per channel: the absolute index of the first of its rows since held (no new frame), or None
@@ -431,7 +442,8 @@ class WindowDetector:
                and self._base + self._n - 1 - self._pending[0].idx >= after
                and (self.rear_bank is None or self._rear_ready(self._pending[0], s))):
             out += self._judge(self._pending.popleft())
-        if self._group and s > self._group_last_s + self._nms_m + self._lag_m + lay.peak_m:
+        if self._group and s > (max(self._group_last_s + self._nms_m, self._group_first_s + self._echo_to_m)
+                                + self._lag_m + lay.peak_m):
             out += self._emit_group()
         if self.plant is not None and self._base + self._n - self._plant_next >= PLANT_BLOCK:
             self._feed_plant()
@@ -510,7 +522,13 @@ class WindowDetector:
         det = self._detection(i, t, s, v, w, x)
         out: list[Detection] = []
         if self._group and c.s - self._group_last_s > self._nms_m:
+            if c.s - self._group_first_s <= self._echo_to_m:      # the rear axle meeting the group's feature
+                self.stats.suppressed += 1
+                self.stats.echoes_suppressed += 1
+                return []
             out = self._emit_group()
+        if not self._group:
+            self._group_first_s = c.s
         self._group.append((p, det))
         self._group_last_s = c.s
         return out
