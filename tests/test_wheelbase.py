@@ -3,6 +3,7 @@ the rear wheel meets what the front met (onboard/detection/window.py, ``rear_shi
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,6 +13,8 @@ from onboard.detection.select import SHIPPED_MODEL, make_detector
 from onboard.detection.trees import load_models, read_meta, update_meta
 from onboard.detection.window import WindowDetector, WindowLayout, trained_wheelbase, window_features
 from onboard.errors import ConfigError
+
+HATCH = Path(__file__).resolve().parents[1] / "benchmarks" / "vehicles" / "compact-hatch.toml"
 
 
 def _drive_past(wheelbase_m: float, seed: int = 3):
@@ -146,6 +149,9 @@ def test_fit_bank_builds_a_models_templates_for_another_car(vehicle, tmp_path, c
     with pytest.raises(ConfigError, match="SuspDeflRL"):
         fit_bank(SHIPPED_MODEL, blind, tmp_path / "x.npz", progress=False)
     assert main(["sim", "fit-bank", str(out), "--vehicle", "x.toml", "--out", str(out)]) == 2
+    # an --out that cannot be written is refused at once, not after the banks are built
+    assert main(["sim", "fit-bank", str(out), "--vehicle", str(HATCH),
+                 "--out", str(tmp_path / "no" / "such" / "x.npz")]) == 2
     assert not (tmp_path / "x.npz").exists()
 
 

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 from pathlib import Path
 from typing import Any
 
@@ -88,6 +89,9 @@ def cmd_fit_bank(args: argparse.Namespace) -> int:
         raise ConfigError(f"--jobs must be at least 1, got {args.jobs}")
     if Path(args.out).resolve() == Path(args.model).resolve():
         raise ConfigError("--out: give another file than MODEL (the model's own banks are for its training car)")
+    where = Path(args.out).resolve().parent
+    if not (where.is_dir() and os.access(where, os.W_OK)):      # before 11 minutes of building, not after
+        raise ConfigError(f"--out {args.out}: cannot write into {where} (no such folder, or not writable)")
     vehicle = load_vehicle(args.vehicle)
     changes = fit_bank(args.model, vehicle, args.out, jobs=args.jobs)
     log.info("wrote %s: %s; run it with detector.model = %r and --vehicle %s", args.out, changes["bank_from"],
