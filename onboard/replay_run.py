@@ -33,6 +33,7 @@ from onboard.detection.roughness import RoughnessSegment
 from onboard.logclock import ClockStep, SteadyClock
 from onboard.pipeline import OnboardPipeline, PipelineStats
 from onboard.reports import Report
+from onboard.runtime.realtime import one_core
 from onboard.runtime.tickphase import PROBE_MAX_FRAMES, PhaseFollower, TickPhase, quiet_phase
 from onboard.signalmap import SignalMap
 from onboard.signals import SignalTracker, TrackerStats, load_dbc
@@ -93,14 +94,28 @@ def replay_frames(frames: Iterable[can.Message], vehicle: Vehicle, cfg: Pipeline
                   pipeline: OnboardPipeline | None = None) -> ReplayResult:
     """Run the pipeline over ``frames`` (time order); return reports, segments and counts.
 
+    BLAS is kept to the calling thread while it runs (:func:`~onboard.runtime.realtime.one_core`),
+    whoever calls it: the CLI does so already, but a replay called from Python (a notebook, the
+    detector trainer's and the template bank's drives, the benchmarks, the tests) otherwise ran
+    with OpenBLAS's helper threads spinning after every small product: about 2.4× the wall time and
+    4.7× the CPU time of one thread for the same reports.
+
     With ``schedule`` (tick times and the frames applied before each, as an
     MCAP recording of a live run holds them) the recorded ticks are replayed
     exactly instead of the grid.  ``recorder`` (an MCAP recorder) receives
     every frame and tick.  ``pipeline`` runs instead of a new one (the detector trainer
     passes one whose detector collects its candidates).
     """
-    if schedule is not None:
-        return _replay_schedule(schedule, vehicle, cfg, tracker, keep_traces, recorder)
+    with one_core():
+        if schedule is not None:
+            return _replay_schedule(schedule, vehicle, cfg, tracker, keep_traces, recorder)
+        return _replay_grid(frames, vehicle, cfg, tracker, keep_traces, progress, recorder, pipeline)
+
+
+def _replay_grid(frames: Iterable[can.Message], vehicle: Vehicle, cfg: PipelineConfig,
+                 tracker: SignalTracker, keep_traces: bool, progress: Callable[[float], None] | None,
+                 recorder, pipeline: OnboardPipeline | None) -> ReplayResult:
+    """:func:`replay_frames` on the tick grid (the frames' own times)."""
     pipe = pipeline or OnboardPipeline(vehicle, cfg)
     T = cfg.runtime.period_s
     reports: list[Report] = []

@@ -416,6 +416,26 @@ def test_one_core_keeps_blas_on_the_calling_thread():
         assert all(p["num_threads"] == 1 for p in threadpool_info())
 
 
+def test_a_replay_called_from_python_keeps_blas_on_one_thread_and_restores_it_after():
+    """The trainer, the template bank, benchmarks and notebooks call replay_frames without the
+    CLI's one_core: OpenBLAS's helper threads then spun after every small product (2.4x the wall time)."""
+    from threadpoolctl import threadpool_info
+    from onboard.config import PipelineConfig
+    from onboard.replay_run import make_tracker, replay_frames
+    from onboard.vehicle import load_vehicle
+    from replay.logs import drive_frames
+    from replay.sim.drive import DriveSpec, simulate_drive
+    v, cfg = load_vehicle(), PipelineConfig()
+    frames = drive_frames(simulate_drive(DriveSpec(duration_s=12.0, seed=3), v, v))
+    before = [p["num_threads"] for p in threadpool_info()]
+    seen: list[list[int]] = []
+    res = replay_frames(frames, v, cfg, make_tracker(v, cfg),
+                        progress=lambda _: seen.append([p["num_threads"] for p in threadpool_info()]))
+    assert seen and all(n == 1 for row in seen for n in row)
+    assert [p["num_threads"] for p in threadpool_info()] == before
+    assert res.duration_s > 11.0 and res.frames > 5000
+
+
 def test_training_drives_take_the_renderings_in_turn_with_both_plants_and_noise_in_range():
     from replay.sim.drive import DriveSpec
     from replay.sim.train_detector import RENDERINGS, training_spec
