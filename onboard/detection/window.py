@@ -312,14 +312,17 @@ class WindowDetector:
     def __init__(self, cfg: DetectorConfig, model: TreeEnsemble | None, layout: WindowLayout | None = None,
                  threshold: float | None = None, label_model: TreeEnsemble | None = None,
                  bank: TemplateBank | None = None, plant: HopBands | None = None,
-                 rear_bank: TemplateBank | None = None, wheelbase_m: float | None = None) -> None:
+                 rear_bank: TemplateBank | None = None, wheelbase_m: float | None = None,
+                 trained_wheelbase_m: float | None = None) -> None:
         """``plant``: the car's wheel-hop bands, where the layout reads them
         (:func:`~onboard.detection.plantid.HopBands` on the vehicle file's wheel-hop frequency).
         ``rear_bank``: a bank aligned where the rear axle meets the feature (its ``axle_offset_m``
         past the candidate), on some of the layout's channels, where the layout reads one.
         ``wheelbase_m``: the car's (vehicle file); where it is not the wheelbase the model was
         trained on (:func:`trained_wheelbase`), the rear axle's signals are read that much further
-        on (:attr:`rear_shift_m`) and a rear-axle echo is merged that much further on."""
+        on (:attr:`rear_shift_m`) and a rear-axle echo is merged that much further on.
+        ``trained_wheelbase_m``: in collect mode (no model), the wheelbase the rear reads are aligned
+        to (the trainer's base car, when each drive is another car of a family: ``--family``)."""
         lay = layout or (WindowLayout.from_meta(model.meta) if model is not None else WindowLayout())
         if lay.n_plant != (plant.n_features if plant is not None else 0) or (
                 plant is not None and plant.channels != len(lay.defl_columns)):
@@ -368,9 +371,10 @@ class WindowDetector:
             self._rear_all = tuple(rear_bank.channels) == tuple(self.layout.channels)
         self.plant = plant
         self.threshold = threshold
-        trained = trained_wheelbase(model, rear_bank) if model is not None else None
-        if wheelbase_m is not None and not (math.isfinite(wheelbase_m) and wheelbase_m > 0):
-            raise ConfigError(f"detector: wheelbase must be a positive number of metres, got {wheelbase_m}")
+        trained = trained_wheelbase(model, rear_bank) if model is not None else trained_wheelbase_m
+        for what, wb in (("wheelbase", wheelbase_m), ("training wheelbase", trained_wheelbase_m)):
+            if wb is not None and not (math.isfinite(wb) and wb > 0):
+                raise ConfigError(f"detector: {what} must be a positive number of metres, got {wb}")
         #: how much further on than the training car's the car's rear axle meets what the front met
         self.rear_shift_m = (wheelbase_m - trained) if (wheelbase_m is not None and trained is not None) else 0.0
         self._rear_offset_m = (rear_bank.axle_offset_m + self.rear_shift_m) if rear_bank is not None else 0.0

@@ -53,6 +53,7 @@ from onboard.replay_run import make_tracker, replay_frames
 from onboard.vehicle import Vehicle, load_vehicle
 from replay.logs import drive_frames
 from replay.sim.drive import DriveSpec, simulate_drive
+from replay.sim.family import FamilySpread, draw_car
 
 log = logging.getLogger(__name__)
 
@@ -93,6 +94,9 @@ RENDERINGS = ("envelope", "multiphase")
 
 ROAD_CLASSES = "ABC"
 
+#: drive k of a family recipe draws its car from the generator seeded seed0 + k + FAMILY_SEED
+FAMILY_SEED = 4242
+
 
 def training_spec(k: int, seed0: int, duration_s: float, renderings: tuple[str, ...] = ("envelope",),
                   noise: tuple[float, float] = (1.0, 1.0), road_classes: str = ROAD_CLASSES,
@@ -116,11 +120,17 @@ def training_spec(k: int, seed0: int, duration_s: float, renderings: tuple[str, 
 
 def collect_drive(spec: DriveSpec, plant: Vehicle, vehicle: Vehicle, cfg: PipelineConfig,
                   layout: WindowLayout, bank: TemplateBank | None = None,
-                  rear_bank: TemplateBank | None = None) -> DriveCandidates:
-    """Simulate, replay through the pipeline with a collecting detector, label nothing yet."""
+                  rear_bank: TemplateBank | None = None,
+                  trained_wheelbase_m: float | None = None) -> DriveCandidates:
+    """Simulate, replay through the pipeline with a collecting detector, label nothing yet.
+    ``trained_wheelbase_m``: the wheelbase the rear axle's rows are aligned to (the model's
+    ``training.wheelbase_m``); ``None``: ``vehicle``'s own (no shift)."""
     sim = simulate_drive(spec, plant, vehicle)
     det = WindowDetector(cfg.detector, None, layout, bank=bank, rear_bank=rear_bank,
-                         plant=plant_bands(layout, vehicle, cfg.runtime.period_s))
+                         plant=plant_bands(layout, vehicle, cfg.runtime.period_s),
+                         wheelbase_m=vehicle.wheelbase_m,
+                         trained_wheelbase_m=trained_wheelbase_m if trained_wheelbase_m is not None
+                         else vehicle.wheelbase_m)
     pipe = OnboardPipeline(vehicle, cfg, detector=det)
     replay_frames(drive_frames(sim), vehicle, cfg, make_tracker(vehicle, cfg), pipeline=pipe)
     cands = det.collected
@@ -132,15 +142,19 @@ def collect_drive(spec: DriveSpec, plant: Vehicle, vehicle: Vehicle, cfg: Pipeli
 
 
 def _collect_job(args) -> DriveCandidates:
-    k, seed0, duration, off, vehicle_path, layout, renderings, noise, bank, knows_plant, classes, delay, rear = args
+    k, seed0, duration, off, vehicle_path, layout, renderings, noise, bank, knows_plant, classes, delay, rear, \
+        family = args
     logging.getLogger("onboard").setLevel(logging.ERROR)
-    vehicle = load_vehicle(vehicle_path)
-    plant = plant_off(vehicle, off, np.random.default_rng(seed0 + k + 7777)) if (off and k % 2) else vehicle
+    base = load_vehicle(vehicle_path)
+    # family: drive k is its own car, drawn around the file; that car is its runtime's vehicle file
+    car = draw_car(base, np.random.default_rng(seed0 + k + FAMILY_SEED), family) if family is not None else base
+    plant = plant_off(car, off, np.random.default_rng(seed0 + k + 7777)) if (off and k % 2) else car
     spec = training_spec(k, seed0, duration, renderings, noise, classes, delay)
     # knows_plant: the runtime is given the drive's true plant as its vehicle file (the estimator's
     # gains, observer and c_s fit the car; the bank stays the file's), as detection_accuracy.py's
     # --runtime-knows-plant: the decision an ideal plant identification would be trained for
-    return collect_drive(spec, plant, plant if knows_plant else vehicle, PipelineConfig(), layout, bank, rear)
+    return collect_drive(spec, plant, plant if knows_plant else car, PipelineConfig(), layout, bank, rear,
+                         trained_wheelbase_m=base.wheelbase_m)
 
 
 def true_kinds(d: DriveCandidates, layout: WindowLayout) -> tuple[np.ndarray, list[str]]:
@@ -280,10 +294,11 @@ def collect(n: int, seed0: int, duration: float, off: float, vehicle_path: str |
             noise: tuple[float, float] = (1.0, 1.0), bank: TemplateBank | None = None,
             runtime_knows_plant: bool = False, start: int = 0,
             road_classes: str = ROAD_CLASSES, defl_delay_s: tuple[float, float] = (0.0, 0.0),
-            rear_bank: TemplateBank | None = None) -> list[DriveCandidates]:
-    """Candidates of drives ``start`` … ``n - 1`` of the recipe."""
+            rear_bank: TemplateBank | None = None, family: FamilySpread | None = None) -> list[DriveCandidates]:
+    """Candidates of drives ``start`` … ``n - 1`` of the recipe; with ``family``, each drive's car is
+    drawn around the vehicle file (:func:`~replay.sim.family.draw_car`)."""
     args = [(k, seed0, duration, off, vehicle_path, layout, renderings, noise, bank, runtime_knows_plant,
-             road_classes, defl_delay_s, rear_bank)
+             road_classes, defl_delay_s, rear_bank, family)
             for k in range(start, n)]
     from tqdm import tqdm
     with ProcessPoolExecutor(max_workers=jobs) as ex:
@@ -353,6 +368,13 @@ def add_parser(sub) -> None:
     t.add_argument("--rear-bank", action="store_true",
                    help="also match the template families where the rear axle meets them, one wheelbase on "
                         "(a second bank, about as long to build; with --bank-from, that model's rear bank if it has one)")
+    t.add_argument("--family", action="store_true",
+                   help="each drive is its own car, drawn around the vehicle file (replay/sim/family.py: body and "
+                        "wheel masses, spring, damper and tyre rates, wheelbase 2.55-3.15 m, track, radius, CG), as "
+                        "its runtime's vehicle file and, 20 %% off it in odd drives, its plant; the rear axle's rows "
+                        "are aligned to the file's wheelbase, which the model records. The template bank stays "
+                        "the file's car's. Measured on 400 drives: less recall than the car's own model on "
+                        "every car tried (docs/estimation.md), so no shipped model uses it")
     t.add_argument("--c0", type=float, default=WindowLayout.c0,
                    help="candidate threshold: a peak of max(|v̂₁|, |v̂₂|) at or above this fraction of th₂(v) "
                         f"is judged (default {WindowLayout.c0}); stored in the model's layout")
@@ -494,6 +516,7 @@ def cmd_train_detector(args: argparse.Namespace) -> int:
         except ValueError:
             raise ValueError(f"--plant-bands: a comma list of band edges or 'none', got {args.plant_bands!r}") from None
     vehicle = load_vehicle(args.vehicle)  # a bad vehicle file is refused here, not in every worker
+    family = FamilySpread() if args.family else None
     # bad band edges too, before the bank is built
     plant_bands(WindowLayout(plant_bands=bands), vehicle, PipelineConfig().runtime.period_s)
     channels = window_channels(vehicle)
@@ -538,18 +561,20 @@ def cmd_train_detector(args: argparse.Namespace) -> int:
            bank_digest(bank)) + (("runtime knows the plant",) if args.runtime_knows_plant else ()) + (
            (f"road classes {road_classes}",) if road_classes != ROAD_CLASSES else ()) + (
            (f"deflections late {delay_s}",) if delay_s[1] > 0 else ()) + (
-           (f"rear bank {bank_digest(rear)}",) if rear is not None else ())
+           (f"rear bank {bank_digest(rear)}",) if rear is not None else ()) + (
+           (f"family {family.describe()}",) if family is not None else ())
     drives = collect_cached(args.cache, key, args.drives, args.seed0, args.duration, args.off, args.vehicle,
                             layout, args.jobs, renderings=renderings, noise=noise, bank=bank,
                             runtime_knows_plant=args.runtime_knows_plant, road_classes=road_classes,
-                            defl_delay_s=delay_s, rear_bank=rear)
+                            defl_delay_s=delay_s, rear_bank=rear, family=family)
     models, figures = train(drives, layout, args.precision,
                             training={"renderings": ",".join(renderings), "noise": args.noise,
                                       "seed0": str(args.seed0), "plant_off": str(args.off),
                                       "vehicle": vehicle.name, "wheelbase_m": f"{vehicle.wheelbase_m:g}"}
                             | ({"road_classes": road_classes} if road_classes != ROAD_CLASSES else {})
                             | ({"defl_delay_ms": args.defl_delay} if delay_s[1] > 0 else {})
-                            | ({"runtime_knows_plant": "true"} if args.runtime_knows_plant else {}),
+                            | ({"runtime_knows_plant": "true"} if args.runtime_knows_plant else {})
+                            | ({"family": family.describe()} if family is not None else {}),
                             estimator_outputs=estimator_outputs(vehicle))
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     extra = (bank.to_arrays() if bank is not None else {}) | (rear.to_arrays("rear_bank.") if rear is not None else {})
