@@ -24,7 +24,7 @@ hindsight on the suite itself by an N-sample random search for the highest
 recall at precision ≥ 0.95, and scored by odometer (the same for all).
 
 Run: python benchmarks/detection_accuracy.py [--drives 8] [--off 0.2] [--ceiling 40]
-[--vehicle FILE] [--plant FILE] [--model FILE] [--runtime-knows-plant]
+[--vehicle FILE] [--plant FILE] [--model FILE] [--runtime-knows-plant] [--jobs N]
 """
 from __future__ import annotations
 
@@ -33,6 +33,8 @@ import dataclasses
 import logging
 import sys
 from collections import Counter, defaultdict
+from concurrent.futures import ProcessPoolExecutor
+from contextlib import nullcontext
 from pathlib import Path
 
 import numpy as np
@@ -201,6 +203,36 @@ def training_seeds(models: list[Path]) -> list[tuple[str, int, int]]:
     return out
 
 
+def score_drive(job: tuple) -> tuple[dict[str, dict], dict[float, dict], dict | None]:
+    """One drive of the suite: simulate it, replay it through each pipeline, score the reports and the
+    deflection-rate baseline; keep the JDP's traces for the ceiling when asked (a worker's job)."""
+    spec, off, car, v, pipelines, model, ceiling, knows_plant = job
+    logging.getLogger("onboard").setLevel(logging.WARNING)
+    plant = plant_for(car, off, spec.seed)
+    r = simulate_drive(spec, plant, v)
+    frames = drive_frames(r)
+    scores: dict[str, dict] = {}
+    trace = None
+    for kind in pipelines:
+        cfg = pipeline_config(kind, model)
+        keep = kind == "jdp" and not off and ceiling > 0
+        rv = plant if knows_plant else v
+        res = replay_frames(frames, rv, cfg, make_tracker(rv, cfg), keep_traces=keep)
+        if keep:
+            d = detector_trace(r, res, cfg.runtime.warmup_s)
+            tt = r.truth_traces
+            d["w_true"] = np.column_stack([np.interp(d["t"], tt["t"], tt["v1"]),
+                                           np.interp(d["t"], tt["t"], tt["v2"])])
+            d["w_road"] = np.column_stack([np.interp(d["t"], tt["t"], tt["r1dot"]),
+                                           np.interp(d["t"], tt["t"], tt["r2dot"])])
+            trace = d
+        scores[kind] = score(r.truth_features, [x.to_dict() for x in res.reports])
+    base = {th: score(r.truth_features, deflection_rate_baseline(r, th)) for th in BASELINE_THRESHOLDS}
+    for sc in [*scores.values(), *base.values()]:
+        sc["per_class"] = dict(sc["per_class"])          # a plain dict crosses the process boundary
+    return scores, base, trace
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--drives", type=int, default=8)
@@ -234,7 +266,11 @@ def main() -> None:
                          "curve on the suite: recall against precision, and what the false reports are)")
     ap.add_argument("--ceiling", type=int, default=40, metavar="N",
                     help="random-search samples for the ceiling rows (0: skip them)")
+    ap.add_argument("--jobs", type=int, default=1, metavar="N",
+                    help="drives simulated and replayed in N processes at once (the same figures as one)")
     args = ap.parse_args()
+    if args.jobs < 1:
+        ap.error(f"--jobs: at least 1, got {args.jobs}")
     logging.basicConfig(level=logging.WARNING)
     seeds = [s0 + k for s0 in args.seed0 for k in range(args.drives)]
     if len(set(seeds)) < len(seeds):
@@ -261,30 +297,22 @@ def main() -> None:
         base: dict[float, dict] = {}
         traces: list[dict] = []
         label = "nominal plant" if not off else f"plant ~{off:.0%} off"
-        for spec in tqdm(list(suite(args.drives, args.duration, args.pothole_model, args.noise, args.seed0)), desc=f"drives, {label}", file=sys.stderr):
-            plant = plant_for(car, off, spec.seed)
-            r = simulate_drive(spec, plant, v)
-            frames = drive_frames(r)
-            for kind in pipelines:
-                cfg = pipeline_config(kind, args.model)
-                keep = kind == "jdp" and not off and args.ceiling > 0
-                rv = plant if args.runtime_knows_plant else v
-                res = replay_frames(frames, rv, cfg, make_tracker(rv, cfg), keep_traces=keep)
-                if keep:
-                    d = detector_trace(r, res, cfg.runtime.warmup_s)
-                    tt = r.truth_traces
-                    d["w_true"] = np.column_stack([np.interp(d["t"], tt["t"], tt["v1"]),
-                                                   np.interp(d["t"], tt["t"], tt["v2"])])
-                    d["w_road"] = np.column_stack([np.interp(d["t"], tt["t"], tt["r1dot"]),
-                                                   np.interp(d["t"], tt["t"], tt["r2dot"])])
-                    traces.append(d)
-                sc = score(r.truth_features, [x.to_dict() for x in res.reports])
-                totals[kind] = merge(totals.get(kind, {}), sc)
-                if kind == "jdp":
-                    key = f"jdp, road class {spec.road_class}"
-                    by_class[key] = merge(by_class.get(key, {}), sc)
-            for th in BASELINE_THRESHOLDS:
-                base[th] = merge(base.get(th, {}), score(r.truth_features, deflection_rate_baseline(r, th)))
+        specs = list(suite(args.drives, args.duration, args.pothole_model, args.noise, args.seed0))
+        jobs = [(spec, off, car, v, pipelines, args.model, args.ceiling, args.runtime_knows_plant) for spec in specs]
+        with ProcessPoolExecutor(max_workers=args.jobs) if args.jobs > 1 else nullcontext() as ex:
+            results = ex.map(score_drive, jobs) if ex is not None else map(score_drive, jobs)
+            # in the suite's order, whatever the workers' speed: the same totals as one process
+            for spec, (scores, base_scores, trace) in tqdm(zip(specs, results), total=len(specs),
+                                                           desc=f"drives, {label}", file=sys.stderr):
+                for kind, sc in scores.items():
+                    totals[kind] = merge(totals.get(kind, {}), sc)
+                    if kind == "jdp":
+                        key = f"jdp, road class {spec.road_class}"
+                        by_class[key] = merge(by_class.get(key, {}), sc)
+                for th, sc in base_scores.items():
+                    base[th] = merge(base.get(th, {}), sc)
+                if trace is not None:
+                    traces.append(trace)
         th, sc = best_baseline(base)
         totals[f"baseline |dq/dt| > {th:g} m/s"] = sc
         th, sc = precise_baseline(base)

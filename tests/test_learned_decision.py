@@ -627,6 +627,20 @@ def test_benchmark_helpers_bin_uncovered_anomalies_take_seed_sets_and_score_extr
         assert e.value.code == 2 and why in capsys.readouterr().err
 
 
+def test_detection_accuracy_gives_the_same_figures_in_two_processes_as_in_one():
+    """--jobs N scores the drives in N worker processes and merges them in the suite's order."""
+    import subprocess
+    import sys
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[1]
+    run = lambda jobs: subprocess.run(
+        [sys.executable, str(root / "benchmarks" / "detection_accuracy.py"), "--drives", "2", "--duration", "40",
+         "--ceiling", "0", "--estimators", "jdp-thresholds", "--jobs", str(jobs)],
+        capture_output=True, text=True, cwd=root, check=True).stdout
+    one, two = run(1), run(2)
+    assert "jdp-thresholds" in one and "recall" in one and one == two
+
+
 def test_detection_accuracy_reads_each_models_training_seeds_from_its_file(tmp_path, monkeypatch):
     """detection_accuracy warns of suite seeds that overlap a model's training drives; the range comes
     from each model file's metadata (training.seed0, drives), so a retrained model moves it, and a
