@@ -97,8 +97,8 @@ def replay_frames(frames: Iterable[can.Message], vehicle: Vehicle, cfg: Pipeline
     BLAS is kept to the calling thread while it runs (:func:`~onboard.runtime.realtime.one_core`),
     whoever calls it: the CLI does so already, but a replay called from Python (a notebook, the
     detector trainer's and the template bank's drives, the benchmarks, the tests) otherwise ran
-    with OpenBLAS's helper threads spinning after every small product: about 2.4× the wall time and
-    4.7× the CPU time of one thread for the same reports.
+    with OpenBLAS's helper threads spinning after every small product: about 2.3× the wall time and
+    4.5× the CPU time of one thread for the same reports.
 
     With ``schedule`` (tick times and the frames applied before each, as an
     MCAP recording of a live run holds them) the recorded ticks are replayed

@@ -418,7 +418,7 @@ def test_one_core_keeps_blas_on_the_calling_thread():
 
 def test_a_replay_called_from_python_keeps_blas_on_one_thread_and_restores_it_after():
     """The trainer, the template bank, benchmarks and notebooks call replay_frames without the
-    CLI's one_core: OpenBLAS's helper threads then spun after every small product (2.4x the wall time)."""
+    CLI's one_core: OpenBLAS's helper threads then spun after every small product (about 2.3x the wall time)."""
     from threadpoolctl import threadpool_info
     from onboard.config import PipelineConfig
     from onboard.replay_run import make_tracker, replay_frames

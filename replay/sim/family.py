@@ -11,7 +11,8 @@ learn what an anomaly looks like on a family of cars rather than on one.
 
 The spread's defaults span the benchmark cars that are not the sedan (``benchmarks/vehicles``:
 the mid-size SUV, 2150 kg on a 3.02 m wheelbase; the compact hatch, 1050 kg on 2.60 m) without
-drawing either. Measured on 400 drives, a family model finds 0.009–0.029 less than the sedan's own
+drawing either; of their parameters only the hatch's weight distribution (its CG 0.40 of the
+wheelbase behind the front axle) lies outside. Measured on 400 drives, a family model finds 0.009–0.029 less than the sedan's own
 model on the sedan, the SUV and the hatch alike (docs/estimation.md, "A family of cars in training
 does not help either"), so no shipped model is trained so.
 """
