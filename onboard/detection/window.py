@@ -295,6 +295,18 @@ class CollectedCandidate:
 
 
 @dataclass
+class JudgedCandidate:
+    """A candidate the model judged, accepted or not (:attr:`WindowDetector.judged`, a diagnostic):
+    where the front axle met it (the onset, as a report's time), the model's probability and the
+    label it would carry."""
+
+    t_onset: float
+    s: float
+    p: float
+    label: str
+
+
+@dataclass
 class _Pending:
     idx: int            # absolute sample index
     s: float
@@ -386,6 +398,8 @@ class WindowDetector:
         self._lag_m = self.layout.lag_m + max(self.rear_shift_m, 0.0)    # the shifted rear rows are in too
         self.stats = WindowStats()
         self.collected: list[CollectedCandidate] = []
+        #: set to a list to have every judged candidate recorded there (benchmarks/cloud_prior.py); None: not
+        self.judged: list[JudgedCandidate] | None = None
         self.reset()
 
     @property
@@ -520,6 +534,9 @@ class WindowDetector:
             return []
         p = self.model.probability(x)
         assert self.threshold is not None       # a model's threshold is set in __init__
+        if self.judged is not None:
+            seen = self._detection(i, t, s, v, w, x)
+            self.judged.append(JudgedCandidate(seen.t_onset, float(s[i]), float(p), seen.label))
         if p < self.threshold:
             return []
         self.stats.accepted += 1
