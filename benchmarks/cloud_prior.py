@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from onboard.config import PipelineConfig
-from onboard.detection.window import JudgedCandidate, WindowDetector
+from onboard.detection.window import JudgedCandidate, WindowDetector, chain_best
 from onboard.pipeline import OnboardPipeline
 from onboard.replay_run import make_tracker, replay_frames
 from onboard.vehicle import load_vehicle
@@ -58,27 +58,20 @@ def judged_drive(job: tuple) -> tuple[list[JudgedCandidate], list[tuple[float, f
     det.judged = []
     replay_frames(drive_frames(r), v, cfg, make_tracker(v, cfg), pipeline=pipe)
     truth = [(f["time"], max(f["speed_mps"], 1.0)) for f in r.truth_features if f["anomaly"] and f["time"] is not None]
-    return det.judged, truth, det.threshold, det._nms_m
+    return det.judged, truth, det.threshold, det.nms_m
 
 
 def reports(judged: list[JudgedCandidate], known: list[tuple[float, float]], threshold: float,
             known_threshold: float, radius_m: float, nms_m: float) -> list[JudgedCandidate]:
-    """The detector's chaining of the candidates accepted under the prior."""
-    out: list[JudgedCandidate] = []
-    group: list[JudgedCandidate] = []
-    last = -np.inf
-    for c in judged:
-        near = any(abs(c.t_onset - t) * v < radius_m for t, v in known)
-        if c.p < (known_threshold if near else threshold):
-            continue
-        if group and c.s - last > nms_m:
-            out.append(max(group, key=lambda g: g.p))
-            group = []
-        group.append(c)
-        last = c.s
-    if group:
-        out.append(max(group, key=lambda g: g.p))
-    return out
+    """The detector's chaining (:func:`~onboard.detection.window.chain_best`) of the candidates
+    accepted under the prior: ``known_threshold`` within ``radius_m`` of a known anomaly."""
+    if not judged:
+        return []
+    thr = np.array([known_threshold if any(abs(c.t_onset - t) * v < radius_m for t, v in known) else threshold
+                    for c in judged])
+    s = np.array([c.s for c in judged])
+    p = np.array([c.p for c in judged])
+    return [judged[k] for k in chain_best(s, p, thr, nms_m)]
 
 
 def matched(reps: list[JudgedCandidate], truth: list[tuple[float, float]]) -> tuple[int, int]:
@@ -113,8 +106,9 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError:
         ap.error("--known and --known-threshold: comma lists of numbers")
     if not all(0 < f <= 1 for f in fracs) or not all(0 < t < 1 for t in thresholds) or args.jobs < 1 \
-            or not args.radius > 0:
-        ap.error("--known in (0, 1], --known-threshold in (0, 1), --radius > 0, --jobs >= 1")
+            or not args.radius > 0 or args.drives < 1 or not 0 <= args.off < 1 or not args.duration >= 30:
+        ap.error("--known in (0, 1], --known-threshold in (0, 1), --radius > 0, --jobs >= 1, --drives >= 1, "
+                 "--off in [0, 1), --duration >= 30")
     logging.basicConfig(level=logging.WARNING)
     for off in sorted({0.0, args.off}):
         specs = list(suite(args.drives, args.duration, seed0=args.seed0))

@@ -52,3 +52,11 @@ def test_the_prior_lowers_the_threshold_only_near_a_known_anomaly(cloud_prior):
     assert [r.s for r in cloud_prior.reports(judged, [(11.0, 10.0)], 0.45, 0.1, 8.0, 3.5)] == [300.0]
     # a report matching nothing is a false one
     assert cloud_prior.matched([c(50.0, 500.0, 0.9)], truth) == (0, 1)
+
+
+@pytest.mark.parametrize("argv", [["--drives", "0"], ["--off", "1.5"], ["--known", "x"], ["--known", "0"],
+                                  ["--known-threshold", "1"], ["--radius", "-2"], ["--jobs", "0"]])
+def test_cloud_prior_refuses_bad_arguments(cloud_prior, argv, capsys):
+    with pytest.raises(SystemExit) as e:
+        cloud_prior.main(argv)
+    assert e.value.code == 2 and "--" in capsys.readouterr().err

@@ -242,9 +242,10 @@ def window_features(layout: WindowLayout, i: int, t: np.ndarray, s: np.ndarray, 
     return np.concatenate(parts + [np.asarray(ctx, float)])
 
 
-def chain_best(s: np.ndarray, p: np.ndarray, threshold: float, nms_m: float) -> list[int]:
+def chain_best(s: np.ndarray, p: np.ndarray, threshold: float | np.ndarray, nms_m: float) -> list[int]:
     """Batch form of the streaming suppression: of the candidates (in odometer order) with
-    ``p ≥ threshold``, chains whose neighbours lie within ``nms_m`` keep their most probable one."""
+    ``p ≥ threshold`` (one threshold, or one per candidate), chains whose neighbours lie within
+    ``nms_m`` keep their most probable one."""
     out: list[int] = []
     best, last = None, -math.inf
     for k in np.nonzero(np.asarray(p) >= threshold)[0]:
@@ -405,6 +406,11 @@ class WindowDetector:
     @property
     def channels(self) -> tuple[str, ...]:
         return self.layout.channels
+
+    @property
+    def nms_m(self) -> float:
+        """How far apart (odometer, m) two accepted candidates must lie to be two reports."""
+        return self._nms_m
 
     def reset(self) -> None:
         """Forget the buffer and everything undecided (after a sensor outage)."""
