@@ -47,6 +47,10 @@ class DriveSpec:
     features: list[Feature] | None = None     # explicit features instead of random ones
     speed_mps: float | None = None            # constant speed instead of a profile
     seed: int = 0
+    #: the road (its profile, its random features, its route) from this seed instead of ``seed``: the
+    #: same road driven again, by another drive (speed, sensor noise and biases, GPS error and outages
+    #: from ``seed``); the road is then laid out for the longest drive the speeds allow
+    road_seed: int | None = None
     sim_dt: float = 0.001
     sample_period_s: float = 0.01
     start_time: float = 1_765_523_000.0
@@ -149,8 +153,17 @@ def route(spec: DriveSpec, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     the same place."""
     s = np.asarray(s, float)
     grid = np.arange(0.0, max(float(s.max()), 0.0) + 2.0, 0.5)
-    east, north = _route(grid, np.random.default_rng([spec.seed, 1]))
+    if spec.road_seed is not None:      # the same road for every drive: laid out as far as any drive goes
+        grid = np.arange(0.0, max(float(s.max()), road_length_m(spec, 0.0)) + 2.0, 0.5)
+    east, north = _route(grid, np.random.default_rng([spec.seed if spec.road_seed is None else spec.road_seed, 1]))
     return np.interp(s, grid, east), np.interp(s, grid, north)
+
+
+def road_length_m(spec: DriveSpec, start_m: float) -> float:
+    """How far a drive of ``spec`` can go from ``start_m``, and 50 m more: the length of the road
+    laid out for every drive of a ``road_seed``."""
+    vmax = float(spec.speed_mps) if spec.speed_mps is not None else float(spec.speed_range_mps[1])
+    return start_m + vmax * spec.duration_s + 50.0
 
 
 def _route(s: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
@@ -191,8 +204,12 @@ def road_inputs(spec: DriveSpec, plant_vehicle: Vehicle, rng: np.random.Generato
     v = speed_profile(spec, rng, n, dt)
     s = np.concatenate([[0.0], np.cumsum(v[:-1] * dt)]) + plant_vehicle.wheelbase_m + 5.0
     length = s[-1] + 50.0
+    road_rng = rng
+    if spec.road_seed is not None:     # the same road whatever this drive's speeds
+        length = road_length_m(spec, plant_vehicle.wheelbase_m + 5.0)
+        road_rng = np.random.default_rng([spec.road_seed, 2])
     dx = 0.01
-    left, right = iso8608_profile(length, dx, spec.road_class, rng)
+    left, right = iso8608_profile(length, dx, spec.road_class, road_rng)
     if spec.undulation is not None:
         amp, wl, *where = spec.undulation
         x = np.arange(len(left)) * dx
@@ -202,9 +219,9 @@ def road_inputs(spec: DriveSpec, plant_vehicle: Vehicle, rng: np.random.Generato
             swell *= np.clip(np.minimum(x - x0, x1 - x) / wl, 0.0, 1.0)
         left, right = left + swell, right + swell
     road = Road(dx, left, right)
-    feats = spec.features if spec.features is not None else random_features(spec, s[-1], rng)
+    feats = spec.features if spec.features is not None else random_features(spec, length - 50.0, road_rng)
     for f in feats:
-        add_feature(road, f, rng)
+        add_feature(road, f, road_rng)
     R = plant_vehicle.effective_radius_m
     envl = envelope(road.left, dx, R)
     envr = envelope(road.right, dx, R)
@@ -309,16 +326,23 @@ def simulate_drive(spec: DriveSpec, plant_vehicle: Vehicle, sensors_vehicle: Veh
 
     # ---- ground truth
     tlat, tlon = enu_to_latlon(east, north, spec.origin_latlon)
+    xf = np.array([f.x_start_m for f in road.features], float)
+    if spec.road_seed is not None:     # the whole road is laid out: every feature has its place
+        flat, flon = enu_to_latlon(*route(spec, xf), spec.origin_latlon) if len(xf) else (xf, xf)
+    else:                              # the drive's stretch of road (a feature beyond it: at its end)
+        flat, flon = np.interp(xf, s, tlat), np.interp(xf, s, tlon)
     sim_t = spec.start_time + (np.arange(n) + 1) * dt
     truth = []
-    for f in road.features:
+    for i, f in enumerate(road.features):
         k = int(np.searchsorted(s, f.x_start_m))
         inside = k < n and s[0] <= f.x_start_m
         truth.append({
             "kind": f.kind, "anomaly": f.is_anomaly, "side": f.side, "x_m": f.x_start_m,
             "length_m": f.length_m, "height_m": f.height_m,
             "time": float(sim_t[min(k, n - 1)]) if inside else None,
-            "lat": float(tlat[min(k, n - 1)]), "lon": float(tlon[min(k, n - 1)]),
+            # where the feature starts on the road (not where this drive's step first passed it): the
+            # same place for every drive of a road_seed
+            "lat": float(flat[i]), "lon": float(flon[i]),
             "speed_mps": float(v[min(k, n - 1)]),
         })
     traces = {
