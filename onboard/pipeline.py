@@ -21,6 +21,11 @@ Per tick:
 4. x̂ (JDP or KF), ŵ = [v̂₁, v̂₂] (observer 3.5), the odometer and GPS track;
 5. Algorithm 3.1 and the roughness accumulator; detections wait for a GPS fix
    after them (at most ``gps_wait_s``) and become reports.
+
+The cloud's map of confirmed anomalies (:meth:`OnboardPipeline.set_known_anomalies`, a file in
+replay or the map the link downloads live) reaches the learned decision through the GPS track: a
+candidate is near a known anomaly when the position of its onset, on the track, lies within
+``detector.known_radius_m`` of one, and is then judged against ``detector.known_threshold``.
 """
 from __future__ import annotations
 
@@ -34,6 +39,7 @@ import numpy as np
 
 from onboard.config import PipelineConfig
 from onboard.detection.algorithm31 import AnomalyDetector, Detection
+from onboard.detection.known import KnownAnomalies
 from onboard.detection.roughness import RoughnessAccumulator, RoughnessSegment
 from onboard.detection.select import make_detector
 from onboard.detection.window import WindowDetector
@@ -71,6 +77,7 @@ class PipelineStats:
     reports: int = 0
     unlocated: int = 0
     dead_reckoned: int = 0
+    known_accepted: int = 0              # candidates accepted only because the cloud's map has an anomaly there
     by_label: dict[str, int] = field(default_factory=dict)
 
 
@@ -103,6 +110,31 @@ class OnboardPipeline:
         self._last_fix_age_key: float | None = None
         self._mode = vehicle.default_mode
         self._y = np.zeros(len(self.outputs))
+        self.known: KnownAnomalies | None = None
+
+    def set_known_anomalies(self, known: KnownAnomalies | None) -> bool:
+        """Use the cloud's map of confirmed anomalies from now on (None: no map). Returns whether the
+        decision uses it: only the learned one can (its probability has a lower threshold to go to),
+        and not with ``detector.known_threshold = 0``."""
+        self.known = known
+        det = self.detector
+        uses = (known is not None and len(known) > 0 and self.cfg.detector.known_threshold > 0
+                and isinstance(det, WindowDetector) and det.model is not None)
+        if isinstance(det, WindowDetector):
+            det.known_threshold_at = self._known_threshold if uses else None
+        if known is not None and len(known) and not uses:
+            log.warning("the cloud's map (%d anomalies) is not used: it needs the learned decision and "
+                        "detector.known_threshold > 0", len(known))
+        return uses
+
+    def _known_threshold(self, s: float) -> float | None:
+        """The threshold at odometer ``s`` (a candidate's onset) where the map has a confirmed anomaly
+        within ``known_radius_m`` of its position on the GPS track; None elsewhere."""
+        pos = self.gps.position(s)
+        if pos is None or self.known is None:
+            return None
+        dc = self.cfg.detector
+        return dc.known_threshold if self.known.within(pos.lat, pos.lon, dc.known_radius_m) is not None else None
 
     @staticmethod
     def wanted_signals(vehicle: Vehicle) -> list[str]:
@@ -167,6 +199,8 @@ class OnboardPipeline:
             if dets:
                 st.detections += len(dets)
                 self._pending.extend(dets)
+                if self.known is not None:
+                    st.known_accepted = getattr(self.detector.stats, "known_accepted", 0)
             segs = self.roughness.step(t, s, v, w1, w2)
             if segs:
                 out.segments = [self._locate(g) for g in segs]
@@ -201,6 +235,7 @@ class OnboardPipeline:
         out = TickOutput(t=t, active=False, mode=self._mode)
         dets = self.detector.flush()
         self.stats.detections += len(dets)
+        self.stats.known_accepted = getattr(self.detector.stats, "known_accepted", 0)
         self._pending.extend(dets)
         out.segments = [self._locate(g) for g in self.roughness.flush()]
         out.reports = self._resolve(t, final=True)

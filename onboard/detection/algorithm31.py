@@ -101,12 +101,20 @@ class DetectorConfig:
     decision: str = "auto"
     model: str = ""                  # model file for the learned decision; "" = the shipped one for the car's sensors
     model_threshold: float = 0.0     # its probability threshold; 0 = the one the model was calibrated with
+    # the cloud's map (onboard/detection/known.py): a candidate whose onset lies within known_radius_m of a
+    # confirmed anomaly is judged against known_threshold (the learned decision; 0 = ignore the map)
+    known_threshold: float = 0.1
+    known_radius_m: float = 8.0
 
     def __post_init__(self) -> None:
         if self.decision not in ("auto", "thresholds", "learned"):
             raise ConfigError(f"detector.decision: must be 'auto', 'thresholds' or 'learned', got {self.decision!r}")
         if not 0.0 <= self.model_threshold < 1.0:
             raise ConfigError(f"detector.model_threshold: must be in [0, 1), got {self.model_threshold}")
+        if not 0.0 <= self.known_threshold < 1.0:
+            raise ConfigError(f"detector.known_threshold: must be in [0, 1), got {self.known_threshold}")
+        if not self.known_radius_m > 0:
+            raise ConfigError(f"detector.known_radius_m: must be > 0, got {self.known_radius_m}")
         n = len(self.speeds_mps)
         if n == 0 or len(self.th1_mps) != n or len(self.th2_mps) != n:
             raise ConfigError("detector: speeds_mps, th1_mps and th2_mps must be non-empty and of equal length")

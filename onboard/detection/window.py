@@ -22,7 +22,9 @@ thesis proposes "machine learning techniques to determine optimal thresholds"
    kind of feature (:mod:`onboard.detection.templates`: small and large
    potholes and sunk manholes on either side, bumps, joints), which tell a
    small pothole from a sunk manhole where a plain window of samples cannot;
-   the model's probability against its threshold;
+   the model's probability against its threshold — or, where the caller says a confirmed
+   anomaly of the cloud's map lies at the candidate's onset (:attr:`WindowDetector.known_threshold_at`,
+   :mod:`onboard.detection.known`), against the lower threshold it gives there;
 3. accepted candidates closer than ``nms_m`` (a pothole and its rear-axle
    echo, 2.87 m on) keep the most probable one; on a car whose wheelbase is
    longer than the training car's, ``nms_m`` grows by the difference and an
@@ -50,7 +52,7 @@ import math
 from collections import deque
 from dataclasses import asdict, dataclass, field
 from functools import cached_property
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
@@ -267,6 +269,7 @@ class WindowStats:
     suppressed: int = 0
     reported: int = 0
     echoes_suppressed: int = 0     # accepted where the rear axle met a reported one (a longer car than the training car)
+    known_accepted: int = 0        # accepted only because the cloud's map has a confirmed anomaly there
 
 
 def trained_wheelbase(model: TreeEnsemble, rear_bank: TemplateBank | None = None) -> float | None:
@@ -401,6 +404,10 @@ class WindowDetector:
         self.collected: list[CollectedCandidate] = []
         #: set to a list to have every judged candidate recorded there (benchmarks/cloud_prior.py); None: not
         self.judged: list[JudgedCandidate] | None = None
+        #: the cloud's map, as the caller places it: given the odometer of a candidate's onset, the
+        #: threshold to judge it against there (a confirmed anomaly lies at it), or None for the
+        #: model's own. Called only for a candidate below the model's threshold. None: no map.
+        self.known_threshold_at: Callable[[float], float | None] | None = None
         self.reset()
 
     @property
@@ -540,13 +547,20 @@ class WindowDetector:
             return []
         p = self.model.probability(x)
         assert self.threshold is not None       # a model's threshold is set in __init__
+        det: Detection | None = None
         if self.judged is not None:
-            seen = self._detection(i, t, s, v, w, x)
-            self.judged.append(JudgedCandidate(seen.t_onset, float(s[i]), float(p), seen.label))
+            det = self._detection(i, t, s, v, w, x)
+            self.judged.append(JudgedCandidate(det.t_onset, float(s[i]), float(p), det.label))
         if p < self.threshold:
-            return []
+            if self.known_threshold_at is None:
+                return []
+            det = det or self._detection(i, t, s, v, w, x)
+            known = self.known_threshold_at(det.s_onset)
+            if known is None or p < known:
+                return []
+            self.stats.known_accepted += 1
         self.stats.accepted += 1
-        det = self._detection(i, t, s, v, w, x)
+        det = det or self._detection(i, t, s, v, w, x)
         out: list[Detection] = []
         if self._group and c.s - self._group_last_s > self._nms_m:
             if c.s - self._group_first_s <= self._echo_to_m:      # the rear axle meeting the group's feature
