@@ -66,11 +66,15 @@ def cmd_onboard_replay(args: argparse.Namespace) -> int:
     smap = load_signal_map(args.signal_map) if args.signal_map else None
     if smap is not None and not args.dbc:
         raise V2C2VError("--signal-map needs --dbc (the DBC its names refer to)")
+    known = None
+    if args.known_clusters:
+        from onboard.known_map import load_cluster_map
+        known = load_cluster_map(args.known_clusters).known
     path = Path(args.log)
     bar, update = _progress_bar(_log_duration(path), path.name)
     try:
         res = replay_file(path, vehicle, cfg, dbc_path=args.dbc, signal_map=smap, keep_traces=bool(args.plot),
-                          progress=update, record=args.record)
+                          progress=update, record=args.record, known=known)
     finally:
         bar.close()
     if args.reports_out:
@@ -288,6 +292,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--vehicle-id", help="vehicle_id for the reports (default from config)")
     r.add_argument("--plot", help="write estimator traces to this PNG")
     r.add_argument("--record", help="record frames, estimates and reports to this MCAP file")
+    r.add_argument("--known-clusters", metavar="GEOJSON",
+                   help="the cloud's map (a cluster snapshot, GET /clusters): candidates at its main clusters are "
+                        "judged against detector.known_threshold")
     r.set_defaults(func=cmd_onboard_replay, one_core=True)
 
     o = ob.add_parser("run", help="the live runtime on a CAN bus (SocketCAN or python-can virtual)")

@@ -29,6 +29,7 @@ import numpy as np
 
 from dbc import DBC_PATH
 from onboard.config import PipelineConfig
+from onboard.detection.known import KnownAnomalies
 from onboard.detection.roughness import RoughnessSegment
 from onboard.logclock import ClockStep, SteadyClock
 from onboard.pipeline import OnboardPipeline, PipelineStats
@@ -61,6 +62,7 @@ class ReplayResult:
                 "paused_ticks": self.pipeline.paused_ticks, "reports": len(self.reports),
                 "unlocated_detections": self.pipeline.unlocated,
                 "reports_by_label": dict(sorted(self.pipeline.by_label.items())),
+                "accepted_near_known_anomalies": self.pipeline.known_accepted,
                 "roughness_segments": len(self.segments)}
 
 
@@ -108,7 +110,7 @@ def replay_frames(frames: Iterable[can.Message], vehicle: Vehicle, cfg: Pipeline
     """
     with one_core():
         if schedule is not None:
-            return _replay_schedule(schedule, vehicle, cfg, tracker, keep_traces, recorder)
+            return _replay_schedule(schedule, vehicle, cfg, tracker, keep_traces, recorder, pipeline)
         return _replay_grid(frames, vehicle, cfg, tracker, keep_traces, progress, recorder, pipeline)
 
 
@@ -246,9 +248,9 @@ def _collect(out, t: float, recorder, reports: list, segments: list, tr: dict | 
 
 
 def _replay_schedule(schedule, vehicle: Vehicle, cfg: PipelineConfig, tracker: SignalTracker, keep_traces: bool,
-                     recorder) -> ReplayResult:
+                     recorder, pipeline: OnboardPipeline | None = None) -> ReplayResult:
     times, groups = schedule
-    pipe = OnboardPipeline(vehicle, cfg)
+    pipe = pipeline or OnboardPipeline(vehicle, cfg)
     reports: list[Report] = []
     segments: list[RoughnessSegment] = []
     tr: dict[str, list] = {"t": [], "x": [], "w": [], "mode": []}
@@ -272,8 +274,10 @@ def _replay_schedule(schedule, vehicle: Vehicle, cfg: PipelineConfig, tracker: S
 
 def replay_file(path: str | Path, vehicle: Vehicle, cfg: PipelineConfig, *, dbc_path: str | Path | None = None,
                 signal_map: SignalMap | None = None, keep_traces: bool = False,
-                progress: Callable[[float], None] | None = None, record: str | Path | None = None) -> ReplayResult:
-    """Replay a log file (candump/ASC/BLF/MCAP); an MCAP with recorded ticks replays them exactly."""
+                progress: Callable[[float], None] | None = None, record: str | Path | None = None,
+                known: KnownAnomalies | None = None) -> ReplayResult:
+    """Replay a log file (candump/ASC/BLF/MCAP); an MCAP with recorded ticks replays them exactly.
+    ``known``: the cloud's map of confirmed anomalies (:meth:`OnboardPipeline.set_known_anomalies`)."""
     from replay.logs import read_log
     db = load_dbc(dbc_path) if dbc_path is not None else None
     tracker = make_tracker(vehicle, cfg, db, signal_map)
@@ -286,7 +290,12 @@ def replay_file(path: str | Path, vehicle: Vehicle, cfg: PipelineConfig, *, dbc_
         from replay.mcap_io import McapRecorder
         recorder = McapRecorder(record)
     try:
-        return replay_frames(read_log(path), vehicle, cfg, tracker, keep_traces, progress, recorder, schedule)
+        pipe = None
+        if known is not None:
+            pipe = OnboardPipeline(vehicle, cfg)
+            pipe.set_known_anomalies(known)
+        return replay_frames(read_log(path), vehicle, cfg, tracker, keep_traces, progress, recorder, schedule,
+                             pipeline=pipe)
     finally:
         if recorder is not None:
             recorder.close()

@@ -1,0 +1,92 @@
+"""Read the cloud's anomaly map (a cluster snapshot) for the car: ``--known-clusters FILE``.
+
+The format is the cluster contract (``../shared/contracts/reports.md``, "Cluster snapshots"): a
+GeoJSON FeatureCollection, one Point feature per cluster, as ``GET /clusters`` and
+``v2c2v cloud cluster --snapshot-out`` write it. The car keeps the ``main`` clusters (the ones the
+cloud shares with vehicles) and skips outliers. A feature that breaks the contract is skipped with
+its reason logged (the others are kept); a file that is not JSON or not a FeatureCollection is
+refused with a :class:`~onboard.errors.ConfigError` naming it.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from onboard.detection.known import KnownAnomalies, KnownAnomaly
+from onboard.errors import ConfigError
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class MapLoad:
+    """What a cluster snapshot gave: the main clusters, and how many features were left out."""
+
+    known: KnownAnomalies
+    outliers: int = 0
+    broken: int = 0
+
+
+def _anomaly(feat: Any) -> KnownAnomaly | str:
+    """The feature's main cluster, or the reason it is not one ("outlier" for an o-cluster)."""
+    if not isinstance(feat, dict) or feat.get("type") != "Feature":
+        return "not a GeoJSON Feature"
+    geom, props = feat.get("geometry"), feat.get("properties")
+    if not isinstance(geom, dict) or geom.get("type") != "Point":
+        return "geometry: not a Point"
+    if not isinstance(props, dict):
+        return "properties: missing"
+    coords = geom.get("coordinates")
+    if not (isinstance(coords, list) and len(coords) >= 2
+            and all(isinstance(c, (int, float)) and not isinstance(c, bool) for c in coords[:2])):
+        return "coordinates: must be [lon, lat] numbers"
+    lon, lat = float(coords[0]), float(coords[1])
+    if not (math.isfinite(lon) and math.isfinite(lat) and abs(lon) <= 180 and abs(lat) <= 90):
+        return f"coordinates: [{lon}, {lat}] out of range"
+    kind = props.get("kind")
+    if kind == "outlier":
+        return "outlier"
+    if kind != "main":
+        return f"kind: must be 'main' or 'outlier', got {kind!r}"
+    cid = props.get("cluster_id")
+    if not isinstance(cid, str) or not cid:
+        return "cluster_id: must be a non-empty string"
+    label = props.get("label", "")
+    return KnownAnomaly(cid, lat, lon, label if isinstance(label, str) else "")
+
+
+def parse_cluster_map(obj: Any, source: str = "cluster map") -> MapLoad:
+    """The main clusters of a decoded cluster snapshot (see the module docstring)."""
+    if not isinstance(obj, dict) or obj.get("type") != "FeatureCollection" or not isinstance(obj.get("features"), list):
+        raise ConfigError(f"{source}: not a GeoJSON FeatureCollection with a features list")
+    keep: list[KnownAnomaly] = []
+    outliers = broken = 0
+    for k, feat in enumerate(obj["features"]):
+        got = _anomaly(feat)
+        if isinstance(got, KnownAnomaly):
+            keep.append(got)
+        elif got == "outlier":
+            outliers += 1
+        else:
+            broken += 1
+            log.warning("%s: feature %d skipped: %s", source, k, got)
+    return MapLoad(KnownAnomalies(keep), outliers, broken)
+
+
+def load_cluster_map(path: str | Path) -> MapLoad:
+    """Read a cluster snapshot file (GeoJSON); :class:`ConfigError` if it cannot be read or is not one."""
+    p = Path(path)
+    try:
+        obj = json.loads(p.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ConfigError(f"{p}: cannot read the cluster map: {exc.strerror or exc}") from None
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ConfigError(f"{p}: the cluster map is not JSON: {exc}") from None
+    got = parse_cluster_map(obj, str(p))
+    log.info("%s: %d main clusters (%d outliers, %d broken features skipped)", p, len(got.known), got.outliers,
+             got.broken)
+    return got

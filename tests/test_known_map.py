@@ -1,0 +1,185 @@
+"""The cloud's map in the car: reading a cluster snapshot, placing a candidate on it, and the learned
+decision's lower threshold at a confirmed anomaly (onboard/detection/known.py, onboard/known_map.py)."""
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from onboard.config import PipelineConfig, parse_config
+from onboard.detection.known import EARTH_R, KnownAnomalies, KnownAnomaly
+from onboard.errors import ConfigError
+from onboard.known_map import load_cluster_map, parse_cluster_map
+from onboard.pipeline import OnboardPipeline
+from onboard.replay_run import make_tracker, replay_frames
+from onboard.vehicle import load_vehicle
+from replay.logs import drive_frames, write_log
+from replay.sim.drive import DriveSpec, simulate_drive
+from replay.sim.scoring import score
+
+LAT0, LON0 = 42.3, -83.2
+
+
+def north(lat: float, metres: float) -> float:
+    return lat + math.degrees(metres / EARTH_R)
+
+
+def east(lat: float, lon: float, metres: float) -> float:
+    return lon + math.degrees(metres / (EARTH_R * math.cos(math.radians(lat))))
+
+
+def feature(lat: float, lon: float, kind: str = "main", cid: str = "c-000001", label: str = "small_pothole_left"):
+    return {"type": "Feature", "geometry": {"type": "Point", "coordinates": [lon, lat]},
+            "properties": {"cluster_id": cid, "kind": kind, "weight": 12.0, "created": 1765497600.0,
+                           "label": label, "cov_deg2": [[1e-10, 0.0], [0.0, 1e-10]], "report_count": 12}}
+
+
+def test_distances_to_the_known_anomalies_are_metres_on_the_ground():
+    m = KnownAnomalies([KnownAnomaly("a", LAT0, LON0), KnownAnomaly("b", north(LAT0, 100.0), east(LAT0, LON0, 30.0))])
+    hit, d = m.nearest(north(LAT0, 5.0), LON0)
+    assert hit.cluster_id == "a" and d == pytest.approx(5.0, abs=0.01)
+    hit, d = m.nearest(north(LAT0, 96.0), east(LAT0, LON0, 33.0))
+    assert hit.cluster_id == "b" and d == pytest.approx(5.0, abs=0.02)
+    assert m.within(north(LAT0, 7.9), LON0, 8.0).cluster_id == "a"
+    assert m.within(north(LAT0, 8.1), LON0, 8.0) is None
+    assert KnownAnomalies([]).nearest(LAT0, LON0) is None and KnownAnomalies([]).within(LAT0, LON0, 8.0) is None
+    with pytest.raises(ValueError, match="not a place"):
+        KnownAnomalies([KnownAnomaly("x", float("nan"), LON0)])
+
+
+def test_a_cluster_snapshot_gives_its_main_clusters_and_skips_the_rest_with_reasons(caplog):
+    snap = {"type": "FeatureCollection", "features": [
+        feature(LAT0, LON0, cid="c-1"), feature(LAT0, LON0, kind="outlier", cid="c-2"),
+        feature(95.0, LON0, cid="c-3"), {"type": "Feature", "geometry": {"type": "LineString"}, "properties": {}},
+        feature(LAT0, LON0, kind="sometimes", cid="c-4"), "not a feature",
+        {**feature(LAT0, LON0), "properties": {**feature(LAT0, LON0)["properties"], "cluster_id": ""}}]}
+    with caplog.at_level(logging.WARNING):
+        got = parse_cluster_map(snap, "snap.geojson")
+    assert [a.cluster_id for a in got.known.anomalies] == ["c-1"] and got.known.anomalies[0].label == "small_pothole_left"
+    assert got.outliers == 1 and got.broken == 5
+    for reason in ("out of range", "not a Point", "kind: must be", "not a GeoJSON Feature", "cluster_id"):
+        assert reason in caplog.text
+    with pytest.raises(ConfigError, match="FeatureCollection"):
+        parse_cluster_map({"type": "Feature"}, "x")
+    with pytest.raises(ConfigError, match="FeatureCollection"):
+        parse_cluster_map([], "x")
+
+
+def test_a_broken_map_file_is_refused_with_its_name(tmp_path):
+    bad = tmp_path / "map.geojson"
+    bad.write_text('{"type": "FeatureCollection", "features": [')
+    with pytest.raises(ConfigError, match="map.geojson.*not JSON"):
+        load_cluster_map(bad)
+    with pytest.raises(ConfigError, match="cannot read"):
+        load_cluster_map(tmp_path / "missing.geojson")
+    good = tmp_path / "good.geojson"
+    good.write_text(json.dumps({"type": "FeatureCollection", "features": [feature(LAT0, LON0)]}))
+    assert len(load_cluster_map(good).known) == 1
+
+
+@pytest.mark.parametrize("table,match", [({"known_threshold": 1.0}, "known_threshold"),
+                                         ({"known_threshold": -0.1}, "known_threshold"),
+                                         ({"known_radius_m": 0.0}, "known_radius_m"),
+                                         ({"known_radius_m": "8"}, "known_radius_m")])
+def test_bad_map_settings_are_refused(table, match):
+    with pytest.raises(ConfigError, match=match):
+        parse_config({"detector": table})
+
+
+@pytest.fixture(scope="module")
+def drive():
+    """A class-C drive (small potholes the model is least sure of) and its replay without a map."""
+    v, cfg = load_vehicle(), PipelineConfig()
+    r = simulate_drive(DriveSpec(duration_s=60.0, seed=7, road_class="C", speed_range_mps=(15, 25)), v, v)
+    frames = drive_frames(r)
+    plain = replay_frames(frames, v, cfg, make_tracker(v, cfg))
+    return v, cfg, r, frames, plain
+
+
+def with_map(drive, known: KnownAnomalies, **detector):
+    v, cfg, _, frames, _ = drive
+    c = dataclasses.replace(cfg, detector=dataclasses.replace(cfg.detector, **detector))
+    pipe = OnboardPipeline(v, c)
+    assert pipe.set_known_anomalies(known)
+    return replay_frames(frames, v, c, make_tracker(v, c), pipeline=pipe), pipe
+
+
+def test_a_map_of_the_true_anomalies_finds_more_of_them_and_reports_nothing_else(drive):
+    v, cfg, r, frames, plain = drive
+    truth = [f for f in r.truth_features if f["anomaly"] and f["time"] is not None]
+    known = KnownAnomalies([KnownAnomaly(f"c-{k}", f["lat"], f["lon"]) for k, f in enumerate(truth)])
+    got, pipe = with_map(drive, known, known_threshold=0.05)
+    before, after = score(r.truth_features, [x.to_dict() for x in plain.reports]), \
+        score(r.truth_features, [x.to_dict() for x in got.reports])
+    assert before["tp"] < before["n_true"], "the drive should leave anomalies unfound without the map"
+    assert after["tp"] > before["tp"] and after["fp"] <= before["fp"]
+    assert got.pipeline.known_accepted == pipe.detector.stats.known_accepted > 0
+    assert got.summary()["accepted_near_known_anomalies"] == got.pipeline.known_accepted
+    # every report the map did not need is still there, at the same time
+    assert {round(x.time, 3) for x in plain.reports} <= {round(x.time, 3) for x in got.reports}
+
+
+def test_a_map_elsewhere_changes_no_report(drive):
+    v, cfg, r, frames, plain = drive
+    truth = [f for f in r.truth_features if f["anomaly"] and f["time"] is not None]
+    # the same anomalies 30 m to the east of the road: near no candidate
+    known = KnownAnomalies([KnownAnomaly(f"c-{k}", f["lat"], east(f["lat"], f["lon"], 30.0))
+                            for k, f in enumerate(truth)])
+    got, pipe = with_map(drive, known, known_threshold=0.05)
+    assert [x.to_dict() for x in got.reports] == [x.to_dict() for x in plain.reports]
+    assert pipe.detector.stats.known_accepted == 0
+
+
+def test_the_map_is_not_used_by_the_thresholds_decision_or_with_known_threshold_0(drive, caplog):
+    v, cfg, *_ = drive
+    known = KnownAnomalies([KnownAnomaly("c-1", LAT0, LON0)])
+    thr = dataclasses.replace(cfg, detector=dataclasses.replace(cfg.detector, decision="thresholds"))
+    with caplog.at_level(logging.WARNING):
+        assert not OnboardPipeline(v, thr).set_known_anomalies(known)
+    assert "not used" in caplog.text
+    off = dataclasses.replace(cfg, detector=dataclasses.replace(cfg.detector, known_threshold=0.0))
+    pipe = OnboardPipeline(v, off)
+    assert not pipe.set_known_anomalies(known) and pipe.detector.known_threshold_at is None
+    pipe = OnboardPipeline(v, cfg)
+    assert pipe.set_known_anomalies(known) and pipe.detector.known_threshold_at is not None
+    assert not pipe.set_known_anomalies(None) and pipe.detector.known_threshold_at is None
+
+
+def test_replay_cli_reads_the_map_and_refuses_a_broken_one(drive, tmp_path):
+    v, cfg, r, frames, plain = drive
+    log_path = tmp_path / "drive.log"
+    write_log(frames, log_path)
+    truth = [f for f in r.truth_features if f["anomaly"] and f["time"] is not None]
+    snap = tmp_path / "clusters.geojson"
+    snap.write_text(json.dumps({"type": "FeatureCollection",
+                                "features": [feature(f["lat"], f["lon"], cid=f"c-{k}") for k, f in enumerate(truth)]}))
+    cmd = [sys.executable, "-m", "onboard.cli", "onboard", "replay", str(log_path), "--known-clusters", str(snap),
+           "--reports-out", str(tmp_path / "r.jsonl")]
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    summary = json.loads(out.stdout[out.stdout.index("{"):])
+    assert summary["accepted_near_known_anomalies"] >= 0 and summary["reports"] >= len(plain.reports)
+    snap.write_text("{not json")
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert out.returncode != 0 and "clusters.geojson" in out.stderr and "not JSON" in out.stderr
+    assert "Traceback" not in out.stderr
+
+
+def test_the_same_road_driven_again_keeps_its_features_and_route():
+    v = load_vehicle()
+    a = simulate_drive(DriveSpec(duration_s=40.0, seed=1, road_seed=77), v, v)
+    b = simulate_drive(DriveSpec(duration_s=40.0, seed=2, road_seed=77), v, v)
+    c = simulate_drive(DriveSpec(duration_s=40.0, seed=1, road_seed=78), v, v)
+    key = lambda r: [(f["kind"], round(f["x_m"], 6), round(f["lat"], 9), round(f["lon"], 9)) for f in r.truth_features]
+    assert key(a) == key(b) and key(a) != key(c)
+    assert not (a.signals["VehicleSpeed"] == b.signals["VehicleSpeed"]).all()    # another drive over it
+    assert (a.road.left[:100_000] == b.road.left[:100_000]).all()
+    # without a road seed the road is the drive's own
+    d = simulate_drive(DriveSpec(duration_s=40.0, seed=2), v, v)
+    assert key(d) != key(b)
