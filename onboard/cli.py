@@ -184,6 +184,10 @@ def cmd_onboard_run(args: argparse.Namespace) -> int:
     mode = vehicle.default_mode if args.mode is None else args.mode
     if not 0 <= mode < vehicle.n_modes:
         raise V2C2VError(f"--mode {mode} not in 0..{vehicle.n_modes - 1}")
+    known = None
+    if args.known_clusters:
+        from onboard.known_map import load_cluster_map
+        known = load_cluster_map(args.known_clusters).known
     out = open(args.reports_out, "a") if args.reports_out else None
     link = None
     if args.broker:
@@ -207,6 +211,8 @@ def cmd_onboard_run(args: argparse.Namespace) -> int:
     hooks = RuntimeHooks(on_report=on_report, on_segment=link.on_segment if link else None,
                          on_tick=link.on_tick if link else None)
     rt = OnboardRuntime(vehicle, cfg, port, FixedModeSource(mode), hooks, record=args.record)
+    if known is not None:
+        rt.pipeline.set_known_anomalies(known)
     if link is not None and args.cloud_modes:
         rt.mode_source = link.mode_source(rt)
     rt.install_signal_handlers()
@@ -310,6 +316,9 @@ def build_parser() -> argparse.ArgumentParser:
     o.add_argument("--broker", help="mqtt://HOST:PORT: upload reports and roughness through the outbox")
     o.add_argument("--outbox", help="the durable outbox (SQLite) for --broker")
     o.add_argument("--cloud-modes", action="store_true", help="send mode requests; apply fresh cloud mode commands")
+    o.add_argument("--known-clusters", metavar="GEOJSON",
+                   help="the cloud's cluster map (GeoJSON snapshot): candidates near its main clusters are "
+                        "judged against detector.known_threshold")
     o.set_defaults(func=cmd_onboard_run, one_core=True)
 
     rp = sub.add_parser("replay", help="logs onto a bus").add_subparsers(dest="replay_cmd", required=True)

@@ -22,8 +22,8 @@ Per tick:
 5. Algorithm 3.1 and the roughness accumulator; detections wait for a GPS fix
    after them (at most ``gps_wait_s``) and become reports.
 
-The cloud's map of confirmed anomalies (:meth:`OnboardPipeline.set_known_anomalies`, a file in
-replay or the map the link downloads live) reaches the learned decision through the GPS track: a
+The cloud's map of confirmed anomalies (:meth:`OnboardPipeline.set_known_anomalies`; the
+``--known-clusters`` snapshot of ``onboard replay`` and ``onboard run``) reaches the learned decision through the GPS track: a
 candidate is near a known anomaly when the position of its onset, on the track, lies within
 ``detector.known_radius_m`` of one, and is then judged against ``detector.known_threshold``.
 """
@@ -122,7 +122,11 @@ class OnboardPipeline:
                 and isinstance(det, WindowDetector) and det.model is not None)
         if isinstance(det, WindowDetector):
             det.known_threshold_at = self._known_threshold if uses else None
-        if known is not None and len(known) and not uses:
+        if uses:
+            assert known is not None
+            log.info("the cloud's map: %d confirmed anomalies; a candidate within %.0f m of one is judged "
+                     "against %.2f", len(known), self.cfg.detector.known_radius_m, self.cfg.detector.known_threshold)
+        elif known is not None and len(known):
             log.warning("the cloud's map (%d anomalies) is not used: it needs the learned decision and "
                         "detector.known_threshold > 0", len(known))
         return uses

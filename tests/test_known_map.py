@@ -8,10 +8,12 @@ import logging
 import math
 import subprocess
 import sys
+import uuid
 from pathlib import Path
 
 import pytest
 
+from onboard.cli import main
 from onboard.config import PipelineConfig, parse_config
 from onboard.detection.known import EARTH_R, KnownAnomalies, KnownAnomaly
 from onboard.errors import ConfigError
@@ -159,12 +161,17 @@ def test_replay_cli_reads_the_map_and_refuses_a_broken_one(drive, tmp_path):
     snap = tmp_path / "clusters.geojson"
     snap.write_text(json.dumps({"type": "FeatureCollection",
                                 "features": [feature(f["lat"], f["lon"], cid=f"c-{k}") for k, f in enumerate(truth)]}))
+    conf = tmp_path / "pipeline.toml"
+    conf.write_text("[detector]\nknown_threshold = 0.05\n")
     cmd = [sys.executable, "-m", "onboard.cli", "onboard", "replay", str(log_path), "--known-clusters", str(snap),
-           "--reports-out", str(tmp_path / "r.jsonl")]
+           "--config", str(conf), "--reports-out", str(tmp_path / "r.jsonl")]
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
     summary = json.loads(out.stdout[out.stdout.index("{"):])
-    assert summary["accepted_near_known_anomalies"] >= 0 and summary["reports"] >= len(plain.reports)
+    # the same as the map given in the process (a log of the drive, not its frames: the same figures)
+    ref, _ = with_map(drive, parse_cluster_map(json.loads(snap.read_text()), "snap").known, known_threshold=0.05)
+    assert summary["accepted_near_known_anomalies"] == ref.pipeline.known_accepted > 0
+    assert summary["reports"] == len(ref.reports) > len(plain.reports)
     snap.write_text("{not json")
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert out.returncode != 0 and "clusters.geojson" in out.stderr and "not JSON" in out.stderr
@@ -183,3 +190,19 @@ def test_the_same_road_driven_again_keeps_its_features_and_route():
     # without a road seed the road is the drive's own
     d = simulate_drive(DriveSpec(duration_s=40.0, seed=2), v, v)
     assert key(d) != key(b)
+
+
+def test_the_live_runtime_takes_the_map_and_refuses_a_broken_one(tmp_path, caplog, capsys):
+    snap = tmp_path / "clusters.geojson"
+    snap.write_text(json.dumps({"type": "FeatureCollection", "features": [feature(LAT0, LON0, cid="c-1")]}))
+    ch = f"known-{uuid.uuid4().hex[:8]}"
+    args = ["onboard", "run", "--interface", "virtual", "--channel", ch, "--duration", "0.5", "--known-clusters"]
+    with caplog.at_level(logging.INFO):
+        assert main(args + [str(snap)]) == 0
+    assert "the cloud's map: 1 confirmed anomalies" in caplog.text
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["pipeline"]["known_accepted"] == 0
+    snap.write_text('{"type": "FeatureCollection"')
+    caplog.clear()
+    assert main(args + [str(snap)]) == 2
+    assert "clusters.geojson: the cluster map is not JSON" in caplog.text
