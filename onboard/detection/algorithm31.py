@@ -102,8 +102,9 @@ class DetectorConfig:
     model: str = ""                  # model file for the learned decision; "" = the shipped one for the car's sensors
     model_threshold: float = 0.0     # its probability threshold; 0 = the one the model was calibrated with
     # the cloud's map (onboard/detection/known.py): a candidate whose onset lies within known_radius_m of a
-    # confirmed anomaly is judged against known_threshold (the learned decision; 0 = ignore the map)
-    known_threshold: float = 0.1
+    # confirmed anomaly is judged against known_threshold (the learned decision; 0 = ignore the map).
+    # 0.2: benchmarks/cloud_map.py measured +0.027 recall at no cost in precision (0.1: +0.038, -0.005)
+    known_threshold: float = 0.2
     known_radius_m: float = 8.0
 
     def __post_init__(self) -> None:
