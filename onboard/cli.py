@@ -273,6 +273,11 @@ def cmd_replay_play(args: argparse.Namespace) -> int:
     return 0
 
 
+KNOWN_HELP = ("the cloud's map: a cluster snapshot (GeoJSON file, or a URL such as "
+              "http://CLOUD:8080/clusters?bbox=… of `gateway serve`); a candidate within detector.known_radius_m "
+              "of a main cluster is judged against detector.known_threshold")
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="v2c2v", description="Vehicle-to-cloud-to-vehicle stack (after Z. Li, 2016)")
     ap.add_argument("-v", "--verbose", action="store_true", help="debug logging")
@@ -298,9 +303,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--vehicle-id", help="vehicle_id for the reports (default from config)")
     r.add_argument("--plot", help="write estimator traces to this PNG")
     r.add_argument("--record", help="record frames, estimates and reports to this MCAP file")
-    r.add_argument("--known-clusters", metavar="GEOJSON",
-                   help="the cloud's map (a cluster snapshot, GET /clusters): candidates at its main clusters are "
-                        "judged against detector.known_threshold")
+    r.add_argument("--known-clusters", metavar="FILE|URL", help=KNOWN_HELP)
     r.set_defaults(func=cmd_onboard_replay, one_core=True)
 
     o = ob.add_parser("run", help="the live runtime on a CAN bus (SocketCAN or python-can virtual)")
@@ -316,9 +319,7 @@ def build_parser() -> argparse.ArgumentParser:
     o.add_argument("--broker", help="mqtt://HOST:PORT: upload reports and roughness through the outbox")
     o.add_argument("--outbox", help="the durable outbox (SQLite) for --broker")
     o.add_argument("--cloud-modes", action="store_true", help="send mode requests; apply fresh cloud mode commands")
-    o.add_argument("--known-clusters", metavar="GEOJSON",
-                   help="the cloud's cluster map (GeoJSON snapshot): candidates near its main clusters are "
-                        "judged against detector.known_threshold")
+    o.add_argument("--known-clusters", metavar="FILE|URL", help=KNOWN_HELP)
     o.set_defaults(func=cmd_onboard_run, one_core=True)
 
     rp = sub.add_parser("replay", help="logs onto a bus").add_subparsers(dest="replay_cmd", required=True)

@@ -1,17 +1,20 @@
-"""Read the cloud's anomaly map (a cluster snapshot) for the car: ``--known-clusters FILE``.
+"""Read the cloud's anomaly map (a cluster snapshot) for the car: ``--known-clusters FILE|URL``.
 
 The format is the cluster contract (``../shared/contracts/reports.md``, "Cluster snapshots"): a
 GeoJSON FeatureCollection, one Point feature per cluster, as ``GET /clusters`` and
-``v2c2v cloud cluster --snapshot-out`` write it. The car keeps the ``main`` clusters (the ones the
+``v2c2v gateway cluster --out`` write it. An ``http://`` or ``https://`` source is fetched once
+(``GET``, ``timeout_s``), e.g. ``http://CLOUD:8080/clusters?bbox=…`` from ``v2c2v gateway serve``. The car keeps the ``main`` clusters (the ones the
 cloud shares with vehicles) and skips outliers. A feature that breaks the contract is skipped with
-its reason logged (the others are kept); a file that is not JSON or not a FeatureCollection is
-refused with a :class:`~onboard.errors.ConfigError` naming it.
+its reason logged (the others are kept); a file or URL that cannot be read, is not JSON or not a
+FeatureCollection is refused with a :class:`~onboard.errors.ConfigError` naming it.
 """
 from __future__ import annotations
 
 import json
 import logging
 import math
+import urllib.error
+import urllib.request
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -77,16 +80,40 @@ def parse_cluster_map(obj: Any, source: str = "cluster map") -> MapLoad:
     return MapLoad(KnownAnomalies(keep), outliers, broken)
 
 
-def load_cluster_map(path: str | Path) -> MapLoad:
-    """Read a cluster snapshot file (GeoJSON); :class:`ConfigError` if it cannot be read or is not one."""
-    p = Path(path)
+MAX_MAP_BYTES = 64 << 20      # a fetched map larger than this is refused (a city's clusters are a few MB)
+
+
+def _fetch(url: str, timeout_s: float) -> bytes:
+    """The body of ``GET url``; :class:`ConfigError` on any failure (HTTP status, network, too large)."""
+    req = urllib.request.Request(url, headers={"Accept": "application/geo+json, application/json"})
     try:
-        obj = json.loads(p.read_text(encoding="utf-8"))
+        with urllib.request.urlopen(req, timeout=timeout_s) as resp:     # noqa: S310 (http/https checked)
+            body = resp.read(MAX_MAP_BYTES + 1)
+    except urllib.error.HTTPError as exc:
+        raise ConfigError(f"{url}: cannot fetch the cluster map: HTTP {exc.code} {exc.reason}") from None
+    except (urllib.error.URLError, OSError, ValueError) as exc:
+        reason = getattr(exc, "reason", None) or exc
+        raise ConfigError(f"{url}: cannot fetch the cluster map: {reason}") from None
+    if len(body) > MAX_MAP_BYTES:
+        raise ConfigError(f"{url}: the cluster map is larger than {MAX_MAP_BYTES >> 20} MB")
+    return body
+
+
+def load_cluster_map(source: str | Path, timeout_s: float = 10.0) -> MapLoad:
+    """Read a cluster snapshot (GeoJSON) from a file or an ``http(s)://`` URL; :class:`ConfigError` if
+    it cannot be read or is not one."""
+    name = str(source)
+    try:
+        if name.startswith(("http://", "https://")):
+            raw = _fetch(name, timeout_s)
+        else:
+            raw = Path(source).read_bytes()
+        obj = json.loads(raw.decode("utf-8"))
     except OSError as exc:
-        raise ConfigError(f"{p}: cannot read the cluster map: {exc.strerror or exc}") from None
+        raise ConfigError(f"{name}: cannot read the cluster map: {exc.strerror or exc}") from None
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ConfigError(f"{p}: the cluster map is not JSON: {exc}") from None
-    got = parse_cluster_map(obj, str(p))
-    log.info("%s: %d main clusters (%d outliers, %d broken features skipped)", p, len(got.known), got.outliers,
+        raise ConfigError(f"{name}: the cluster map is not JSON: {exc}") from None
+    got = parse_cluster_map(obj, name)
+    log.info("%s: %d main clusters (%d outliers, %d broken features skipped)", name, len(got.known), got.outliers,
              got.broken)
     return got

@@ -206,3 +206,53 @@ def test_the_live_runtime_takes_the_map_and_refuses_a_broken_one(tmp_path, caplo
     caplog.clear()
     assert main(args + [str(snap)]) == 2
     assert "clusters.geojson: the cluster map is not JSON" in caplog.text
+
+
+def test_the_car_fetches_the_map_from_the_cloud_service(drive, tmp_path):
+    """`v2c2v gateway serve` over a store of reports, and `onboard replay --known-clusters URL` against it:
+    the car takes the main clusters GET /clusters serves; an unreachable URL is a clear error."""
+    from gateway.clustering.service import ClusterService, MapSink
+    from gateway.store import SqliteReportStore
+    from replay.sim.report_streams import thesis_4_4
+    from tests.mqtt_broker import free_port
+    from tests.waiting import wait_until
+
+    v, cfg, r, frames, plain = drive
+    db = tmp_path / "r.db"
+    reps, _, _ = thesis_4_4(0)
+    store = SqliteReportStore(str(db))
+    sink = MapSink(store, ClusterService())
+    for i in range(0, len(reps), 100):
+        sink.put_many(reps[i:i + 100], 0.0)
+    log_path = tmp_path / "drive.log"
+    write_log(frames, log_path)
+    port = free_port()
+    serve = subprocess.Popen([sys.executable, "-m", "onboard.cli", "gateway", "serve", "--store", f"sqlite:///{db}",
+                              "--port", str(port)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    url = f"http://127.0.0.1:{port}/clusters"
+    try:
+        import urllib.request
+
+        def up() -> bool:
+            try:
+                return urllib.request.urlopen(f"http://127.0.0.1:{port}/health", timeout=1).status == 200
+            except OSError:
+                return False
+        assert wait_until(up, timeout=60), "gateway serve did not come up"
+        served = json.loads(urllib.request.urlopen(url, timeout=5).read())
+        n_main = sum(f["properties"]["kind"] == "main" for f in served["features"])
+        assert n_main > 0
+        out = subprocess.run([sys.executable, "-m", "onboard.cli", "onboard", "replay", str(log_path),
+                              "--known-clusters", url], capture_output=True, text=True, timeout=300)
+        assert out.returncode == 0, out.stderr
+        assert f"{url}: {n_main} main clusters" in out.stderr
+        summary = json.loads(out.stdout[out.stdout.index("{"):])
+        # the thesis's clusters are far from this drive: the map is taken, and changes nothing here
+        assert summary["reports"] == len(plain.reports) and summary["accepted_near_known_anomalies"] == 0
+    finally:
+        serve.terminate()
+        serve.wait(timeout=30)
+    out = subprocess.run([sys.executable, "-m", "onboard.cli", "onboard", "replay", str(log_path),
+                          "--known-clusters", url], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 2 and f"{url}: cannot fetch the cluster map" in out.stderr
+    assert "Traceback" not in out.stderr
