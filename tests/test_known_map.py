@@ -61,7 +61,7 @@ def test_a_cluster_snapshot_gives_its_main_clusters_and_skips_the_rest_with_reas
         feature(95.0, LON0, cid="c-3"), {"type": "Feature", "geometry": {"type": "LineString"}, "properties": {}},
         feature(LAT0, LON0, kind="sometimes", cid="c-4"), "not a feature",
         {**feature(LAT0, LON0), "properties": {**feature(LAT0, LON0)["properties"], "cluster_id": ""}}]}
-    with caplog.at_level(logging.WARNING):
+    with caplog.at_level(logging.WARNING, logger="onboard"):
         got = parse_cluster_map(snap, "snap.geojson")
     assert [a.cluster_id for a in got.known.anomalies] == ["c-1"] and got.known.anomalies[0].label == "small_pothole_left"
     assert got.outliers == 1 and got.broken == 5
@@ -142,7 +142,7 @@ def test_the_map_is_not_used_by_the_thresholds_decision_or_with_known_threshold_
     v, cfg, *_ = drive
     known = KnownAnomalies([KnownAnomaly("c-1", LAT0, LON0)])
     thr = dataclasses.replace(cfg, detector=dataclasses.replace(cfg.detector, decision="thresholds"))
-    with caplog.at_level(logging.WARNING):
+    with caplog.at_level(logging.WARNING, logger="onboard"):
         assert not OnboardPipeline(v, thr).set_known_anomalies(known)
     assert "not used" in caplog.text
     off = dataclasses.replace(cfg, detector=dataclasses.replace(cfg.detector, known_threshold=0.0))
@@ -197,7 +197,7 @@ def test_the_live_runtime_takes_the_map_and_refuses_a_broken_one(tmp_path, caplo
     snap.write_text(json.dumps({"type": "FeatureCollection", "features": [feature(LAT0, LON0, cid="c-1")]}))
     ch = f"known-{uuid.uuid4().hex[:8]}"
     args = ["onboard", "run", "--interface", "virtual", "--channel", ch, "--duration", "0.5", "--known-clusters"]
-    with caplog.at_level(logging.INFO):
+    with caplog.at_level(logging.INFO, logger="onboard"):
         assert main(args + [str(snap)]) == 0
     assert "the cloud's map: 1 confirmed anomalies" in caplog.text
     summary = json.loads(capsys.readouterr().out)

@@ -34,6 +34,7 @@ from onboard.config import PipelineConfig
 from onboard.detection.templates import TemplateBank
 from onboard.detection.window import WindowDetector, WindowLayout
 from onboard.pipeline import OnboardPipeline
+from onboard.quiet import quieter
 from onboard.replay_run import make_tracker, replay_frames
 from onboard.vehicle import Vehicle
 from replay.logs import drive_frames
@@ -197,9 +198,9 @@ def speed_bin(v: Vehicle, channels: tuple[str, ...], speed: float, pre: int, pos
 
 def _bin_job(args):
     v, channels, speed, pre, post, phases_s, post_used, features, noise_s, road_classes, defl_delay_s, align_m = args
-    logging.getLogger("onboard").setLevel(logging.ERROR)
-    return speed_bin(v, channels, speed, pre, post, noise_s, phases_s=phases_s, post_used=post_used, features=features,
-                     road_classes=road_classes, defl_delay_s=defl_delay_s, align_m=align_m)
+    with quieter():
+        return speed_bin(v, channels, speed, pre, post, noise_s, phases_s=phases_s, post_used=post_used,
+                         features=features, road_classes=road_classes, defl_delay_s=defl_delay_s, align_m=align_m)
 
 
 #: arrival phases of the templates against the 100 Hz tick grid: a whitened filter built at one phase

@@ -49,6 +49,7 @@ from onboard.detection.trees import TreeEnsemble, save_models
 from onboard.detection.window import WindowDetector, WindowLayout, chain_best
 from onboard.errors import ConfigError
 from onboard.pipeline import OnboardPipeline
+from onboard.quiet import quieter
 from onboard.replay_run import make_tracker, replay_frames
 from onboard.vehicle import Vehicle, load_vehicle
 from replay.logs import drive_frames
@@ -144,7 +145,13 @@ def collect_drive(spec: DriveSpec, plant: Vehicle, vehicle: Vehicle, cfg: Pipeli
 def _collect_job(args) -> DriveCandidates:
     k, seed0, duration, off, vehicle_path, layout, renderings, noise, bank, knows_plant, classes, delay, rear, \
         family = args
-    logging.getLogger("onboard").setLevel(logging.ERROR)
+    with quieter():
+        return _collect(k, seed0, duration, off, vehicle_path, layout, renderings, noise, bank, knows_plant, classes,
+                        delay, rear, family)
+
+
+def _collect(k, seed0, duration, off, vehicle_path, layout, renderings, noise, bank, knows_plant, classes, delay,
+             rear, family) -> DriveCandidates:
     base = load_vehicle(vehicle_path)
     # family: drive k is its own car, drawn around the file; that car is its runtime's vehicle file
     car = draw_car(base, np.random.default_rng(seed0 + k + FAMILY_SEED), family) if family is not None else base
