@@ -7,7 +7,9 @@ Each of ``--roads`` simulated roads (classes A, B, C in turn; the suite's speeds
 onboard pipeline with no map; its reports go, in time order, into the cloud's cluster service (ARSCA,
 thesis chapter 4, the shipped robust defaults), exactly as the gateway feeds it. The service's main
 clusters, as ``GET /clusters`` serves them (the cluster contract's GeoJSON), are the map: it holds
-what the cars found, where GPS put it, and their false reports where they repeat.
+what the cars found, where GPS put it, and their false reports where they repeat. With
+``--feedback THR`` the loop runs as deployed: the passes of each day after the first have the map of
+the days before (at ``known_threshold`` THR), so a report the map helped make goes back into it.
 
 Then ``--tests`` more passes per road are replayed twice through the runtime path, without the map
 and with it (:meth:`~onboard.pipeline.OnboardPipeline.set_known_anomalies`: a candidate whose
@@ -17,7 +19,7 @@ Also printed: the map itself (main clusters within 8 m of a true anomaly, the ot
 median distance of the true ones), so a gain is seen next to what the map got wrong.
 
 Run: python benchmarks/cloud_map.py [--roads 12] [--passes 16] [--tests 2] [--off 0.2] [--jobs 2]
-     [--known-threshold 0.1,0.2] [--seed0 500]
+     [--known-threshold 0.1,0.2] [--seed0 500] [--feedback 0.2]
 """
 from __future__ import annotations
 
@@ -36,6 +38,7 @@ from gateway.clustering.service import ClusterService
 from onboard.config import PipelineConfig
 from onboard.known_map import parse_cluster_map
 from onboard.pipeline import OnboardPipeline
+from onboard.quiet import quieter
 from onboard.replay_run import make_tracker, replay_frames
 from onboard.vehicle import load_vehicle
 from replay.logs import drive_frames
@@ -59,26 +62,36 @@ def pass_spec(road: int, seed0: int, k: int, per_day: int, duration: float) -> D
 
 
 def run_pass(job: tuple) -> tuple[list[dict], dict | None, dict | None, list[dict]]:
-    """One pass (a worker's job): its reports without the map; with ``thresholds`` (a test pass), its
-    score without the map and with it at each threshold; and the truth."""
-    spec, off, vehicle_path, geojson, thresholds = job
-    logging.getLogger("onboard").setLevel(logging.WARNING)
+    """One pass (a worker's job) and its truth. A map-making pass (no ``thresholds``): its reports,
+    without the map, or with ``geojson`` at ``feed`` (``--feedback``). A test pass: its score without
+    the map and with it at each of ``thresholds``."""
+    with quieter("onboard", logging.WARNING):
+        return _run_pass(*job)
+
+
+def _run_pass(spec: DriveSpec, off: float, vehicle_path: str | None, geojson: dict | None,
+              thresholds: tuple[float, ...], feed: float | None) -> tuple[list[dict], dict | None, dict | None, list[dict]]:
     v = load_vehicle(vehicle_path)
     r = simulate_drive(spec, plant_for(v, off, spec.seed), v)
     frames = drive_frames(r)
     cfg = PipelineConfig()
-    res = replay_frames(frames, v, cfg, make_tracker(v, cfg))
-    reports = [x.to_dict() for x in res.reports]
-    if geojson is None:
-        return reports, None, None, r.truth_features
-    base = score(r.truth_features, reports)
-    known = parse_cluster_map(geojson).known
-    with_map: dict = {}
-    for thr in thresholds:
+
+    def with_known(thr: float):
         c = dataclasses.replace(cfg, detector=dataclasses.replace(cfg.detector, known_threshold=thr))
         pipe = OnboardPipeline(v, c)
-        pipe.set_known_anomalies(known)
-        got = replay_frames(frames, v, c, make_tracker(v, c), pipeline=pipe)
+        pipe.set_known_anomalies(parse_cluster_map(geojson).known)
+        return replay_frames(frames, v, c, make_tracker(v, c), pipeline=pipe)
+
+    if not thresholds and geojson is not None:
+        return [x.to_dict() for x in with_known(feed).reports], None, None, r.truth_features
+    res = replay_frames(frames, v, cfg, make_tracker(v, cfg))
+    reports = [x.to_dict() for x in res.reports]
+    if not thresholds:
+        return reports, None, None, r.truth_features
+    base = score(r.truth_features, reports)
+    with_map: dict = {}
+    for thr in thresholds:
+        got = with_known(thr)
         with_map[thr] = score(r.truth_features, [x.to_dict() for x in got.reports])
         with_map[thr]["known_accepted"] = got.pipeline.known_accepted
     for sc in [base, *with_map.values()]:
@@ -122,6 +135,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--off", type=float, default=0.2, help="each pass's plant this far off the vehicle file")
     ap.add_argument("--vehicle", help="vehicle file (default: the shipped one)")
     ap.add_argument("--known-threshold", default="0.1,0.2", help="thresholds near a main cluster (comma list)")
+    ap.add_argument("--feedback", type=float, default=None, metavar="THR",
+                    help="map-making passes after the first day use the map so far at this known_threshold "
+                         "(the loop as deployed: do reports at a cluster feed a false one?)")
     ap.add_argument("--jobs", type=int, default=1)
     args = ap.parse_args(argv)
     try:
@@ -129,11 +145,11 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError:
         ap.error("--known-threshold: a comma list of numbers")
     if (args.roads < 1 or args.passes < 1 or args.per_day < 1 or args.tests < 1 or args.jobs < 1 or args.seed0 < 0
-            or not 0 <= args.off < 1 or not args.duration >= 30 or not all(0 < t < 1 for t in thresholds)):
+            or not 0 <= args.off < 1 or not args.duration >= 30 or not all(0 < t < 1 for t in thresholds)
+            or (args.feedback is not None and not 0 < args.feedback < 1)):
         ap.error("--roads/--passes/--per-day/--tests/--jobs >= 1, --seed0 >= 0, --off in [0, 1), "
-                 "--duration >= 30, --known-threshold in (0, 1)")
+                 "--duration >= 30, --known-threshold and --feedback in (0, 1)")
     logging.basicConfig(level=logging.INFO, format="%(message)s")
-    logging.getLogger("onboard").setLevel(logging.WARNING)
     t0 = time.perf_counter()
     with ProcessPoolExecutor(max_workers=args.jobs) if args.jobs > 1 else nullcontext() as ex:
         def run(jobs: list[tuple]) -> list:
@@ -143,25 +159,34 @@ def main(argv: list[str] | None = None) -> int:
                 if k % max(len(jobs) // 10, 1) == 0 or k == len(jobs):
                     log.info("  %d/%d passes, %.0f s", k, len(jobs), time.perf_counter() - t0)
             return out
-        jobs = [(pass_spec(r, args.seed0, k, args.per_day, args.duration), args.off, args.vehicle, None, ())
-                for r in range(args.roads) for k in range(args.passes)]
-        log.info("%d passes over %d roads to make the map...", len(jobs), args.roads)
-        made = run(jobs)
-        reports = sorted((rep for rp, _, _, _ in made for rep in rp), key=lambda rep: rep["time"])
+        log.info("%d passes over %d roads to make the map%s...", args.roads * args.passes, args.roads,
+                 "" if args.feedback is None else f", each day's with the map of the days before at {args.feedback:g}")
         service = ClusterService()
-        service.add_many(reports)
-        last = pass_spec(0, args.seed0, args.passes, args.per_day, args.duration).start_time
-        service.advance_to(last)
-        geojson = {"type": "FeatureCollection", "features": service.features(kind="main")}
-        truth = [f for r in range(args.roads) for f in reached(made[r * args.passes:(r + 1) * args.passes])]
+        made: dict[tuple[int, int], tuple] = {}
+        reports: list[dict] = []
+        geojson: dict = {"type": "FeatureCollection", "features": []}
+        for d0 in range(0, args.passes, args.per_day):       # a day at a time: the map as the cars then had it
+            ks = range(d0, min(d0 + args.per_day, args.passes))
+            feed = args.feedback is not None and bool(geojson["features"])
+            jobs = [(pass_spec(r, args.seed0, k, args.per_day, args.duration), args.off, args.vehicle,
+                     geojson if feed else None, (), args.feedback) for r in range(args.roads) for k in ks]
+            day = run(jobs)
+            made.update(zip([(r, k) for r in range(args.roads) for k in ks], day))
+            todays = sorted((rep for rp, *_ in day for rep in rp), key=lambda rep: rep["time"])
+            reports += todays
+            service.add_many(todays)
+            service.advance_to(pass_spec(0, args.seed0, ks[-1] + 1, args.per_day, args.duration).start_time)
+            geojson = {"type": "FeatureCollection", "features": service.features(kind="main")}
+        truth = [f for r in range(args.roads) for f in reached([made[r, k] for k in range(args.passes)])]
         n_true, n_false, med, covered = map_quality(geojson["features"], truth)
         n_anom = sum(f["anomaly"] for f in truth)
         log.info("%.0f s: scoring %d test passes without and with the map...", time.perf_counter() - t0,
                  args.roads * args.tests)
         tests = run([(pass_spec(r, args.seed0, args.passes + k, args.per_day, args.duration), args.off,
-                      args.vehicle, geojson, thresholds) for r in range(args.roads) for k in range(args.tests)])
+                      args.vehicle, geojson, thresholds, None) for r in range(args.roads) for k in range(args.tests)])
     print(f"--- {args.roads} roads, {args.passes} passes each before the test ({args.per_day} a day), plant "
-          f"~{args.off:.0%} off, {len(reports)} reports to the cloud")
+          f"~{args.off:.0%} off, {len(reports)} reports to the cloud"
+          + ("" if args.feedback is None else f" (after day 1 from cars with the map at {args.feedback:g})"))
     print(f"map: {len(geojson['features'])} main clusters: {n_true} within {MATCH_M:g} m of one of the "
           f"{n_anom} true anomalies the passes drove over (median {med:.2f} m), {n_false} elsewhere; {covered}/{n_anom} anomalies "
           f"have a cluster")

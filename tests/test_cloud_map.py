@@ -32,7 +32,8 @@ def test_passes_over_one_road_make_a_map_of_its_anomalies_that_the_car_uses(clou
 
 
 @pytest.mark.parametrize("argv", [["--roads", "0"], ["--passes", "0"], ["--off", "1"], ["--duration", "10"],
-                                  ["--known-threshold", "x"], ["--known-threshold", "0"], ["--jobs", "0"]])
+                                  ["--known-threshold", "x"], ["--known-threshold", "0"], ["--feedback", "1"],
+                                  ["--jobs", "0"]])
 def test_cloud_map_refuses_bad_arguments(cloud_map, argv, capsys):
     with pytest.raises(SystemExit) as e:
         cloud_map.main(argv)
