@@ -55,6 +55,22 @@ def test_distances_to_the_known_anomalies_are_metres_on_the_ground():
         KnownAnomalies([KnownAnomaly("x", float("nan"), LON0)])
 
 
+def haversine_m(lat1: float, lon1: float, lat2: float, lon2: float) -> float:
+    p1, p2, dl = math.radians(lat1), math.radians(lat2), math.radians(lon2 - lon1)
+    a = math.sin((p2 - p1) / 2) ** 2 + math.cos(p1) * math.cos(p2) * math.sin(dl / 2) ** 2
+    return 2 * EARTH_R * math.asin(math.sqrt(a))
+
+
+@pytest.mark.parametrize("lat,lon", [(45.3, -83.2), (64.1, -21.9), (-33.9, 151.2), (10.0, 179.99995)])
+def test_a_map_that_spans_a_region_measures_metres_right_at_each_cluster(lat, lon):
+    """Clusters hundreds of kilometres from the map's first one, and one beside the antimeridian."""
+    m = KnownAnomalies([KnownAnomaly("first", LAT0, LON0), KnownAnomaly("far", lat, lon)])
+    q = (north(lat, 3.0), east(lat, lon, 6.0))
+    hit, d = m.nearest(*q)
+    assert hit.cluster_id == "far" and d == pytest.approx(haversine_m(lat, lon, *q), abs=0.005)
+    assert d == pytest.approx(math.hypot(3.0, 6.0), abs=0.01)
+
+
 def test_a_cluster_snapshot_gives_its_main_clusters_and_skips_the_rest_with_reasons(caplog):
     snap = {"type": "FeatureCollection", "features": [
         feature(LAT0, LON0, cid="c-1"), feature(LAT0, LON0, kind="outlier", cid="c-2"),

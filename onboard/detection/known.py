@@ -8,9 +8,10 @@ where one of its candidates is can accept that candidate on weaker evidence: the
 ``benchmarks/cloud_map.py``; docs/estimation.md). The map changes no report elsewhere, and a car
 without it detects as before: a lost or stale map is never less safe than no map.
 
-Pure: cluster positions in, distances out. Positions go to a local east/north plane around the
-map's first cluster (equirectangular, as :mod:`onboard.positioning` does): metres are right to
-well under 1 % over a region of a few hundred kilometres.
+Pure: cluster positions in, distances out. A distance is taken on the local east/north plane
+between the two points (equirectangular at their mean latitude): for the few metres a decision
+needs, right to far better than a centimetre anywhere off the poles, and to well under 1 % out to
+tens of kilometres.
 """
 from __future__ import annotations
 
@@ -41,26 +42,27 @@ class KnownAnomalies:
             if not (math.isfinite(a.lat) and math.isfinite(a.lon) and abs(a.lat) <= 90 and abs(a.lon) <= 180):
                 raise ValueError(f"known anomaly {a.cluster_id!r}: position ({a.lat}, {a.lon}) is not a place")
         self.anomalies = list(anomalies)
-        self._lat0 = anomalies[0].lat if anomalies else 0.0
-        self._lon0 = anomalies[0].lon if anomalies else 0.0
-        self._k = math.cos(math.radians(self._lat0))
-        self._en = np.array([self._local(a.lat, a.lon) for a in anomalies], float).reshape(-1, 2)
+        self._lat = np.radians([a.lat for a in anomalies])
+        self._lon = np.radians([a.lon for a in anomalies])
 
     def __len__(self) -> int:
         return len(self.anomalies)
 
-    def _local(self, lat: float, lon: float) -> tuple[float, float]:
-        dlon = (lon - self._lon0 + 180.0) % 360.0 - 180.0
-        return (math.radians(dlon) * EARTH_R * self._k, math.radians(lat - self._lat0) * EARTH_R)
+    def distances_m(self, lat: float, lon: float) -> np.ndarray:
+        """Metres from (lat, lon) to every known anomaly, in the map's order."""
+        la, lo = math.radians(lat), math.radians(lon)
+        dlon = (self._lon - lo + math.pi) % (2 * math.pi) - math.pi
+        east = dlon * np.cos(0.5 * (self._lat + la)) * EARTH_R
+        north = (self._lat - la) * EARTH_R
+        return np.hypot(east, north)
 
     def nearest(self, lat: float, lon: float) -> tuple[KnownAnomaly, float] | None:
         """The closest known anomaly to (lat, lon) and its distance in metres; None for an empty map."""
         if not self.anomalies:
             return None
-        e, n = self._local(lat, lon)
-        d2 = (self._en[:, 0] - e) ** 2 + (self._en[:, 1] - n) ** 2
-        k = int(np.argmin(d2))
-        return self.anomalies[k], float(math.sqrt(d2[k]))
+        d = self.distances_m(lat, lon)
+        k = int(np.argmin(d))
+        return self.anomalies[k], float(d[k])
 
     def within(self, lat: float, lon: float, radius_m: float) -> KnownAnomaly | None:
         """The closest known anomaly no further than ``radius_m`` from (lat, lon), or None."""
