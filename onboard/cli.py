@@ -184,9 +184,14 @@ def cmd_onboard_run(args: argparse.Namespace) -> int:
     mode = vehicle.default_mode if args.mode is None else args.mode
     if not 0 <= mode < vehicle.n_modes:
         raise V2C2VError(f"--mode {mode} not in 0..{vehicle.n_modes - 1}")
-    known = None
+    known = refresher = None
+    if args.known_refresh_s is not None and not args.known_clusters:
+        raise V2C2VError("--known-refresh-s needs --known-clusters FILE|URL")
     if args.known_clusters:
         from onboard.known_map import load_cluster_map
+        from onboard.known_refresh import MapRefresher
+        if args.known_refresh_s is not None:          # refused before the first fetch: a bad period is a typo
+            refresher = MapRefresher(args.known_clusters, args.known_refresh_s)
         known = load_cluster_map(args.known_clusters).known
     out = open(args.reports_out, "a") if args.reports_out else None
     link = None
@@ -208,17 +213,26 @@ def cmd_onboard_run(args: argparse.Namespace) -> int:
             out.flush()
         if link is not None:
             link.on_report(r)
+    def on_tick(tick, runtime):
+        if refresher is not None:
+            refresher.apply_pending(runtime.pipeline)
+        if link is not None:
+            link.on_tick(tick, runtime)
     hooks = RuntimeHooks(on_report=on_report, on_segment=link.on_segment if link else None,
-                         on_tick=link.on_tick if link else None)
+                         on_tick=on_tick if (link is not None or refresher is not None) else None)
     rt = OnboardRuntime(vehicle, cfg, port, FixedModeSource(mode), hooks, record=args.record)
     if known is not None:
         rt.pipeline.set_known_anomalies(known)
     if link is not None and args.cloud_modes:
         rt.mode_source = link.mode_source(rt)
     rt.install_signal_handlers()
+    if refresher is not None:
+        refresher.start()
     try:
         summary = rt.run(args.duration)
     finally:
+        if refresher is not None:
+            refresher.stop()
         port.close()
         if out is not None:
             out.close()
@@ -228,6 +242,8 @@ def cmd_onboard_run(args: argparse.Namespace) -> int:
                                "commands_accepted": link.gate.stats.accepted,
                                "commands_refused": dict(link.gate.stats.refused),
                                "rtt_ms_p50": float(np.median(link.gate.stats.rtt_s) * 1000) if link.gate.stats.rtt_s else None}
+    if refresher is not None:
+        summary["known_map"] = vars(refresher.stats)
     print(json.dumps(summary, indent=2, default=float))
     return 0
 
@@ -320,6 +336,8 @@ def build_parser() -> argparse.ArgumentParser:
     o.add_argument("--outbox", help="the durable outbox (SQLite) for --broker")
     o.add_argument("--cloud-modes", action="store_true", help="send mode requests; apply fresh cloud mode commands")
     o.add_argument("--known-clusters", metavar="FILE|URL", help=KNOWN_HELP)
+    o.add_argument("--known-refresh-s", type=float, metavar="S",
+                   help="fetch --known-clusters again every S seconds (a failed fetch keeps the map in use)")
     o.set_defaults(func=cmd_onboard_run, one_core=True)
 
     rp = sub.add_parser("replay", help="logs onto a bus").add_subparsers(dest="replay_cmd", required=True)

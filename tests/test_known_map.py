@@ -272,3 +272,84 @@ def test_the_car_fetches_the_map_from_the_cloud_service(drive, tmp_path):
                           "--known-clusters", url], capture_output=True, text=True, timeout=300)
     assert out.returncode == 2 and f"{url}: cannot fetch the cluster map" in out.stderr
     assert "Traceback" not in out.stderr
+
+
+@pytest.fixture
+def map_server(tmp_path):
+    """A real HTTP server (the standard library's) serving tmp_path on a free loopback port."""
+    import functools
+    import threading
+    from http.server import SimpleHTTPRequestHandler, ThreadingHTTPServer
+
+    class Quiet(SimpleHTTPRequestHandler):
+        def log_message(self, *a):   # noqa: ARG002
+            pass
+    srv = ThreadingHTTPServer(("127.0.0.1", 0), functools.partial(Quiet, directory=str(tmp_path)))
+    th = threading.Thread(target=srv.serve_forever, daemon=True)
+    th.start()
+    yield srv, f"http://127.0.0.1:{srv.server_address[1]}"
+    srv.shutdown()
+    srv.server_close()
+
+
+def write_map(path: Path, n: int) -> None:
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps({"type": "FeatureCollection",
+                               "features": [feature(north(LAT0, 50.0 * k), LON0, cid=f"c-{k}") for k in range(n)]}))
+    tmp.replace(path)
+
+
+def test_the_refresher_hands_the_newest_map_over_and_keeps_the_old_one_when_a_fetch_fails(map_server, tmp_path,
+                                                                                           caplog):
+    from onboard.known_refresh import MapRefresher
+    from tests.waiting import wait_until
+    srv, base = map_server
+    write_map(tmp_path / "clusters.geojson", 1)
+    ref = MapRefresher(f"{base}/clusters.geojson", period_s=0.1)
+    assert ref.fetch_once() and len(ref.take()) == 1 and ref.take() is None
+    pipe = OnboardPipeline(load_vehicle(), PipelineConfig())
+    ref.start()
+    try:
+        write_map(tmp_path / "clusters.geojson", 3)
+        assert wait_until(lambda: ref.apply_pending(pipe) and len(pipe.known) == 3, timeout=10)
+        assert pipe.detector.known_threshold_at is not None
+        write_map(tmp_path / "clusters.geojson", 0)          # the cloud has no main cluster left here
+        assert wait_until(lambda: ref.apply_pending(pipe) and len(pipe.known) == 0, timeout=10)
+        assert pipe.detector.known_threshold_at is None
+        write_map(tmp_path / "clusters.geojson", 2)
+        assert wait_until(lambda: ref.apply_pending(pipe) and len(pipe.known) == 2, timeout=10)
+        with caplog.at_level(logging.WARNING, logger="onboard"):
+            (tmp_path / "clusters.geojson").unlink()          # HTTP 404 from now on
+            failed = ref.stats.failed
+            assert wait_until(lambda: ref.stats.failed > failed + 1, timeout=10)
+        assert not ref.apply_pending(pipe) and len(pipe.known) == 2     # the map in use is kept
+        assert "HTTP 404" in caplog.text and "kept" in caplog.text
+    finally:
+        ref.stop()
+    assert ref.stats.applied >= 3
+
+
+def test_the_live_runtime_refreshes_the_map_as_it_runs(map_server, tmp_path, capsys, caplog):
+    import threading
+    srv, base = map_server
+    url = f"{base}/clusters.geojson"
+    write_map(tmp_path / "clusters.geojson", 1)
+    later = threading.Timer(0.6, write_map, (tmp_path / "clusters.geojson", 4))
+    later.start()
+    ch = f"known-{uuid.uuid4().hex[:8]}"
+    with caplog.at_level(logging.INFO, logger="onboard"):
+        rc = main(["onboard", "run", "--interface", "virtual", "--channel", ch, "--duration", "2.0",
+                   "--known-clusters", url, "--known-refresh-s", "0.3"])
+    later.join()
+    assert rc == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["known_map"]["fetched"] >= 2 and summary["known_map"]["applied"] >= 2
+    assert "the cloud's map: 1 confirmed anomalies" in caplog.text
+    assert "the cloud's map: 4 confirmed anomalies" in caplog.text
+    caplog.clear()
+    assert main(["onboard", "run", "--interface", "virtual", "--channel", ch, "--duration", "0.2",
+                 "--known-refresh-s", "1"]) == 2
+    assert "--known-refresh-s needs --known-clusters" in caplog.text
+    assert main(["onboard", "run", "--interface", "virtual", "--channel", ch, "--duration", "0.2",
+                 "--known-clusters", url, "--known-refresh-s", "0"]) == 2
+    assert "must be > 0" in caplog.text
