@@ -152,12 +152,12 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     t0 = time.perf_counter()
     with ProcessPoolExecutor(max_workers=args.jobs) if args.jobs > 1 else nullcontext() as ex:
-        def run(jobs: list[tuple]) -> list:
+        def run(jobs: list[tuple], what: str) -> list:
             out = []
             for k, res in enumerate(ex.map(run_pass, jobs) if ex is not None else map(run_pass, jobs), 1):
                 out.append(res)
-                if k % max(len(jobs) // 10, 1) == 0 or k == len(jobs):
-                    log.info("  %d/%d passes, %.0f s", k, len(jobs), time.perf_counter() - t0)
+                if k % max(len(jobs) // 4, 1) == 0 or k == len(jobs):
+                    log.info("  %s: %d/%d passes, %.0f s", what, k, len(jobs), time.perf_counter() - t0)
             return out
         log.info("%d passes over %d roads to make the map%s...", args.roads * args.passes, args.roads,
                  "" if args.feedback is None else f", each day's with the map of the days before at {args.feedback:g}")
@@ -170,7 +170,7 @@ def main(argv: list[str] | None = None) -> int:
             feed = args.feedback is not None and bool(geojson["features"])
             jobs = [(pass_spec(r, args.seed0, k, args.per_day, args.duration), args.off, args.vehicle,
                      geojson if feed else None, (), args.feedback) for r in range(args.roads) for k in ks]
-            day = run(jobs)
+            day = run(jobs, f"day {d0 // args.per_day + 1} of {-(-args.passes // args.per_day)}")
             made.update(zip([(r, k) for r in range(args.roads) for k in ks], day))
             todays = sorted((rep for rp, *_ in day for rep in rp), key=lambda rep: rep["time"])
             reports += todays
@@ -183,7 +183,7 @@ def main(argv: list[str] | None = None) -> int:
         log.info("%.0f s: scoring %d test passes without and with the map...", time.perf_counter() - t0,
                  args.roads * args.tests)
         tests = run([(pass_spec(r, args.seed0, args.passes + k, args.per_day, args.duration), args.off,
-                      args.vehicle, geojson, thresholds, None) for r in range(args.roads) for k in range(args.tests)])
+                      args.vehicle, geojson, thresholds, None) for r in range(args.roads) for k in range(args.tests)], "test")
     print(f"--- {args.roads} roads, {args.passes} passes each before the test ({args.per_day} a day), plant "
           f"~{args.off:.0%} off, {len(reports)} reports to the cloud"
           + ("" if args.feedback is None else f" (after day 1 from cars with the map at {args.feedback:g})"))
