@@ -131,14 +131,15 @@ class OnboardPipeline:
                         "detector.known_threshold > 0", len(known))
         return uses
 
-    def _known_threshold(self, s: float) -> float | None:
-        """The threshold at odometer ``s`` (a candidate's onset) where the map has a confirmed anomaly
-        within ``known_radius_m`` of its position on the GPS track; None elsewhere."""
-        pos = self.gps.position(s)
-        if pos is None or self.known is None:
+    def _known_threshold(self, s: float) -> tuple[float, str] | None:
+        """The threshold at odometer ``s`` (a candidate's onset) and the cluster id where the map has a
+        confirmed anomaly within ``known_radius_m`` of its position on the GPS track; None elsewhere."""
+        pos, known = self.gps.position(s), self.known
+        if pos is None or known is None:
             return None
         dc = self.cfg.detector
-        return dc.known_threshold if self.known.within(pos.lat, pos.lon, dc.known_radius_m) is not None else None
+        hit = known.within(pos.lat, pos.lon, dc.known_radius_m)
+        return (dc.known_threshold, hit.cluster_id) if hit is not None else None
 
     @staticmethod
     def wanted_signals(vehicle: Vehicle) -> list[str]:
@@ -299,7 +300,7 @@ class OnboardPipeline:
                 self.stats.dead_reckoned += 1
             rid = make_report_id(self.cfg.runtime.vehicle_id, d.t_onset, d.label)
             rep = Report(rid, self.cfg.runtime.vehicle_id, d.t_onset, pos.lat, pos.lon, d.label, d.speed_mps,
-                         d.peak_left_mps, d.peak_right_mps, pos.method)
+                         d.peak_left_mps, d.peak_right_mps, pos.method, d.known_cluster)
             self.stats.reports += 1
             self.stats.by_label[d.label] = self.stats.by_label.get(d.label, 0) + 1
             done.append(rep)

@@ -26,13 +26,19 @@ class Report:
     peak_left_mps: float
     peak_right_mps: float
     position_method: str = "fit"
+    #: extra field, only when set: the cloud's main cluster this report was accepted at (the model
+    #: alone gave it less than its threshold), so the cloud can tell what its own map helped report
+    known_cluster: str | None = None
 
     def to_dict(self) -> dict[str, Any]:
-        return {"schema": SCHEMA, "report_id": self.report_id, "vehicle_id": self.vehicle_id,
-                "time": round(self.time, 3), "lat": round(self.lat, 7), "lon": round(self.lon, 7),
-                "label": self.label, "speed_mps": round(self.speed_mps, 3),
-                "peak_left_mps": round(self.peak_left_mps, 4), "peak_right_mps": round(self.peak_right_mps, 4),
-                "position_method": self.position_method}
+        out = {"schema": SCHEMA, "report_id": self.report_id, "vehicle_id": self.vehicle_id,
+               "time": round(self.time, 3), "lat": round(self.lat, 7), "lon": round(self.lon, 7),
+               "label": self.label, "speed_mps": round(self.speed_mps, 3),
+               "peak_left_mps": round(self.peak_left_mps, 4), "peak_right_mps": round(self.peak_right_mps, 4),
+               "position_method": self.position_method}
+        if self.known_cluster is not None:
+            out["known_cluster"] = self.known_cluster
+        return out
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), separators=(",", ":"))

@@ -20,6 +20,7 @@ from onboard.errors import ConfigError
 from onboard.known_map import load_cluster_map, parse_cluster_map
 from onboard.pipeline import OnboardPipeline
 from onboard.replay_run import make_tracker, replay_frames
+from onboard.reports import validate_report
 from onboard.vehicle import load_vehicle
 from replay.logs import drive_frames, write_log
 from replay.sim.drive import DriveSpec, simulate_drive
@@ -141,6 +142,14 @@ def test_a_map_of_the_true_anomalies_finds_more_of_them_and_reports_nothing_else
     assert got.summary()["accepted_near_known_anomalies"] == got.pipeline.known_accepted
     # every report the map did not need is still there, at the same time
     assert {round(x.time, 3) for x in plain.reports} <= {round(x.time, 3) for x in got.reports}
+    # the ones it did need say at which cluster (an extra field: the cloud can tell them apart)
+    helped = [x.to_dict() for x in got.reports if x.known_cluster is not None]
+    plain_times = {round(x.time, 3) for x in plain.reports}
+    assert 0 < len(helped) <= got.pipeline.known_accepted
+    ids = {a.cluster_id for a in known.anomalies}
+    assert all(h["known_cluster"] in ids and round(h["time"], 3) not in plain_times for h in helped)
+    assert all("known_cluster" not in x.to_dict() for x in plain.reports)
+    assert all(validate_report(h)["known_cluster"] == h["known_cluster"] for h in helped)
 
 
 def test_a_map_elsewhere_changes_no_report(drive):

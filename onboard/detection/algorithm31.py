@@ -186,6 +186,8 @@ class Detection:
     peak_left_mps: float
     peak_right_mps: float
     speed_mps: float         # mean speed over the event window
+    #: the cloud's main cluster it was accepted at, where the model alone would not have reported it
+    known_cluster: str | None = None
 
 
 @dataclass

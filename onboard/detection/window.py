@@ -50,7 +50,7 @@ from __future__ import annotations
 import ast
 import math
 from collections import deque
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from functools import cached_property
 from typing import Any, Callable, Sequence
 
@@ -405,9 +405,9 @@ class WindowDetector:
         #: set to a list to have every judged candidate recorded there (benchmarks/cloud_prior.py); None: not
         self.judged: list[JudgedCandidate] | None = None
         #: the cloud's map, as the caller places it: given the odometer of a candidate's onset, the
-        #: threshold to judge it against there (a confirmed anomaly lies at it), or None for the
+        #: threshold to judge it against there and the confirmed anomaly's cluster id, or None for the
         #: model's own. Called only for a candidate below the model's threshold. None: no map.
-        self.known_threshold_at: Callable[[float], float | None] | None = None
+        self.known_threshold_at: Callable[[float], tuple[float, str] | None] | None = None
         self.reset()
 
     @property
@@ -556,9 +556,10 @@ class WindowDetector:
                 return []
             det = det or self._detection(i, t, s, v, w, x)
             known = self.known_threshold_at(det.s_onset)
-            if known is None or p < known:
+            if known is None or p < known[0]:
                 return []
             self.stats.known_accepted += 1
+            det = replace(det, known_cluster=known[1])
         self.stats.accepted += 1
         det = det or self._detection(i, t, s, v, w, x)
         out: list[Detection] = []
