@@ -10,6 +10,7 @@ FeatureCollection is refused with a :class:`~onboard.errors.ConfigError` naming 
 """
 from __future__ import annotations
 
+import http.client
 import json
 import logging
 import math
@@ -89,11 +90,14 @@ def _fetch(url: str, timeout_s: float) -> bytes:
     try:
         with urllib.request.urlopen(req, timeout=timeout_s) as resp:     # noqa: S310 (http/https checked)
             body = resp.read(MAX_MAP_BYTES + 1)
+            declared = resp.headers.get("Content-Length")
     except urllib.error.HTTPError as exc:
         raise ConfigError(f"{url}: cannot fetch the cluster map: HTTP {exc.code} {exc.reason}") from None
-    except (urllib.error.URLError, OSError, ValueError) as exc:
+    except (urllib.error.URLError, OSError, ValueError, http.client.HTTPException) as exc:   # e.g. IncompleteRead
         reason = getattr(exc, "reason", None) or exc
         raise ConfigError(f"{url}: cannot fetch the cluster map: {reason}") from None
+    if declared is not None and declared.isdigit() and len(body) < int(declared) <= MAX_MAP_BYTES:
+        raise ConfigError(f"{url}: cannot fetch the cluster map: cut off after {len(body)} of {declared} bytes")
     if len(body) > MAX_MAP_BYTES:
         raise ConfigError(f"{url}: the cluster map is larger than {MAX_MAP_BYTES >> 20} MB")
     return body

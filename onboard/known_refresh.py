@@ -72,7 +72,11 @@ class MapRefresher:
 
     def _run(self) -> None:
         while not self._stop.wait(self.period_s):
-            self.fetch_once()
+            try:
+                self.fetch_once()
+            except Exception:      # noqa: BLE001 - a surprise must not end the refresh: log it, keep the map
+                self.stats.failed += 1
+                log.exception("the cloud's map was not refreshed (the one in use is kept)")
 
     def take(self) -> KnownAnomalies | None:
         """The newest fetched map not yet taken, or None."""

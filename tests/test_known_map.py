@@ -362,3 +362,25 @@ def test_the_live_runtime_refreshes_the_map_as_it_runs(map_server, tmp_path, cap
     assert main(["onboard", "run", "--interface", "virtual", "--channel", ch, "--duration", "0.2",
                  "--known-clusters", url, "--known-refresh-s", "0"]) == 2
     assert "must be > 0" in caplog.text
+
+
+def test_a_map_cut_off_mid_transfer_is_a_clear_error(tmp_path):
+    """A server that promises more bytes than it sends: refused as cut off, not read as broken JSON."""
+    import socket
+    import threading
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(1)
+
+    def serve():
+        con, _ = srv.accept()
+        con.recv(4096)
+        con.sendall(b"HTTP/1.1 200 OK\r\nContent-Type: application/json\r\nContent-Length: 1000\r\n\r\n{\"type\":")
+        con.close()
+    th = threading.Thread(target=serve, daemon=True)
+    th.start()
+    url = f"http://127.0.0.1:{srv.getsockname()[1]}/clusters"
+    with pytest.raises(ConfigError, match="cannot fetch the cluster map: cut off after 8 of 1000 bytes"):
+        load_cluster_map(url, timeout_s=5)
+    th.join(timeout=5)
+    srv.close()
