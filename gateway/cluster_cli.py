@@ -54,12 +54,22 @@ def feature_collection(arsca: Arsca, day0_epoch: float) -> dict:
     return {"type": "FeatureCollection", "features": feats}
 
 
+def assisted_report(rep: dict) -> bool:
+    """Did the cloud's own map help make this report?  The onboard runtime sets the extra field
+    ``known_cluster`` (the id of the main cluster it judged the candidate near) on a report it
+    accepted only because the map held a cluster there (docs/estimation.md, "The cloud's map in the car")."""
+    return rep.get("known_cluster") is not None
+
+
 def cluster_feature(arsca: Arsca, c: Cluster, day0_epoch: float) -> dict:
+    """One feature of the cluster snapshot contract; ``assisted_count`` (an extra property) is how
+    many of ``report_count`` the map itself helped make."""
     return {"type": "Feature",
             "geometry": {"type": "Point", "coordinates": [round(c.v[0], 7), round(c.v[1], 7)]},
             "properties": {"cluster_id": f"c-{c.cid:06d}", "kind": "main" if c.kind == "m" else "outlier",
                            "weight": round(c.w, 4), "created": day0_epoch + (c.t0 - 1) * DAY,
-                           "label": c.label, "cov_deg2": arsca.covariance_deg2(c), "report_count": c.count}}
+                           "label": c.label, "cov_deg2": arsca.covariance_deg2(c), "report_count": c.count,
+                           "assisted_count": c.assisted}}
 
 
 def run_cluster(lines: Iterable[str], cfg: ArscaConfig, snapshot_dir: Path | None = None,
@@ -112,7 +122,7 @@ def run_cluster(lines: Iterable[str], cfg: ArscaConfig, snapshot_dir: Path | Non
         elif day < cur_day:
             run.late += 1
             day = cur_day
-        run.arsca.add(day, float(rep["lon"]), float(rep["lat"]), rep["label"])
+        run.arsca.add(day, float(rep["lon"]), float(rep["lat"]), rep["label"], assisted_report(rep))
         run.accepted += 1
     if cur_day is not None:
         maintain(cur_day + 1)

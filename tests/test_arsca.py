@@ -127,7 +127,9 @@ def test_snapshot_format_follows_the_contract(tmp_path):
     lon, lat = f["geometry"]["coordinates"]
     assert -84 < lon < -83 and 42 < lat < 43
     p = f["properties"]
-    assert set(p) == {"cluster_id", "kind", "weight", "created", "label", "cov_deg2", "report_count"}
+    contract = {"cluster_id", "kind", "weight", "created", "label", "cov_deg2", "report_count"}
+    assert set(p) - contract == {"assisted_count"} and contract <= set(p)   # GeoJSON properties may hold more
+    assert p["assisted_count"] == 0                                         # no report here carries known_cluster
     assert p["cluster_id"].startswith("c-") and p["kind"] in ("main", "outlier")
     cov = np.array(p["cov_deg2"])
     assert cov.shape == (2, 2) and np.allclose(cov, cov.T) and np.all(np.linalg.eigvalsh(cov) > 0)
@@ -290,3 +292,118 @@ def test_per_road_thresholds_by_aadt(tmp_path):
                          str(tmp_path / "o.geojson"), "--thesis", "--aadt", str(a)], capture_output=True, text=True)
     assert cp.returncode == 0, cp.stderr
     assert json.loads(cp.stdout)["main_clusters"] == 1
+
+
+# ------------------------------------------------------------------ reports the map helped make
+def _spot_stream(own_days, assisted_days, own_per_day=6, assisted_per_day=6, seed=7, last_day=30):
+    """One spot (a sunk manhole, say): own reports on ``own_days``, reports the map helped make
+    (``known_cluster`` set) on ``assisted_days``, and one far report a day to keep the map's clock."""
+    lat0, lon0 = 42.35, -71.06
+    rng = np.random.default_rng(seed)
+    reps, k = [], 0
+    for day in range(1, last_day + 1):
+        t = T0 + (day - 1) * DAY
+        n_own = own_per_day if day in own_days else 0
+        n_ass = assisted_per_day if day in assisted_days else 0
+        for j in range(n_own + n_ass):
+            e, n = rng.normal(0, 2.5, 2)
+            lo, la = _offset(lat0, lon0, e, n)
+            r = _report(k, t + 1000 + 600 * j, la, lo, "small_pothole_left"); k += 1
+            if j >= n_own:
+                r["known_cluster"] = "c-000001"
+            reps.append(r)
+        lo, la = _offset(lat0, lon0, 4000 + 300 * day, 4000)
+        reps.append(_report(k, t + 50, la, lo, "road_joint")); k += 1
+    return reps, (lat0, lon0)
+
+
+def _main_at(run, lat0, lon0, r=10.0):
+    from replay.sim.scoring import dist_m
+    return [c for c in run.arsca.snapshot() if c.kind == "m" and dist_m(lat0, lon0, c.v[1], c.v[0]) < r]
+
+
+def test_a_cluster_the_map_alone_keeps_reporting_is_demoted_and_pruned(tmp_path):
+    """Rule 5: cars that know the map report a spot they would not have reported alone. Those reports do
+    not hold off the silence demotion, so a cluster only the map keeps alive leaves the map as if the map
+    did not exist; counted as independent reports, they keep it main for ever (the feedback loop)."""
+    own, assisted = range(1, 4), range(4, 31)
+    reps, (lat0, lon0) = _spot_stream(own, assisted)
+    run = run_cluster([json.dumps(r) for r in reps], ArscaConfig(), tmp_path)
+    props, _ = _days(tmp_path, 3)
+    spot = [p for p in props if p["kind"] == "main" and p["report_count"] >= 18]
+    assert len(spot) == 1 and spot[0]["assisted_count"] == 0          # main after 3 days of own reports
+    assert not _main_at(run, lat0, lon0)                              # gone by day 30
+    assert run.arsca.stats.assisted == 6 * 27 and run.arsca.stats.demoted >= 1
+    props20, _ = _days(tmp_path, 12)
+    assert not any(p["kind"] == "main" and p["report_count"] >= 18 for p in props20)
+    # the same stream with the field stripped: every report counts, and the spot stays main
+    plain = [{k: v for k, v in r.items() if k != "known_cluster"} for r in reps]
+    run_plain = run_cluster([json.dumps(r) for r in plain], ArscaConfig())
+    assert len(_main_at(run_plain, lat0, lon0)) == 1 and run_plain.arsca.stats.assisted == 0
+
+
+def test_reports_the_map_helped_make_refine_a_cluster_that_cars_still_find_alone():
+    """A real anomaly keeps its own reports coming: it stays main, every report is counted, the
+    assisted ones at half weight, and its position uses them all."""
+    reps, (lat0, lon0) = _spot_stream(range(1, 31), range(4, 31), own_per_day=3, assisted_per_day=2)
+    run = run_cluster([json.dumps(r) for r in reps], ArscaConfig())
+    (c,) = _main_at(run, lat0, lon0)
+    assert c.count == 3 * 30 + 2 * 27 and c.assisted == 2 * 27
+    from gateway.cluster_cli import cluster_feature
+    p = cluster_feature(run.arsca, c, 0.0)["properties"]
+    assert p["report_count"] == c.count and p["assisted_count"] == 54
+    from replay.sim.scoring import dist_m
+    assert dist_m(lat0, lon0, c.v[1], c.v[0]) < 1.5
+
+
+def test_reports_the_map_helped_make_never_promote_a_cluster_alone(tmp_path):
+    """Assisted reports are not evidence: at a spot with no main cluster (a stale map in the car) they
+    make an outlier that is pruned, where as many own reports would make a main cluster."""
+    reps, (lat0, lon0) = _spot_stream(own_days=(), assisted_days=range(1, 6), assisted_per_day=8)
+    (tmp_path / "a").mkdir(); (tmp_path / "b").mkdir()
+    run = run_cluster([json.dumps(r) for r in reps], ArscaConfig(), tmp_path / "a")
+    for day in (2, 5):
+        assert not any(p["kind"] == "main" and p["report_count"] >= 8 for p in _days(tmp_path / "a", day)[0])
+    assert not _main_at(run, lat0, lon0) and run.arsca.stats.pruned >= 1
+    plain = [{k: v for k, v in r.items() if k != "known_cluster"} for r in reps]
+    run_cluster([json.dumps(r) for r in plain], ArscaConfig(), tmp_path / "b")
+    assert any(p["kind"] == "main" and p["report_count"] >= 16 for p in _days(tmp_path / "b", 2)[0])
+
+
+def test_assisted_report_update_is_the_exact_weighted_covariance():
+    """With reports of weight r (1, or ``assisted_weight``) the Σ⁻¹ recursion is the inverse of the
+    exact weighted covariance, v the weighted mean and w the summed weight."""
+    cfg = ArscaConfig(min_sigma_m=1e-6, assisted_weight=0.3, p=1e-9)     # every point joins the one cluster
+    a = Arsca(cfg)
+    pts = np.array([-83.7, 42.29]) + np.random.default_rng(0).normal(0, 3e-5, (40, 2))
+    flags = np.random.default_rng(3).random(40) < 0.4
+    flags[0] = False
+    cid = a.add(1, *pts[0])
+    S = np.linalg.inv(np.array([[a.clusters[cid].Si[0], a.clusters[cid].Si[1]],
+                                [a.clusters[cid].Si[1], a.clusters[cid].Si[2]]]))
+    v, w = pts[0].copy(), 1.0
+    for p, f in zip(pts[1:], flags[1:]):
+        assert a.add(1, *p, assisted=bool(f)) == cid
+        r = 0.3 if f else 1.0
+        d = p - v
+        S = w / (w + r) * S + w * r / (w + r) ** 2 * np.outer(d, d)
+        v = (w * v + r * p) / (w + r); w += r
+    c = a.clusters[cid]
+    Si = np.array([[c.Si[0], c.Si[1]], [c.Si[1], c.Si[2]]])
+    assert np.allclose(Si @ S, np.eye(2), atol=1e-8)
+    assert np.allclose(c.v, v) and c.w == pytest.approx(w) and c.assisted == int(flags.sum())
+
+
+def test_faithful_mode_counts_every_report_alike():
+    a = Arsca(ArscaConfig(mode="faithful"))
+    cid = a.add(1, -83.7, 42.29)
+    a.add(1, -83.70001, 42.29001, assisted=True)
+    c = a.clusters[cid]
+    assert c.w == 2.0 and c.assisted == 0 and a.stats.assisted == 0
+
+
+def test_assisted_weight_must_be_a_weight(tmp_path):
+    with pytest.raises(ConfigError, match="assisted_weight"):
+        ArscaConfig(assisted_weight=0.0)
+    with pytest.raises(ConfigError, match="assisted_weight"):
+        ArscaConfig(assisted_weight=1.5)

@@ -47,3 +47,21 @@ def test_two_workers_agree_with_one(schemas):
     assert abs(len(a) - len(b)) <= max(1, len(a) // 50)
     # and no update was lost: every accepted report is counted in some cluster (or was pruned with one)
     assert sum(c.count for c in b) <= len(reps)
+
+
+def test_shared_map_keeps_reports_the_map_helped_make_apart(schemas):
+    """The PostgreSQL map applies rule 5 like the in-memory one: the same stream (a spot its own
+    reports made main, then only reports the map helped make) gives the same clusters and counts."""
+    import json
+
+    from gateway.cluster_cli import run_cluster
+    from tests.test_arsca import _spot_stream
+    reps, (lat0, lon0) = _spot_stream(range(1, 4), range(3, 6), last_day=5)
+    pg = PgClusterMap(PG, schema=schemas[0])
+    for r in reps:
+        pg.add(r)
+    mem = run_cluster([json.dumps(r) for r in reps], pg.cfg)
+    spot_pg = [c for c in pg.main_clusters() if dist_m(lat0, lon0, c.v[1], c.v[0]) < 10]
+    spot_mem = [c for c in mem.arsca.snapshot() if c.kind == "m" and dist_m(lat0, lon0, c.v[1], c.v[0]) < 10]
+    assert len(spot_mem) == 1 and spot_mem[0].assisted == 6 * 3
+    assert [(c.count, c.assisted) for c in spot_pg] == [(spot_mem[0].count, spot_mem[0].assisted)]

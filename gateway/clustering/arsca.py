@@ -44,7 +44,15 @@ Two modes:
   reports on at least two days (false alarms are stray reports; with Table
   4.2's ``h_o`` an anomaly reported fewer than ~10 times a day never reaches
   it, since the weight tends to rate/(1 − α^(−λ))); a demoted cluster needs
-  three new reports to return; overlapping clusters are merged at maintenance.
+  three new reports to return; overlapping clusters are merged at maintenance;
+  (5) a report that a car made only because the cloud's own map told it a
+  main cluster lay there (``assisted``: the report's ``known_cluster`` field)
+  is not independent evidence: it moves the cluster's mean and covariance
+  with weight ``assisted_weight`` instead of 1, and it neither counts toward
+  ``min_reports_main``, the days with a report or the reports since a
+  demotion, nor resets the silence and pruning clocks.  So a cluster the
+  map alone keeps reporting (a sunk manhole that cars judge more loosely once
+  the map holds it) is demoted and pruned as if the map did not exist.
 
 Decay is lazy: each cluster keeps the day up to which maintenance was
 applied; reading it applies the missed days exactly as the daily loop would,
@@ -86,6 +94,7 @@ class ArscaConfig:
     min_reports_main: int = 8            # robust: ... or promote with this many reports on >= 2 distinct days
     silence_days: float = 4.0            # robust: a main cluster silent this long (at least) is demoted
     silence_reports: float = 8.0         # robust: ... or silent for the time this many of its reports take
+    assisted_weight: float = 0.5         # robust: weight of a report the map helped make (known_cluster)
 
     def __post_init__(self) -> None:
         if not 0 < self.p < 1:
@@ -97,6 +106,8 @@ class ArscaConfig:
             raise ConfigError(f"arsca: need h_o > h_m, got h_o={self.h_o}, h_m={self.h_m}")
         if self.T_o < 1:
             raise ConfigError(f"arsca.T_o: must be >= 1 day, got {self.T_o}")
+        if not 0.0 < self.assisted_weight <= 1.0:
+            raise ConfigError(f"arsca.assisted_weight: must be in (0, 1], got {self.assisted_weight}")
         if self.mode not in ("robust", "faithful"):
             raise ConfigError(f"arsca.mode: 'robust' or 'faithful', got {self.mode!r}")
 
@@ -119,7 +130,7 @@ class Cluster:
     t0: int                        # creation day
     kind: str                      # "m" or "o"
     day: int                       # maintenance applied through this day
-    last_report_day: int
+    last_report_day: int           # robust: of the last report made without the map's help
     count: int = 0
     labels: Counter = field(default_factory=Counter)
     cell: tuple[int, int] = (0, 0)
@@ -129,6 +140,7 @@ class Cluster:
     report_days: int = 1           # distinct days with a report
     since_demotion: int = 0        # reports since the last demotion
     peak_rate: float = 0.0         # robust: highest reports/day seen (w·(1 − f) at a report)
+    assisted: int = 0              # robust: reports of ``count`` the map helped make (not evidence)
 
     @property
     def label(self) -> str:
@@ -138,6 +150,7 @@ class Cluster:
 @dataclass
 class ArscaStats:
     reports: int = 0
+    assisted: int = 0
     new_clusters: int = 0
     promoted: int = 0
     demoted: int = 0
@@ -231,14 +244,21 @@ class Arsca:
                 del self._grid[c.cell]
 
     # ---------------------------------------------------------------- stream
-    def add(self, day: int, lon: float, lat: float, label: str = "") -> int:
-        """Process one report on ``day`` (integer day index); return the id of its cluster."""
+    def add(self, day: int, lon: float, lat: float, label: str = "", assisted: bool = False) -> int:
+        """Process one report on ``day`` (integer day index); return the id of its cluster.
+
+        ``assisted``: the car made the report only because the map said a main cluster lay there
+        (its ``known_cluster`` field); robust mode weighs it ``assisted_weight`` and does not count
+        it as evidence (rule 5 above).  The faithful mode treats every report alike."""
         if self._kx == 0.0:
             self._init_frame(lat)
         if self.day is not None and day <= self.day:
             day = self.day + 1          # a report after a maintenance belongs to the next day
         cfg = self.cfg
         self.stats.reports += 1
+        assisted = bool(assisted) and self._robust()
+        if assisted:
+            self.stats.assisted += 1
         cx, cy = self._cell(lon, lat)
         best: Cluster | None = None
         best_score = math.inf
@@ -273,15 +293,19 @@ class Arsca:
         if best_main is not None:
             best, best_d2 = best_main, 0.0
         if best is not None and best_d2 <= self._bound:
-            self._update(best, lon, lat, day, label)
+            self._update(best, lon, lat, day, label, assisted)
             return best.cid
-        return self._new(day, lon, lat, label)
+        return self._new(day, lon, lat, label, assisted)
 
-    def _new(self, day: int, lon: float, lat: float, label: str) -> int:
+    def _new(self, day: int, lon: float, lat: float, label: str, assisted: bool = False) -> int:
         cid = self._next
         self._next += 1
-        c = Cluster(cid, 1.0, [lon, lat], self._initial_si(), day, "o",
-                    self.day if self.day is not None else day - 1, day, 1, Counter({label: 1}) if label else Counter())
+        w0 = self.cfg.assisted_weight if assisted else 1.0
+        c = Cluster(cid, w0, [lon, lat], self._initial_si(), day, "o",
+                    self.day if self.day is not None else day - 1, day, 1, Counter({label: 1}) if label else Counter(),
+                    assisted=int(assisted))
+        if assisted:                    # no day with an own report yet
+            c.report_days = 0
         c.cell = self._cell(lon, lat)
         if self.thresholds is not None:
             ho, hm = self.thresholds(lon, lat)
@@ -295,29 +319,39 @@ class Arsca:
             c.kind = "m"
         return cid
 
-    def _update(self, c: Cluster, lon: float, lat: float, day: int, label: str) -> None:
+    def _update(self, c: Cluster, lon: float, lat: float, day: int, label: str, assisted: bool = False) -> None:
+        """(4.9)–(4.14) for one report of weight ``r`` (1; ``assisted_weight`` for an assisted one).
+
+        Robust mode, the exact weighted update: ``v⁺ = (w v + r x)/(w + r)``,
+        ``Σ⁺ = w/(w+r)·Σ + w r/(w+r)²·d dᵀ``, whose inverse by Sherman–Morrison is
+        ``(w+r)/w · (Σ⁻¹ − Σ⁻¹d dᵀΣ⁻¹ / ((w+r)/r + dᵀΣ⁻¹d))`` (r = 1: the default of the errata).
+        """
         cfg = self.cfg
         w = c.w
+        r = cfg.assisted_weight if assisted else 1.0
         dx, dy = lon - c.v[0], lat - c.v[1]
         a, b, cc = c.Si
         q = a * dx * dx + 2 * b * dx * dy + cc * dy * dy        # dᵀ Σ⁻¹ d
         sx, sy = a * dx + b * dy, b * dx + cc * dy              # Σ⁻¹ d
-        denom = (w + 1.0 if self._robust() else w) + q           # (4.14), exact or as printed
-        scale = (w + 1.0) / w
+        denom = ((w + r) / r if self._robust() else w) + q       # (4.14), exact or as printed
+        scale = (w + r) / w
         c.Si = [scale * (a - sx * sx / denom), scale * (b - sx * sy / denom), scale * (cc - sy * sy / denom)]
         if self._robust():
             self._floor(c)
-        c.v = [(w * c.v[0] + lon) / (w + 1.0), (w * c.v[1] + lat) / (w + 1.0)]      # (4.10)
-        c.w = w + 1.0                                                               # (4.9)
+        c.v = [(w * c.v[0] + r * lon) / (w + r), (w * c.v[1] + r * lat) / (w + r)]      # (4.10)
+        c.w = w + r                                                                 # (4.9)
         c.count += 1
-        if day > c.last_report_day:
-            c.report_days += 1
-        c.last_report_day = max(c.last_report_day, day)
-        c.peak_rate = max(c.peak_rate, c.w * (1.0 - self._f))
+        if assisted:
+            c.assisted += 1
+        else:
+            if day > c.last_report_day or c.report_days == 0:
+                c.report_days += 1
+            c.last_report_day = max(c.last_report_day, day)
+            c.since_demotion += 1
+            c.peak_rate = max(c.peak_rate, c.w * (1.0 - self._f))
         if label:
             c.labels[label] += 1
-        c.since_demotion += 1
-        evidence = (self._robust() and c.count >= cfg.min_reports_main and c.report_days >= 2
+        evidence = (self._robust() and c.count - c.assisted >= cfg.min_reports_main and c.report_days >= 2
                     and (c.demoted_day is None or c.since_demotion >= 3))
         if c.kind == "o" and (c.w > (c.h_o if c.h_o is not None else cfg.h_o) or evidence):   # steps 13–14
             c.kind = "m"
@@ -445,6 +479,7 @@ class Arsca:
         c.v = m
         c.w = W
         c.count += o.count
+        c.assisted += o.assisted
         c.labels.update(o.labels)
         c.t0 = min(c.t0, o.t0)
         c.last_report_day = max(c.last_report_day, o.last_report_day)

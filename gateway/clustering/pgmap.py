@@ -20,6 +20,7 @@ import json
 import math
 from collections import Counter
 
+from gateway.cluster_cli import assisted_report
 from gateway.clustering.arsca import Arsca, ArscaConfig, Cluster
 
 DAY = 86_400.0
@@ -37,7 +38,7 @@ def _to_json(c: Cluster) -> str:
     return json.dumps({"w": c.w, "v": c.v, "Si": c.Si, "t0": c.t0, "kind": c.kind, "day": c.day,
                        "last_report_day": c.last_report_day, "count": c.count, "labels": dict(c.labels),
                        "demoted_day": c.demoted_day, "peak_rate": c.peak_rate, "report_days": c.report_days,
-                       "since_demotion": c.since_demotion, "h_o": c.h_o, "h_m": c.h_m})
+                       "since_demotion": c.since_demotion, "h_o": c.h_o, "h_m": c.h_m, "assisted": c.assisted})
 
 
 def _from_json(cid: int, d: dict) -> Cluster:
@@ -46,6 +47,7 @@ def _from_json(cid: int, d: dict) -> Cluster:
     c.demoted_day, c.peak_rate, c.report_days, c.since_demotion = (d["demoted_day"], d["peak_rate"],
                                                                     d["report_days"], d["since_demotion"])
     c.h_o, c.h_m = d.get("h_o"), d.get("h_m")
+    c.assisted = int(d.get("assisted", 0))      # rows written before assisted reports were told apart: none
     return c
 
 
@@ -106,7 +108,7 @@ class PgClusterMap:
             a._next = -1                         # a new cluster gets a provisional id, then a row id
             for c in list(a.clusters.values()):
                 a._catch_up(c, a.day)
-            cid = a.add(day, lon, lat, rep.get("label", ""))
+            cid = a.add(day, lon, lat, rep.get("label", ""), assisted_report(rep))
             if a._robust() and a.cfg.merge_at_maintenance and cid in a.clusters:
                 a._touched = {cid}
                 a._merge_overlapping()

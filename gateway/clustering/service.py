@@ -14,7 +14,7 @@ import math
 import threading
 from dataclasses import dataclass
 
-from gateway.cluster_cli import DAY, cluster_feature
+from gateway.cluster_cli import DAY, assisted_report, cluster_feature
 from gateway.clustering.arsca import Arsca, ArscaConfig
 
 
@@ -55,7 +55,7 @@ class ClusterService:
             self.stats.late += 1
             day = self.cur_day
         self.stats.reports += 1
-        return self.arsca.add(day, float(rep["lon"]), float(rep["lat"]), rep.get("label", ""))
+        return self.arsca.add(day, float(rep["lon"]), float(rep["lat"]), rep.get("label", ""), assisted_report(rep))
 
     def advance_to(self, now: float) -> None:
         """Run the maintenance of every UTC midnight passed by ``now`` (a clock tick from the server)."""
