@@ -188,11 +188,17 @@ def cmd_onboard_run(args: argparse.Namespace) -> int:
     if args.known_refresh_s is not None and not args.known_clusters:
         raise V2C2VError("--known-refresh-s needs --known-clusters FILE|URL")
     if args.known_clusters:
-        from onboard.known_map import load_cluster_map
-        from onboard.known_refresh import MapRefresher
+        from onboard.known_map import is_url
+        from onboard.known_refresh import MapRefresher, map_at_start
+        if args.known_cache and not is_url(args.known_clusters):
+            raise V2C2VError("--known-cache is for a --known-clusters URL (a file is its own cache)")
         if args.known_refresh_s is not None:          # refused before the first fetch: a bad period is a typo
-            refresher = MapRefresher(args.known_clusters, args.known_refresh_s)
-        known = load_cluster_map(args.known_clusters).known
+            refresher = MapRefresher(args.known_clusters, args.known_refresh_s, cache=args.known_cache)
+        # a URL never holds the start up: without a refresher it is fetched once, failing over to the
+        # cache or to no map; with one the car starts on the cache and the refresher fetches at once
+        known = map_at_start(args.known_clusters, args.known_cache, fetch=refresher is None)
+    elif args.known_cache:
+        raise V2C2VError("--known-cache needs --known-clusters URL")
     out = open(args.reports_out, "a") if args.reports_out else None
     link = None
     if args.broker:
@@ -227,7 +233,7 @@ def cmd_onboard_run(args: argparse.Namespace) -> int:
         rt.mode_source = link.mode_source(rt)
     rt.install_signal_handlers()
     if refresher is not None:
-        refresher.start()
+        refresher.start(fetch_now=is_url(args.known_clusters))
     try:
         summary = rt.run(args.duration)
     finally:
@@ -338,6 +344,9 @@ def build_parser() -> argparse.ArgumentParser:
     o.add_argument("--known-clusters", metavar="FILE|URL", help=KNOWN_HELP)
     o.add_argument("--known-refresh-s", type=float, metavar="S",
                    help="fetch --known-clusters again every S seconds (a failed fetch keeps the map in use)")
+    o.add_argument("--known-cache", metavar="FILE",
+                   help="keep the last map fetched from the --known-clusters URL here; a start without the "
+                        "network uses it (without one, a URL that fails at start means no map, not no start)")
     o.set_defaults(func=cmd_onboard_run, one_core=True)
 
     rp = sub.add_parser("replay", help="logs onto a bus").add_subparsers(dest="replay_cmd", required=True)

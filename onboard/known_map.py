@@ -14,6 +14,7 @@ import http.client
 import json
 import logging
 import math
+import os
 import urllib.error
 import urllib.request
 from dataclasses import dataclass
@@ -33,6 +34,7 @@ class MapLoad:
     known: KnownAnomalies
     outliers: int = 0
     broken: int = 0
+    body: bytes = b""         # the snapshot as read (what a cache keeps)
 
 
 def _anomaly(feat: Any) -> KnownAnomaly | str:
@@ -103,12 +105,28 @@ def _fetch(url: str, timeout_s: float) -> bytes:
     return body
 
 
+def is_url(source: str | Path) -> bool:
+    return str(source).startswith(("http://", "https://"))
+
+
+def write_map_cache(path: str | Path, body: bytes) -> None:
+    """Keep a fetched snapshot on disk for the next start: written beside ``path`` and renamed over
+    it (fsynced first), so a power cut leaves the old cache or the new one, never half of one."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as fh:
+        fh.write(body)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
 def load_cluster_map(source: str | Path, timeout_s: float = 10.0) -> MapLoad:
     """Read a cluster snapshot (GeoJSON) from a file or an ``http(s)://`` URL; :class:`ConfigError` if
     it cannot be read or is not one."""
     name = str(source)
     try:
-        if name.startswith(("http://", "https://")):
+        if is_url(name):
             raw = _fetch(name, timeout_s)
         else:
             raw = Path(source).read_bytes()
@@ -118,6 +136,7 @@ def load_cluster_map(source: str | Path, timeout_s: float = 10.0) -> MapLoad:
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise ConfigError(f"{name}: the cluster map is not JSON: {exc}") from None
     got = parse_cluster_map(obj, name)
+    got.body = raw
     log.info("%s: %d main clusters (%d outliers, %d broken features skipped)", name, len(got.known), got.outliers,
              got.broken)
     return got

@@ -7,18 +7,25 @@ only ever touched from the loop. A fetch that fails (no network, HTTP error, a b
 logged and the car keeps the map it has: a map only lowers the decision threshold at confirmed
 anomalies, so an old one is never less safe than none, and a car that never got one detects as
 without the cloud.
+
+At start (:func:`map_at_start`) a car must not wait for the network, nor refuse to run without it:
+ignition is often where there is none. A URL that cannot be fetched then gives the map cached by the
+last good fetch (``--known-cache FILE``), or no map; with a refresher the first fetch runs at once in
+its thread, and the car starts on the cache meanwhile. A *file* source is configuration, so a broken
+one is refused as before, and so is a broken cache *file name* given with a file source.
 """
 from __future__ import annotations
 
 import logging
 import threading
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
 from onboard.detection.known import KnownAnomalies
 from onboard.errors import ConfigError
-from onboard.known_map import MapLoad, load_cluster_map
+from onboard.known_map import MapLoad, is_url, load_cluster_map, write_map_cache
 
 log = logging.getLogger(__name__)
 
@@ -28,26 +35,74 @@ class RefreshStats:
     fetched: int = 0          # snapshots fetched and parsed
     failed: int = 0           # fetches that failed (the map in use kept)
     applied: int = 0          # maps handed to the pipeline
+    cached: int = 0           # fetched snapshots written to the cache
+    cache_errors: int = 0     # ... that could not be written (logged; the map is still used)
+
+
+def _cache(cache: str | Path | None, got: MapLoad, stats: RefreshStats | None = None) -> None:
+    if cache is None or not got.body:
+        return
+    try:
+        write_map_cache(cache, got.body)
+        if stats is not None:
+            stats.cached += 1
+    except OSError as exc:
+        if stats is not None:
+            stats.cache_errors += 1
+        log.warning("the cloud's map could not be cached at %s: %s", cache, exc.strerror or exc)
+
+
+def map_at_start(source: str | Path, cache: str | Path | None = None, timeout_s: float = 10.0, fetch: bool = True,
+                 load: Callable[[str | Path, float], MapLoad] = load_cluster_map) -> KnownAnomalies | None:
+    """The map a live car starts with (module docstring). ``fetch=False``: do not try the network
+    (a refresher fetches at once), take the cache. None: start without a map, said in the log."""
+    if not is_url(source):
+        return load(source, timeout_s).known                  # a file: a broken one is refused
+    if fetch:
+        try:
+            got = load(source, timeout_s)
+            _cache(cache, got)
+            return got.known
+        except ConfigError as exc:
+            log.warning("the cloud's map could not be fetched at start: %s", exc)
+    if cache is not None and Path(cache).exists():
+        try:
+            got = load(cache, timeout_s)
+            age_h = max(time.time() - Path(cache).stat().st_mtime, 0.0) / 3600.0
+            log.warning("starting on the cloud's map cached at %s (%.1f h old)%s", cache, age_h,
+                        "" if fetch else " until the first fetch")
+            return got.known
+        except (ConfigError, OSError) as exc:
+            log.warning("the cached map is not usable: %s", exc)
+    log.warning("starting without the cloud's map: the car detects as it does without the cloud%s",
+                "" if fetch else " until the first fetch")
+    return None
 
 
 class MapRefresher:
     """Fetch ``source`` every ``period_s`` in a daemon thread; hand the newest map to the loop."""
 
     def __init__(self, source: str | Path, period_s: float, timeout_s: float = 10.0,
-                 load: Callable[[str | Path, float], MapLoad] = load_cluster_map) -> None:
+                 load: Callable[[str | Path, float], MapLoad] = load_cluster_map,
+                 cache: str | Path | None = None) -> None:
+        """``cache``: write every good snapshot there (for :func:`map_at_start` next time)."""
         if not period_s > 0:
             raise ConfigError(f"--known-refresh-s: must be > 0, got {period_s}")
         self.source = source
+        self.cache = cache
         self.period_s = float(period_s)
         self.timeout_s = min(float(timeout_s), self.period_s)
         self._load = load
         self._lock = threading.Lock()
         self._pending: KnownAnomalies | None = None
         self._stop = threading.Event()
+        self._fetch_now = False
         self._thread: threading.Thread | None = None
         self.stats = RefreshStats()
 
-    def start(self) -> "MapRefresher":
+    def start(self, fetch_now: bool = False) -> "MapRefresher":
+        """Run the thread; ``fetch_now``: its first fetch at once, not one period on."""
+        self._fetch_now = fetch_now
         self._thread = threading.Thread(target=self._run, name="known-map-refresh", daemon=True)
         self._thread.start()
         return self
@@ -68,10 +123,13 @@ class MapRefresher:
         with self._lock:
             self._pending = got.known
         self.stats.fetched += 1
+        _cache(self.cache, got, self.stats)
         return True
 
     def _run(self) -> None:
-        while not self._stop.wait(self.period_s):
+        wait = 0.0 if self._fetch_now else self.period_s
+        while not self._stop.wait(wait):
+            wait = self.period_s
             try:
                 self.fetch_once()
             except Exception:      # noqa: BLE001 - a surprise must not end the refresh: log it, keep the map

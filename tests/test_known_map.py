@@ -384,3 +384,75 @@ def test_a_map_cut_off_mid_transfer_is_a_clear_error(tmp_path):
         load_cluster_map(url, timeout_s=5)
     th.join(timeout=5)
     srv.close()
+
+
+def test_a_car_starts_without_the_cloud_and_on_the_map_it_cached(map_server, tmp_path, capsys, caplog):
+    """Ignition is often where there is no network: a map URL that cannot be fetched at start must not
+    stop the car. It starts on the map the last good fetch cached (`--known-cache`), or without one,
+    and a refresher brings the map in once the cloud answers."""
+    from tests.mqtt_broker import free_port
+    srv, base = map_server
+    ch = f"known-{uuid.uuid4().hex[:8]}"
+    run = ["onboard", "run", "--interface", "virtual", "--channel", ch, "--duration", "0.3"]
+    dead = f"http://127.0.0.1:{free_port()}/clusters"
+    cache = tmp_path / "cache" / "map.geojson"
+    cache.parent.mkdir()
+    with caplog.at_level(logging.INFO, logger="onboard"):
+        assert main(run + ["--known-clusters", dead, "--known-cache", str(cache)]) == 0
+    assert "could not be fetched at start" in caplog.text and "starting without the cloud's map" in caplog.text
+    assert not cache.exists()
+    capsys.readouterr()
+    # the cloud answers: the map is taken and cached, byte for byte
+    write_map(tmp_path / "clusters.geojson", 3)
+    url = f"{base}/clusters.geojson"
+    caplog.clear()
+    with caplog.at_level(logging.INFO, logger="onboard"):
+        assert main(run + ["--known-clusters", url, "--known-cache", str(cache)]) == 0
+    assert "the cloud's map: 3 confirmed anomalies" in caplog.text
+    assert cache.read_bytes() == (tmp_path / "clusters.geojson").read_bytes()
+    assert not (cache.parent / "map.geojson.tmp").exists()
+    capsys.readouterr()
+    # the cloud is gone again (404): the car starts on the cached map
+    (tmp_path / "clusters.geojson").unlink()
+    caplog.clear()
+    with caplog.at_level(logging.INFO, logger="onboard"):
+        assert main(run + ["--known-clusters", url, "--known-cache", str(cache)]) == 0
+    assert "HTTP 404" in caplog.text and "starting on the cloud's map cached at" in caplog.text
+    assert "the cloud's map: 3 confirmed anomalies" in caplog.text
+    capsys.readouterr()
+    # with a refresher the start does not wait: the cache first, then the cloud's newer map
+    write_map(tmp_path / "clusters.geojson", 5)
+    caplog.clear()
+    with caplog.at_level(logging.INFO, logger="onboard"):
+        assert main(["onboard", "run", "--interface", "virtual", "--channel", ch, "--duration", "1.0",
+                     "--known-clusters", url, "--known-cache", str(cache), "--known-refresh-s", "30"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert "until the first fetch" in caplog.text
+    assert caplog.text.index("3 confirmed anomalies") < caplog.text.index("5 confirmed anomalies")
+    assert summary["known_map"]["fetched"] == 1 and summary["known_map"]["cached"] == 1
+    assert json.loads(cache.read_text())["features"].__len__() == 5
+    # a broken cache is not used, and says so
+    cache.write_text('{"type": "Feature')
+    (tmp_path / "clusters.geojson").unlink()
+    caplog.clear()
+    with caplog.at_level(logging.INFO, logger="onboard"):
+        assert main(run + ["--known-clusters", url, "--known-cache", str(cache)]) == 0
+    assert "the cached map is not usable" in caplog.text and "starting without the cloud's map" in caplog.text
+    capsys.readouterr()
+
+
+def test_a_map_file_stays_configuration(tmp_path, caplog):
+    """A file source is not the network: a missing one is refused, and it needs no cache."""
+    ch = f"known-{uuid.uuid4().hex[:8]}"
+    run = ["onboard", "run", "--interface", "virtual", "--channel", ch, "--duration", "0.2"]
+    with caplog.at_level(logging.INFO, logger="onboard"):
+        assert main(run + ["--known-clusters", str(tmp_path / "nope.geojson")]) == 2
+    assert "nope.geojson: cannot read the cluster map" in caplog.text
+    snap = tmp_path / "c.geojson"
+    write_map(snap, 1)
+    caplog.clear()
+    with caplog.at_level(logging.INFO, logger="onboard"):
+        assert main(run + ["--known-clusters", str(snap), "--known-cache", str(tmp_path / "x")]) == 2
+        assert main(run + ["--known-cache", str(tmp_path / "x")]) == 2
+    assert "--known-cache is for a --known-clusters URL" in caplog.text
+    assert "--known-cache needs --known-clusters URL" in caplog.text
