@@ -190,6 +190,11 @@ def main(argv: list[str] | None = None) -> int:
     print(f"map: {len(geojson['features'])} main clusters: {n_true} within {MATCH_M:g} m of one of the "
           f"{n_anom} true anomalies the passes drove over (median {med:.2f} m), {n_false} elsewhere; {covered}/{n_anom} anomalies "
           f"have a cluster")
+    n_assisted = sum(rep.get("known_cluster") is not None for rep in reports)
+    in_main = [f["properties"] for f in geojson["features"]]
+    print(f"reports the map helped make (known_cluster): {n_assisted} of {len(reports)}, the cloud took "
+          f"{service.arsca.stats.assisted} as assisted (ARSCA rule 5); in the main clusters "
+          f"{sum(p.get('assisted_count', 0) for p in in_main)} of {sum(p['report_count'] for p in in_main)}")
     base: dict = {}
     got: dict[float, dict] = {}
     for _, b, w, _ in tests:

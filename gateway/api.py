@@ -82,6 +82,8 @@ def create_app(service: ClusterService, token: str | None = None, ingest_stats=N
         c = service.counts()
         s = service.arsca.stats
         lines = ["# TYPE v2c2v_reports_total counter", f"v2c2v_reports_total {service.stats.reports}",
+                 "# HELP v2c2v_assisted_reports_total reports a car made because the map held a cluster there",
+                 "# TYPE v2c2v_assisted_reports_total counter", f"v2c2v_assisted_reports_total {s.assisted}",
                  "# TYPE v2c2v_clusters gauge", f'v2c2v_clusters{{kind="main"}} {c["main"]}',
                  f'v2c2v_clusters{{kind="outlier"}} {c["outlier"]}',
                  "# TYPE v2c2v_cluster_events_total counter"]

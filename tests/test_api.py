@@ -75,3 +75,28 @@ def test_cluster_state_survives_a_restart_by_replay(loaded):
     assert fresh.rebuild(store) == len(reps)
     after = sorted((f["geometry"]["coordinates"], f["properties"]["weight"]) for f in fresh.features(kind=None))
     assert after == before
+
+
+def test_reports_the_map_helped_make_are_counted_and_kept_across_a_restart(tmp_path):
+    """The store keeps a report whole, `known_cluster` included, so the map rebuilt after a restart
+    tells the assisted reports apart as the live one did (ARSCA rule 5)."""
+    reps, _, _ = thesis_4_4(0)
+    for k, r in enumerate(reps):
+        if k % 5 == 0:
+            r["known_cluster"] = "c-000001"
+    store = SqliteReportStore(str(tmp_path / "r.db"))
+    service = ClusterService()
+    sink = MapSink(store, service)
+    for i in range(0, len(reps), 100):
+        sink.put_many(reps[i:i + 100], 0.0)
+    n = sum("known_cluster" in r for r in reps)
+    c = TestClient(create_app(service))
+    assert f"v2c2v_assisted_reports_total {n}" in c.get("/metrics").text
+    feats = c.get("/clusters?kind=all").json()["features"]
+    assert 0 < sum(f["properties"]["assisted_count"] for f in feats) <= n
+    fresh = ClusterService()
+    fresh.rebuild(store)
+    assert fresh.arsca.stats.assisted == n
+    key = lambda fs: sorted((f["properties"]["cluster_id"], f["properties"]["assisted_count"],  # noqa: E731
+                             f["properties"]["weight"]) for f in fs)
+    assert key(fresh.features(kind=None)) == key(service.features(kind=None))
