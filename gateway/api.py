@@ -176,14 +176,26 @@ def cmd_serve(args) -> int:
     from gateway.link.ingest import IngestWorker
     from gateway.link.uploader import parse_broker_url
     from gateway.store import open_store
+    from onboard.errors import V2C2VError
     log = logging.getLogger("v2c2v.serve")
     store = open_store(args.store)
     service = ClusterService(ArscaConfig(mode="faithful" if args.thesis else "robust"))
     n = service.rebuild(store)
     log.info("map rebuilt from %d stored reports", n)
-    worker = None
+    worker = publisher = None
+    if args.map_publish_s is not None and not args.broker:
+        raise V2C2VError("--map-publish-s needs --broker")
     if args.broker:
         worker = IngestWorker(parse_broker_url(args.broker), MapSink(store, service), group=args.group).start()
+        if args.map_publish_s is not None:
+            from gateway.link.map_publisher import MapPublisher
+            try:
+                publisher = MapPublisher(parse_broker_url(args.broker), lambda: service.features(kind="main"),
+                                         args.map_publish_s)
+            except ValueError as exc:
+                worker.stop()
+                raise V2C2VError(f"--map-publish-s: {exc}") from None
+            publisher.start()
     network = None
     if args.map:
         from gateway.routing.network import RoadNetwork
@@ -194,6 +206,8 @@ def cmd_serve(args) -> int:
     try:
         server.run()            # uvicorn handles SIGINT/SIGTERM: finishes requests, then returns
     finally:
+        if publisher is not None:
+            publisher.stop()
         if worker is not None:
             worker.stop()
     print(json.dumps({"reports": service.stats.reports, "clusters": service.counts()}))

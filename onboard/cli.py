@@ -185,6 +185,10 @@ def cmd_onboard_run(args: argparse.Namespace) -> int:
     if not 0 <= mode < vehicle.n_modes:
         raise V2C2VError(f"--mode {mode} not in 0..{vehicle.n_modes - 1}")
     known = refresher = None
+    if args.cloud_map and not args.broker:
+        raise V2C2VError("--cloud-map needs --broker (the map comes over the link)")
+    if args.cloud_map and args.known_clusters:
+        raise V2C2VError("--cloud-map and --known-clusters: give the car one source of the map")
     if args.known_refresh_s is not None and not args.known_clusters:
         raise V2C2VError("--known-refresh-s needs --known-clusters FILE|URL")
     if args.known_clusters:
@@ -207,7 +211,7 @@ def cmd_onboard_run(args: argparse.Namespace) -> int:
         if not args.outbox:
             raise V2C2VError("--broker needs --outbox FILE (the durable outbox)")
         link = VehicleLink(cfg.runtime.vehicle_id, vehicle.n_modes, parse_broker_url(args.broker), args.outbox,
-                           cloud_modes=args.cloud_modes).start()
+                           cloud_modes=args.cloud_modes, cloud_map=args.cloud_map).start()
     elif args.cloud_modes:
         raise V2C2VError("--cloud-modes needs --broker")
     port = CanPort(args.interface, args.channel)
@@ -248,6 +252,10 @@ def cmd_onboard_run(args: argparse.Namespace) -> int:
                                "commands_accepted": link.gate.stats.accepted,
                                "commands_refused": dict(link.gate.stats.refused),
                                "rtt_ms_p50": float(np.median(link.gate.stats.rtt_s) * 1000) if link.gate.stats.rtt_s else None}
+            if args.cloud_map:
+                summary["link"]["map"] = {"tiles": len(link.map_tiles), "tiles_received": link.tiles.received,
+                                          "tiles_refused": link.tiles.refused, "maps_applied": link.maps_applied,
+                                          "known_anomalies": len(link.tiles.known())}
     if refresher is not None:
         summary["known_map"] = vars(refresher.stats)
     print(json.dumps(summary, indent=2, default=float))
@@ -342,6 +350,9 @@ def build_parser() -> argparse.ArgumentParser:
     o.add_argument("--outbox", help="the durable outbox (SQLite) for --broker")
     o.add_argument("--cloud-modes", action="store_true", help="send mode requests; apply fresh cloud mode commands")
     o.add_argument("--known-clusters", metavar="FILE|URL", help=KNOWN_HELP)
+    o.add_argument("--cloud-map", action="store_true",
+                   help="take the cloud's map over the link (with --broker): the tiles around the car, as "
+                        "`gateway serve --map-publish-s` publishes them")
     o.add_argument("--known-refresh-s", type=float, metavar="S",
                    help="fetch --known-clusters again every S seconds (a failed fetch keeps the map in use)")
     o.add_argument("--known-cache", metavar="FILE",
@@ -379,6 +390,9 @@ def build_parser() -> argparse.ArgumentParser:
     sv.add_argument("--group", default="ingest")
     sv.add_argument("--thesis", action="store_true", help="faithful Algorithm 4.1")
     sv.add_argument("--map", help="OpenStreetMap extract (.osm.pbf): also serve /route")
+    sv.add_argument("--map-publish-s", type=float, metavar="S",
+                    help="with --broker: publish the main clusters per map tile (retained) every S seconds, "
+                         "for cars that run with --cloud-map")
     sv.set_defaults(func=lambda a: __import__("gateway.api", fromlist=["x"]).cmd_serve(a))
 
     md = sub.add_parser("modes", help="damping-mode selection (thesis chapter 5)").add_subparsers(

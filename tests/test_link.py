@@ -255,13 +255,17 @@ def test_acl_confines_each_vehicle_to_its_own_topics(tmp_path):
         spy, spy_got = client("ingest")
         spy.subscribe("v2c2v/v1/veh/+/up/#", qos=1)
         time.sleep(0.5)
+        v2.subscribe("v2c2v/v1/map/#", qos=1)               # every car reads the map's tiles
+        rc_map_spoof = v1.publish("v2c2v/v1/map/14/1/1", "a car's fake tile", qos=1, retain=True)
+        rc_map = spy.publish("v2c2v/v1/map/14/2/2", "the cloud's tile", qos=1, retain=True)
         rc_own = v1.publish(contract.up("veh-1", "report"), "own", qos=1)
         rc_other = v1.publish(contract.up("veh-2", "report"), "spoof", qos=1)          # another's uplink
         rc_cmd = v1.publish(contract.down("veh-1", "mode"), "self-command", qos=1)     # vehicles cannot command
         cloud.publish(contract.down("veh-2", "mode"), "for veh-2", qos=1)
-        for r in (rc_own, rc_other, rc_cmd):
+        for r in (rc_own, rc_other, rc_cmd, rc_map_spoof, rc_map):
             r.wait_for_publish(5)
         time.sleep(1.0)
+        assert "v2c2v/v1/map/14/2/2" in got2 and "v2c2v/v1/map/14/1/1" not in got2   # cars cannot write the map
         assert spy_got == [contract.up("veh-1", "report")]                # only its own uplink got through
         assert contract.down("veh-2", "mode") in got2
         assert not any(t.endswith("/veh-2/down/mode") for t in got1)      # cannot read another's commands

@@ -30,7 +30,7 @@ from paho.mqtt.enums import CallbackAPIVersion
 from paho.mqtt.packettypes import PacketTypes
 from paho.mqtt.properties import Properties
 
-from gateway.link import contract
+from gateway.link import contract, map_tiles
 from gateway.link.outbox import Outbox
 
 log = logging.getLogger(__name__)
@@ -113,7 +113,7 @@ def json_properties() -> Properties:
 
 class Uploader(NetworkThread):
     def __init__(self, vehicle_id: str, outbox_path: str, broker: BrokerConfig, window: int = 200,
-                 commands: "queue.Queue | None" = None) -> None:
+                 commands: "queue.Queue | None" = None, cloud_map: bool = False) -> None:
         super().__init__()
         self.vehicle_id = contract.check_vehicle_id(vehicle_id)
         self.thread_name = f"uplink-{self.vehicle_id}"
@@ -127,6 +127,38 @@ class Uploader(NetworkThread):
         self.commands = commands            # downlink mode commands go here (raw payloads), if given
         self._ephemeral: "queue.Queue[tuple[str, bytes]]" = queue.Queue(maxsize=100)
         self.ephemeral_dropped = 0
+        # the map over the link (gateway/link/map_tiles.py): the tiles the loop wants, the ones the broker
+        # session holds, and each tile's newest payload waiting for the loop (newest wins, one per tile)
+        self.cloud_map = cloud_map
+        self._map_lock = threading.Lock()
+        self._want_tiles: set = set()
+        self._session_tiles: set = set()
+        self._map_msgs: dict = {}
+
+    def set_map_tiles(self, tiles: set) -> None:
+        """From the loop: subscribe to these map tiles (and leave the others) at the next network step."""
+        with self._map_lock:
+            self._want_tiles = set(tiles)
+
+    def take_map_messages(self) -> dict:
+        """From the loop: the tiles' payloads that came since the last call, {tile: bytes}."""
+        with self._map_lock:
+            msgs, self._map_msgs = self._map_msgs, {}
+        return msgs
+
+    def _sync_map_tiles(self, client: mqtt.Client, held: set) -> set:
+        """Subscribe/unsubscribe so the session holds the wanted tiles; returns what it then holds."""
+        with self._map_lock:
+            want = set(self._want_tiles)
+        if want == held:
+            return held
+        for t in sorted(held - want):
+            client.unsubscribe(map_tiles.topic(t))
+        for t in sorted(want - held):
+            client.subscribe(map_tiles.topic(t), qos=1)        # the broker sends its retained snapshot
+        with self._map_lock:
+            self._session_tiles = want
+        return want
 
     def send_ephemeral(self, topic: str, payload: dict) -> bool:
         """Queue a message that is worth sending only now (a mode request): not kept in the outbox;
@@ -148,7 +180,8 @@ class Uploader(NetworkThread):
         while not self._stop.is_set():
             client = make_client(f"v2c2v-{self.vehicle_id}", self.broker)
             client.max_inflight_messages_set(self.window)      # paho's own default is 20
-            state: dict[str, Any] = {"up": False, "down": False, "inflight": {}, "acks": [], "unrouted": []}
+            state: dict[str, Any] = {"up": False, "down": False, "inflight": {}, "acks": [], "unrouted": [],
+                                     "tiles": set()}
 
             def on_connect(c, userdata, flags, rc, props):
                 if rc.is_failure:
@@ -161,6 +194,13 @@ class Uploader(NetworkThread):
                 c.publish(contract.status(self.vehicle_id), "online", qos=1, retain=True)
                 if self.commands is not None:
                     c.subscribe(contract.down(self.vehicle_id, "mode"), qos=1)
+                if self.cloud_map:
+                    # a session the broker kept still holds the tiles subscribed before; a new one none.
+                    # Either way the wanted tiles are subscribed again, so their retained snapshots come now
+                    with self._map_lock:
+                        state["tiles"] = set(self._session_tiles) if flags.session_present else set()
+                    for t in sorted(state["tiles"]):
+                        c.subscribe(map_tiles.topic(t), qos=1)
 
             def on_disconnect(c, userdata, flags, rc, props):
                 state["down"] = True
@@ -185,6 +225,9 @@ class Uploader(NetworkThread):
                         self.commands.put_nowait(msg.payload)
                     except Exception:
                         log.warning("command mailbox full; command dropped")
+                elif self.cloud_map and (tile := map_tiles.tile_of_topic(msg.topic)) is not None:
+                    with self._map_lock:
+                        self._map_msgs[tile] = msg.payload
 
             client.on_connect, client.on_disconnect, client.on_publish = on_connect, on_disconnect, on_publish
             client.on_message = on_message
@@ -212,6 +255,8 @@ class Uploader(NetworkThread):
                         state["down"] = True
                     continue
                 attempt = 0
+                if self.cloud_map:
+                    state["tiles"] = self._sync_map_tiles(client, state["tiles"])
                 # deleting acknowledged reports in batches: one fsync per batch; a crash before it only
                 # means those reports are sent again (the cloud keeps each report_id once)
                 if state["acks"] and (len(state["acks"]) >= 100 or time.monotonic() >= next_ack_flush
