@@ -174,3 +174,53 @@ def test_map_over_the_link_flags_are_checked(tmp_path, caplog):
     assert "--map-publish-s needs --broker" in caplog.text
     with pytest.raises(ValueError, match="must be > 0"):
         MapPublisher(parse_broker_url("mqtt://127.0.0.1:1"), list, period_s=0)
+
+
+def test_gateway_serve_publishes_the_map_tiles(broker, tmp_path):
+    """`v2c2v gateway serve --broker … --map-publish-s S` over a store of reports: a client that
+    subscribes later still gets every tile holding a main cluster (retained), as GET /clusters has them."""
+    import subprocess
+    import sys
+    import urllib.request
+
+    import paho.mqtt.client as mqtt
+    from paho.mqtt.enums import CallbackAPIVersion
+
+    from gateway.clustering.service import MapSink
+    from gateway.store import SqliteReportStore
+    from replay.sim.report_streams import thesis_4_4
+    from tests.mqtt_broker import free_port
+    db = tmp_path / "r.db"
+    reps, _, _ = thesis_4_4(0)
+    sink = MapSink(SqliteReportStore(str(db)), ClusterService())
+    for i in range(0, len(reps), 100):
+        sink.put_many(reps[i:i + 100], 0.0)
+    port = free_port()
+    serve = subprocess.Popen([sys.executable, "-m", "onboard.cli", "gateway", "serve", "--store", f"sqlite:///{db}",
+                              "--broker", broker.url, "--map-publish-s", "0.5", "--port", str(port)],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    got: dict = {}
+    c = mqtt.Client(CallbackAPIVersion.VERSION2, protocol=mqtt.MQTTv5)
+    c.on_message = lambda cl, u, m: got.__setitem__(m.topic, json.loads(m.payload))
+    try:
+        def served():
+            try:
+                return json.loads(urllib.request.urlopen(f"http://127.0.0.1:{port}/clusters", timeout=1).read())
+            except OSError:
+                return None
+        assert wait_until(lambda: served() is not None, 60), "gateway serve did not come up"
+        want = sorted(f["properties"]["cluster_id"] for f in served()["features"])
+        assert want
+        time.sleep(1.5)                                   # the publisher has run: subscribe only now
+        c.connect("127.0.0.1", broker.port)
+        c.subscribe("v2c2v/v1/map/#", qos=1)
+        c.loop_start()
+        assert wait_until(lambda: sorted(f["properties"]["cluster_id"] for p in got.values()
+                                         for f in p["features"]) == want, 10)
+        for t, p in got.items():
+            assert tile_of_topic(t) == tuple(p["tile"]) and p["schema"] == 1 and p["type"] == "FeatureCollection"
+    finally:
+        c.loop_stop(); c.disconnect()
+        serve.terminate()
+        out, err = serve.communicate(timeout=30)
+    assert "Traceback" not in err
