@@ -19,7 +19,7 @@ Also printed: the map itself (main clusters within 8 m of a true anomaly, the ot
 median distance of the true ones), so a gain is seen next to what the map got wrong.
 
 Run: python benchmarks/cloud_map.py [--roads 12] [--passes 16] [--tests 2] [--off 0.2] [--jobs 2]
-     [--known-threshold 0.1,0.2] [--seed0 500] [--feedback 0.2]
+     [--known-threshold 0.1,0.2] [--seed0 500] [--feedback 0.2 [--count-assisted]]
 """
 from __future__ import annotations
 
@@ -138,6 +138,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--feedback", type=float, default=None, metavar="THR",
                     help="map-making passes after the first day use the map so far at this known_threshold "
                          "(the loop as deployed: do reports at a cluster feed a false one?)")
+    ap.add_argument("--count-assisted", action="store_true",
+                    help="the cloud counts a report the map helped make like any other (ARSCA without rule 5: "
+                         "known_cluster stripped before clustering), to measure what the rule does")
     ap.add_argument("--jobs", type=int, default=1)
     args = ap.parse_args(argv)
     try:
@@ -174,7 +177,8 @@ def main(argv: list[str] | None = None) -> int:
             made.update(zip([(r, k) for r in range(args.roads) for k in ks], day))
             todays = sorted((rep for rp, *_ in day for rep in rp), key=lambda rep: rep["time"])
             reports += todays
-            service.add_many(todays)
+            service.add_many([{k: v for k, v in rep.items() if k != "known_cluster"} for rep in todays]
+                             if args.count_assisted else todays)
             service.advance_to(pass_spec(0, args.seed0, ks[-1] + 1, args.per_day, args.duration).start_time)
             geojson = {"type": "FeatureCollection", "features": service.features(kind="main")}
         truth = [f for r in range(args.roads) for f in reached([made[r, k] for k in range(args.passes)])]
