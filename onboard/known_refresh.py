@@ -11,8 +11,8 @@ without the cloud.
 At start (:func:`map_at_start`) a car must not wait for the network, nor refuse to run without it:
 ignition is often where there is none. A URL that cannot be fetched then gives the map cached by the
 last good fetch (``--known-cache FILE``), or no map; with a refresher the first fetch runs at once in
-its thread, and the car starts on the cache meanwhile. A *file* source is configuration, so a broken
-one is refused as before, and so is a broken cache *file name* given with a file source.
+its thread, and the car starts on the cache meanwhile. A *file* source is configuration: a broken one
+is refused as before, and it takes no cache.
 """
 from __future__ import annotations
 

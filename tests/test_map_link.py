@@ -34,7 +34,8 @@ def test_tiles_are_the_slippy_map_scheme():
     assert len(around) == 9 and (z, x, y) in around and all(abs(t[1] - x) <= 1 and abs(t[2] - y) <= 1 for t in around)
     assert {t[1] for t in tiles_around(0.0, 179.9999, 4)} == {15, 0, 14}          # x wraps at the antimeridian
     assert tile_of_topic(topic((z, x, y))) == (z, x, y)
-    for bad in ("v2c2v/v1/map/14/1", "v2c2v/v1/map/a/b/c", "v2c2v/v1/map/2/9/0", "v2c2v/v1/veh/x/down/mode"):
+    for bad in ("v2c2v/v1/map/14/1", "v2c2v/v1/map/a/b/c", "v2c2v/v1/map/2/9/0", "v2c2v/v1/veh/x/down/mode",
+                "v2c2v/v1/map/1\u00b2/0/0", "v2c2v/v1/map/-1/0/0"):
         assert tile_of_topic(bad) is None
     with pytest.raises(ValueError, match="not a place"):
         tile_of(float("nan"), 0.0)

@@ -17,6 +17,10 @@ import logging
 import math
 from typing import Iterable
 
+from onboard.detection.known import KnownAnomalies, KnownAnomaly
+from onboard.errors import ConfigError
+from onboard.known_map import parse_cluster_map
+
 log = logging.getLogger(__name__)
 
 MAP_PREFIX = "v2c2v/v1/map"
@@ -53,7 +57,7 @@ def tile_of_topic(name: str) -> Tile | None:
     if not name.startswith(MAP_PREFIX + "/"):
         return None
     parts = name[len(MAP_PREFIX) + 1:].split("/")
-    if len(parts) != 3 or not all(p.isdigit() for p in parts):
+    if len(parts) != 3 or not all(p.isascii() and p.isdigit() for p in parts):
         return None
     z, x, y = (int(p) for p in parts)
     return (z, x, y) if 0 <= z <= 24 and x < (1 << z) and y < (1 << z) else None
@@ -90,15 +94,12 @@ class TileCollector:
     one is refused, counted and logged, and the tile keeps what it had."""
 
     def __init__(self) -> None:
-        from onboard.detection.known import KnownAnomaly
         self.tiles: dict[Tile, list[KnownAnomaly]] = {}
         self.received = 0
         self.refused = 0
 
     def offer(self, tile: Tile, payload: bytes) -> bool:
         """Take one tile's snapshot; True if the map changed."""
-        from onboard.errors import ConfigError
-        from onboard.known_map import parse_cluster_map
         self.received += 1
         name = topic(tile)
         reason = None
@@ -134,6 +135,6 @@ class TileCollector:
             del self.tiles[t]
         return bool(gone)
 
-    def known(self):
-        from onboard.detection.known import KnownAnomalies
+    def known(self) -> KnownAnomalies:
+        """The merged map of the tiles held (a tile's clusters lie in it, so no cluster comes twice)."""
         return KnownAnomalies([a for t in sorted(self.tiles) for a in self.tiles[t]])
