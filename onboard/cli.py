@@ -201,8 +201,11 @@ def cmd_onboard_run(args: argparse.Namespace) -> int:
         # a URL never holds the start up: without a refresher it is fetched once, failing over to the
         # cache or to no map; with one the car starts on the cache and the refresher fetches at once
         known = map_at_start(args.known_clusters, args.known_cache, fetch=refresher is None)
-    elif args.known_cache:
-        raise V2C2VError("--known-cache needs --known-clusters URL")
+    elif args.known_cache and not args.cloud_map:
+        raise V2C2VError("--known-cache needs --known-clusters URL or --cloud-map")
+    elif args.known_cache:                            # --cloud-map: the last run's tiles until the link brings them
+        from onboard.known_refresh import start_on_cache
+        known = start_on_cache(args.known_cache, " until the link brings the tiles")
     out = open(args.reports_out, "a") if args.reports_out else None
     link = None
     if args.broker:
@@ -210,8 +213,12 @@ def cmd_onboard_run(args: argparse.Namespace) -> int:
         from gateway.link.vehicle import VehicleLink
         if not args.outbox:
             raise V2C2VError("--broker needs --outbox FILE (the durable outbox)")
+        cache_writer = None
+        if args.cloud_map and args.known_cache:
+            from onboard.known_refresh import MapCacheWriter
+            cache_writer = MapCacheWriter(args.known_cache)
         link = VehicleLink(cfg.runtime.vehicle_id, vehicle.n_modes, parse_broker_url(args.broker), args.outbox,
-                           cloud_modes=args.cloud_modes, cloud_map=args.cloud_map).start()
+                           cloud_modes=args.cloud_modes, cloud_map=args.cloud_map, map_cache=cache_writer).start()
     elif args.cloud_modes:
         raise V2C2VError("--cloud-modes needs --broker")
     port = CanPort(args.interface, args.channel)
@@ -356,8 +363,9 @@ def build_parser() -> argparse.ArgumentParser:
     o.add_argument("--known-refresh-s", type=float, metavar="S",
                    help="fetch --known-clusters again every S seconds (a failed fetch keeps the map in use)")
     o.add_argument("--known-cache", metavar="FILE",
-                   help="keep the last map fetched from the --known-clusters URL here; a start without the "
-                        "network uses it (without one, a URL that fails at start means no map, not no start)")
+                   help="keep the last map fetched from the --known-clusters URL (or taken over the link with "
+                        "--cloud-map) here; a start without the network uses it (without one, a map that cannot be "
+                        "had at start means no map, not no start)")
     o.set_defaults(func=cmd_onboard_run, one_core=True)
 
     rp = sub.add_parser("replay", help="logs onto a bus").add_subparsers(dest="replay_cmd", required=True)

@@ -65,17 +65,22 @@ def map_at_start(source: str | Path, cache: str | Path | None = None, timeout_s:
             return got.known
         except ConfigError as exc:
             log.warning("the cloud's map could not be fetched at start: %s", exc)
+    return start_on_cache(cache, "" if fetch else " until the first fetch", load)
+
+
+def start_on_cache(cache: str | Path | None, until: str = "",
+                   load: Callable[[str | Path, float], MapLoad] = load_cluster_map) -> KnownAnomalies | None:
+    """The map cached at ``cache`` for a start without the cloud, or None; a missing or broken cache
+    is logged, never refused (it is the car's own file, not its configuration)."""
     if cache is not None and Path(cache).exists():
         try:
-            got = load(cache, timeout_s)
+            got = load(cache, 10.0)
             age_h = max(time.time() - Path(cache).stat().st_mtime, 0.0) / 3600.0
-            log.warning("starting on the cloud's map cached at %s (%.1f h old)%s", cache, age_h,
-                        "" if fetch else " until the first fetch")
+            log.warning("starting on the cloud's map cached at %s (%.1f h old)%s", cache, age_h, until)
             return got.known
         except (ConfigError, OSError) as exc:
             log.warning("the cached map is not usable: %s", exc)
-    log.warning("starting without the cloud's map: the car detects as it does without the cloud%s",
-                "" if fetch else " until the first fetch")
+    log.warning("starting without the cloud's map: the car detects as it does without the cloud%s", until)
     return None
 
 
@@ -150,3 +155,57 @@ class MapRefresher:
         pipeline.set_known_anomalies(known)
         self.stats.applied += 1
         return True
+
+
+class MapCacheWriter:
+    """Write the map a live car holds to ``path`` off the loop thread (``--cloud-map --known-cache``).
+
+    The loop hands over the newest snapshot (:meth:`offer`, bytes, never blocking); a daemon thread
+    writes it atomically (:func:`~onboard.known_map.write_map_cache`). An older snapshot that was
+    not yet written is replaced, and a write that fails is logged and counted, never raised."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self._lock = threading.Lock()
+        self._pending: bytes | None = None
+        self._wake = threading.Event()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.written = 0
+        self.errors = 0
+
+    def start(self) -> "MapCacheWriter":
+        self._thread = threading.Thread(target=self._run, name="known-map-cache", daemon=True)
+        self._thread.start()
+        return self
+
+    def offer(self, body: bytes) -> None:
+        with self._lock:
+            self._pending = body
+        self._wake.set()
+
+    def _write_pending(self) -> None:
+        with self._lock:
+            body, self._pending = self._pending, None
+        if body is None:
+            return
+        try:
+            write_map_cache(self.path, body)
+            self.written += 1
+        except OSError as exc:
+            self.errors += 1
+            log.warning("the cloud's map could not be cached at %s: %s", self.path, exc.strerror or exc)
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            self._wake.wait()
+            self._wake.clear()
+            self._write_pending()
+
+    def stop(self) -> None:
+        """Write what is pending, then end the thread."""
+        self._stop.set()
+        self._wake.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+        self._write_pending()

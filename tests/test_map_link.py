@@ -133,14 +133,16 @@ def test_the_live_car_takes_the_map_over_the_link(broker, tmp_path, vehicle):
     from onboard.runtime.live import OnboardRuntime, RuntimeHooks
     from replay.sim.drive import DriveSpec
     from replay.sim.ecu import SimEcu
+    from onboard.known_refresh import MapCacheWriter
     service = ClusterService()
     far_lon, far_lat = _offset(LAT0, LON0, 30_000.0, 0.0)
     _main_clusters_at(service, (LAT0, LON0), (far_lat, far_lon))
     near_id, _ = _main_ids(service)
     pub = MapPublisher(parse_broker_url(broker.url), lambda: service.features(kind="main"), period_s=0.3).start()
     cfg = PipelineConfig()
+    cache = tmp_path / "map.geojson"
     link = VehicleLink(cfg.runtime.vehicle_id, vehicle.n_modes, parse_broker_url(broker.url), str(tmp_path / "o.db"),
-                       cloud_map=True, map_check_s=0.2).start()
+                       cloud_map=True, map_check_s=0.2, map_cache=MapCacheWriter(cache)).start()
     ch = f"bench-map-{time.monotonic_ns()}"
     ecu_port, rt_port = CanPort("virtual", ch), CanPort("virtual", ch)
     ecu = SimEcu(vehicle, ecu_port, DriveSpec(duration_s=30, speed_mps=10.0, road_class="A", seed=4)).start()
@@ -153,6 +155,9 @@ def test_the_live_car_takes_the_map_over_the_link(broker, tmp_path, vehicle):
             return {a.cluster_id for a in k.anomalies} if k is not None else None
         assert wait_until(lambda: known_ids() == {near_id}, 5)
         assert rt.pipeline.detector.known_threshold_at is not None      # the learned decision uses it
+        assert wait_until(lambda: cache.exists(), 5)                     # kept for a start without the link
+        held = [f["properties"]["cluster_id"] for f in json.loads(cache.read_text())["features"]]
+        assert held == [near_id]
         service.mark_repaired(near_id)
         assert wait_until(lambda: known_ids() == set(), 4)
     finally:
@@ -225,3 +230,23 @@ def test_gateway_serve_publishes_the_map_tiles(broker, tmp_path):
         serve.terminate()
         out, err = serve.communicate(timeout=30)
     assert "Traceback" not in err
+
+
+def test_a_car_without_the_link_starts_on_the_tiles_it_cached(tmp_path, caplog, capsys):
+    """`--cloud-map --known-cache FILE` with no broker to reach: the car runs on the last run's map."""
+    from onboard.cli import main
+    from tests.mqtt_broker import free_port
+    here = tile_of(LAT0, LON0)
+    col = TileCollector()
+    assert col.offer(here, tile_payload(here, [feature(LAT0, LON0, "c-000007")], 1.0))
+    cache = tmp_path / "map.geojson"
+    cache.write_bytes(col.snapshot())
+    run = ["onboard", "run", "--interface", "virtual", "--channel", f"nolink-{time.monotonic_ns()}", "--duration",
+           "0.3", "--broker", f"mqtt://127.0.0.1:{free_port()}", "--outbox", str(tmp_path / "o.db"), "--cloud-map",
+           "--known-cache", str(cache)]
+    with caplog.at_level("INFO", logger="onboard"):
+        assert main(run) == 0
+    assert "starting on the cloud's map cached at" in caplog.text and "until the link brings the tiles" in caplog.text
+    assert "the cloud's map: 1 confirmed anomalies" in caplog.text
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["link"]["map"]["tiles_received"] == 0 and cache.read_bytes() == col.snapshot()   # kept as it was

@@ -95,6 +95,7 @@ class TileCollector:
 
     def __init__(self) -> None:
         self.tiles: dict[Tile, list[KnownAnomaly]] = {}
+        self.features: dict[Tile, list[dict]] = {}     # each tile's main-cluster features, as they came
         self.received = 0
         self.refused = 0
 
@@ -126,6 +127,8 @@ class TileCollector:
         if self.tiles.get(tile) == got:
             return False
         self.tiles[tile] = got
+        self.features[tile] = [f for f in obj["features"] if isinstance(f, dict)
+                               and isinstance(f.get("properties"), dict) and f["properties"].get("kind") == "main"]
         return True
 
     def keep_only(self, tiles: set[Tile]) -> bool:
@@ -133,7 +136,14 @@ class TileCollector:
         gone = [t for t in self.tiles if t not in tiles]
         for t in gone:
             del self.tiles[t]
+            self.features.pop(t, None)
         return bool(gone)
+
+    def snapshot(self) -> bytes:
+        """The tiles' clusters as one cluster snapshot (what ``--known-cache`` keeps for the next start)."""
+        return json.dumps({"type": "FeatureCollection",
+                           "features": [f for t in sorted(self.features) for f in self.features[t]]},
+                          separators=(",", ":")).encode()
 
     def known(self) -> KnownAnomalies:
         """The merged map of the tiles held (a tile's clusters lie in it, so no cluster comes twice)."""

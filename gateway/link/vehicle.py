@@ -31,7 +31,8 @@ from gateway.link.uploader import BrokerConfig, Uploader, enqueue_report
 class VehicleLink:
     def __init__(self, vehicle_id: str, n_modes: int, broker: BrokerConfig, outbox_path: str,
                  cloud_modes: bool = False, request_period_s: float = 1.0, cloud_map: bool = False,
-                 map_check_s: float = 0.5) -> None:
+                 map_check_s: float = 0.5, map_cache=None) -> None:
+        """``map_cache``: a :class:`~onboard.known_refresh.MapCacheWriter` given each new map (optional)."""
         self.vehicle_id = vehicle_id
         self.outbox = Outbox(outbox_path)
         self.mailbox: queue.Queue = queue.Queue(maxsize=1000)
@@ -42,6 +43,7 @@ class VehicleLink:
         self.tiles = TileCollector()
         self.map_tiles: set = set()
         self.maps_applied = 0
+        self.map_cache = map_cache
         self._next_map_check = -math.inf
         self.gate = CommandGate(vehicle_id, n_modes)
         self.cloud_modes = cloud_modes
@@ -51,10 +53,14 @@ class VehicleLink:
 
     def start(self) -> "VehicleLink":
         self.uploader.start()
+        if self.map_cache is not None:
+            self.map_cache.start()
         return self
 
     def stop(self) -> None:
         self.uploader.stop()
+        if self.map_cache is not None:
+            self.map_cache.stop()
 
     def mode_source(self, runtime) -> CloudModeSource:
         return CloudModeSource(self.gate, self.mailbox, odometer=lambda: runtime.pipeline.odometer.now)
@@ -75,6 +81,8 @@ class VehicleLink:
         if changed:
             pipe.set_known_anomalies(self.tiles.known())
             self.maps_applied += 1
+            if self.map_cache is not None and self.tiles.tiles:
+                self.map_cache.offer(self.tiles.snapshot())      # written off the loop thread
         return changed
 
     def on_report(self, report) -> None:
