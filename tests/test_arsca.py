@@ -368,6 +368,16 @@ def test_reports_the_map_helped_make_never_promote_a_cluster_alone(tmp_path):
     plain = [{k: v for k, v in r.items() if k != "known_cluster"} for r in reps]
     run_cluster([json.dumps(r) for r in plain], ArscaConfig(), tmp_path / "b")
     assert any(p["kind"] == "main" and p["report_count"] >= 16 for p in _days(tmp_path / "b", 2)[0])
+    # nor by weight: 200 of them in a day weigh 100 > h_o = 80 (Table 4.2), and it stays an outlier
+    a = Arsca(ArscaConfig())
+    rng = np.random.default_rng(11)
+    for _ in range(200):
+        e, n = rng.normal(0, 1.0, 2)
+        a.add(1, *_offset(lat0, lon0, e, n), "small_pothole_left", assisted=True)
+    (c,) = a.clusters.values()
+    assert c.count == c.assisted == 200 and c.w == pytest.approx(100.0) and c.kind == "o"
+    a.add(1, *_offset(lat0, lon0, 0.0, 0.0), "small_pothole_left")     # one own report: that may promote it
+    assert c.kind == "m"
 
 
 def test_assisted_report_update_is_the_exact_weighted_covariance():

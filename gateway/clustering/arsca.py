@@ -315,7 +315,7 @@ class Arsca:
         self.clusters[cid] = c
         self._grid.setdefault(c.cell, set()).add(cid)
         self.stats.new_clusters += 1
-        if c.w > self.cfg.h_o:
+        if c.w > self.cfg.h_o and not assisted:
             c.kind = "m"
         return cid
 
@@ -353,7 +353,8 @@ class Arsca:
             c.labels[label] += 1
         evidence = (self._robust() and c.count - c.assisted >= cfg.min_reports_main and c.report_days >= 2
                     and (c.demoted_day is None or c.since_demotion >= 3))
-        if c.kind == "o" and (c.w > (c.h_o if c.h_o is not None else cfg.h_o) or evidence):   # steps 13–14
+        if (c.kind == "o" and not assisted                  # rule 5: the map's own reports never promote
+                and (c.w > (c.h_o if c.h_o is not None else cfg.h_o) or evidence)):   # steps 13–14
             c.kind = "m"
             c.demoted_day = None
             self.stats.promoted += 1
