@@ -50,8 +50,9 @@ Two modes:
   is not independent evidence: it moves the cluster's mean and covariance
   with weight ``assisted_weight`` instead of 1, and it neither counts toward
   ``min_reports_main``, the days with a report or the reports since a
-  demotion, nor resets the silence and pruning clocks.  So a cluster the
-  map alone keeps reporting (a sunk manhole that cars judge more loosely once
+  demotion, nor resets the silence and pruning clocks, and it never
+  promotes a cluster itself (a report made without the map must).  So a
+  cluster the map alone keeps reporting (a sunk manhole that cars judge more loosely once
   the map holds it) is demoted and pruned as if the map did not exist.
 
 Decay is lazy: each cluster keeps the day up to which maintenance was
