@@ -57,7 +57,9 @@ def feature_collection(arsca: Arsca, day0_epoch: float) -> dict:
 def assisted_report(rep: dict) -> bool:
     """Did the cloud's own map help make this report?  The onboard runtime sets the extra field
     ``known_cluster`` (the id of the main cluster it judged the candidate near) on a report it
-    accepted only because the map held a cluster there (docs/estimation.md, "The cloud's map in the car")."""
+    accepted only because the map held a cluster there (docs/estimation.md, "The cloud's map in the car").
+    Any value but null counts: a report that says the map helped, however it says it, is not taken
+    as independent evidence (the safe reading of a field the contract leaves free)."""
     return rep.get("known_cluster") is not None
 
 
