@@ -11,7 +11,12 @@ parsing it in ``TileCollector.offer``) and of merging the 3×3 tiles around the 
 baseline in the same run is the whole map as one snapshot (what ``GET /clusters`` serves and
 ``--known-clusters URL`` parses).
 
-Run: python benchmarks/map_tiles.py [--anomalies 1500 --days 30] [--boston]
+With ``--pg URL`` the same map is also written into PostgreSQL as the shared map of the ingest workers
+(``gateway/clustering/pgmap.py``; a schema of its own, dropped after), and a publish round of
+``gateway publish-map`` (every cluster read back and caught up, then cut and encoded) is timed against
+the in-memory round.
+
+Run: python benchmarks/map_tiles.py [--anomalies 1500 --days 30] [--boston] [--pg postgresql://postgres@127.0.0.1/test]
 """
 from __future__ import annotations
 
@@ -46,6 +51,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--days", type=int, default=30)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--boston", action="store_true", help="the anomalies at Boston's 2015 pothole repairs")
+    ap.add_argument("--pg", help="postgresql://… : also time a publish round read from the shared PostgreSQL map")
     args = ap.parse_args(argv)
     if args.anomalies < 1 or args.days < 2:
         ap.error("--anomalies >= 1, --days >= 2")
@@ -100,7 +106,46 @@ def main(argv: list[str] | None = None) -> int:
     print(f"car, the {len(around)} tiles around it ({n_near} clusters): {t_nine * 1e3:.2f} ms; the whole map as one "
           f"snapshot ({len(feats)} clusters): {t_whole * 1e3:.2f} ms, {t_whole / t_nine:.1f}x the tiles' time and "
           f"{len(whole) / max(sum(len(payloads[t]) for t in around), 1):.1f}x their bytes")
+    if args.pg:
+        pg_round(args.pg, service, t_round, len(feats))
     return 0
+
+
+def pg_round(url: str, service: ClusterService, t_memory: float, n_main: int) -> None:
+    """Write the service's clusters into a fresh schema as the shared map, then time a publish round."""
+    import uuid
+
+    import psycopg
+
+    from gateway.cluster_cli import DAY
+    from gateway.clustering.pgmap import PgClusterMap, _to_json
+    schema = f"v2c2v_bench_{uuid.uuid4().hex[:8]}"
+    sep = "&" if "?" in url else "?"
+    cmap = PgClusterMap(f"{url}{sep}schema={schema}")
+    try:
+        a = service.arsca
+        clusters = a.snapshot()
+        with cmap.con.transaction():
+            cmap.con.execute("INSERT INTO map_state VALUES (1, %s, %s, %s)",
+                             (service.cur_day, service.day0_epoch, a._ref_lat))
+            with cmap.con.cursor() as cur:
+                cur.executemany("INSERT INTO clusters (cid, tx, ty, state) VALUES (%s, %s, %s, %s)",
+                                [(c.cid, c.cell[0], c.cell[1], _to_json(c)) for c in clusters])
+        now = (service.day0_epoch or 0.0) + ((service.cur_day or 1) - 1) * DAY + 3600.0
+        got = cmap.features(now=now)
+        if len(got) != n_main:
+            log.warning("the shared map has %d main clusters, the service %d", len(got), n_main)
+
+        def round_():
+            ts = split_by_tile(cmap.features(now=now))
+            return [tile_payload(t, fs, 0.0) for t, fs in ts.items()]
+        t_pg = best_of(round_)
+        print(f"cloud, one publish round of gateway publish-map from PostgreSQL ({len(clusters)} clusters read, "
+              f"{len(got)} main): {t_pg * 1e3:.0f} ms, {t_pg / t_memory:.1f}x the in-memory round")
+    finally:
+        cmap.con.close()
+        with psycopg.connect(cmap.dsn, autocommit=True) as con:
+            con.execute(f"DROP SCHEMA IF EXISTS {schema} CASCADE")
 
 
 if __name__ == "__main__":

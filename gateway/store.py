@@ -151,15 +151,26 @@ CREATE TABLE IF NOT EXISTS schema_version (version INTEGER NOT NULL);
 """
 
 
+def split_schema(url: str) -> tuple[str, str | None]:
+    """A PostgreSQL URL without its ``schema=NAME`` query parameter (ours, not libpq's; the other
+    parameters, such as ``sslmode``, stay), and the schema; a name that is not letters, digits and _
+    is refused (it goes into SQL)."""
+    from urllib.parse import parse_qsl, urlencode, urlparse, urlunparse
+    u = urlparse(url)
+    params = parse_qsl(u.query, keep_blank_values=True)
+    schema = next((v for k, v in params if k == "schema"), None)
+    if schema is not None and not (schema.replace("_", "").isalnum() and schema.isascii()):
+        raise ValueError(f"schema name {schema!r}: letters, digits and _ only")
+    rest = urlencode([(k, v) for k, v in params if k != "schema"])
+    return urlunparse(u._replace(query=rest)), schema
+
+
 class PostgresReportStore(_Reads):
     """The same store on PostgreSQL; one connection per thread; ``ON CONFLICT DO NOTHING`` dedups."""
 
     def __init__(self, url: str) -> None:
         import psycopg
-        from urllib.parse import parse_qs, urlparse, urlunparse
-        u = urlparse(url)
-        self.schema = parse_qs(u.query).get("schema", [None])[0]
-        self.dsn = urlunparse(u._replace(query=""))
+        self.dsn, self.schema = split_schema(url)
         self._psycopg = psycopg
         self._local = threading.local()
         con = self._con()
@@ -177,8 +188,6 @@ class PostgresReportStore(_Reads):
             except self._psycopg.OperationalError as exc:
                 raise ValueError(f"cannot connect to PostgreSQL at {self.dsn}: {exc}") from None
             if self.schema:
-                if not self.schema.replace("_", "").isalnum():
-                    raise ValueError(f"schema name {self.schema!r}: letters, digits and _ only")
                 con.execute(f"CREATE SCHEMA IF NOT EXISTS {self.schema}")
                 con.execute(f"SET search_path TO {self.schema}")
             self._local.con = con

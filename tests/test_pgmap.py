@@ -1,6 +1,7 @@
 """Two workers updating one PostgreSQL cluster map give the same main clusters as one."""
 from __future__ import annotations
 
+import math
 import threading
 import uuid
 
@@ -65,3 +66,170 @@ def test_shared_map_keeps_reports_the_map_helped_make_apart(schemas):
     spot_mem = [c for c in mem.arsca.snapshot() if c.kind == "m" and dist_m(lat0, lon0, c.v[1], c.v[0]) < 10]
     assert len(spot_mem) == 1 and spot_mem[0].assisted == 6 * 3
     assert [(c.count, c.assisted) for c in spot_pg] == [(spot_mem[0].count, spot_mem[0].assisted)]
+
+
+def _same_main(a, b) -> None:
+    """The same main clusters: positions within a millimetre, the same counts."""
+    key = lambda c: (round(c.v[0], 8), round(c.v[1], 8), c.count)      # noqa: E731
+    assert sorted(map(key, a)) == sorted(map(key, b))
+
+
+def test_a_report_reaches_the_shared_map_once_across_a_dropped_connection(schemas):
+    """The database drops the map's connection in the middle of the stream (the server was restarted):
+    that batch fails after the store took it, and the broker redelivers it. The map then applies the
+    batch the store already had, and a second delivery of the whole stream changes nothing: the same
+    map as a run without the failure, every report in it once."""
+    import psycopg
+
+    from gateway.clustering.pgmap import PgMapSink
+    from gateway.store import open_store
+    reps, _ = city_stream(n_anomalies=12, days=12, seed=5, extent_m=1000.0)
+    clean = PgClusterMap(PG, schema=schemas[0])
+    for r in reps:
+        clean.add(r)
+    store = open_store(f"{PG}?schema={schemas[1]}")
+    cmap = PgClusterMap(f"{PG}?schema={schemas[1]}")            # the schema from the URL, as the CLI gives it
+    sink = PgMapSink(store, cmap)
+    batches = [reps[i:i + 40] for i in range(0, len(reps), 40)]
+    failed = 0
+    for k, batch in enumerate(batches):
+        if k == len(batches) // 2:
+            with psycopg.connect(PG, autocommit=True) as admin:
+                admin.execute("SELECT pg_terminate_backend(%s)", (cmap.con.info.backend_pid,))
+            with pytest.raises(psycopg.OperationalError):
+                sink.put_many(batch, 0.0)
+            failed += 1
+            assert sum(store.put_many(batch, 0.0)) == 0         # the store did take the failed batch
+        sink.put_many(batch, 0.0)                               # the delivery (or the redelivery)
+    assert failed == 1
+    for batch in batches:                                       # QoS 1 may deliver everything twice
+        sink.put_many(batch, 0.0)
+    assert not any(cmap.add(r) for r in reps[:50])
+    _same_main(cmap.main_clusters(), clean.main_clusters())
+    assert len(clean.main_clusters()) >= 5
+    applied = cmap.con.execute("SELECT COUNT(*) FROM map_reports").fetchone()[0]
+    assert applied == len({r["report_id"] for r in reps}) == store.count()
+
+
+def test_the_shared_maps_features_are_the_services(schemas):
+    """``PgClusterMap.features`` are the cluster contract's features, the same as the one-process
+    service's for the same stream, and like its ``advance_to(now)`` they follow the clock: a month
+    without reports demotes every main cluster."""
+    import json
+
+    from gateway.clustering.service import ClusterService
+    from gateway.link.map_tiles import TileCollector, split_by_tile, tile_payload
+    reps, _ = city_stream(n_anomalies=12, days=12, seed=6, extent_m=1000.0)
+    pg = PgClusterMap(f"{PG}?schema={schemas[0]}")
+    for r in reps:
+        pg.add(r)
+    svc = ClusterService()
+    svc.add_many(reps)
+    now = reps[-1]["time"] + 3600.0
+    svc.advance_to(now)
+    mine, theirs = pg.features(now=now), svc.features(kind="main")
+    assert len(mine) >= 5
+
+    cl = pg.main_clusters(now=now)
+    assert sorted(f["geometry"]["coordinates"] for f in mine) == sorted([round(c.v[0], 7), round(c.v[1], 7)]
+                                                                         for c in cl)
+    assert sorted(f["properties"]["report_count"] for f in mine) == sorted(c.count for c in cl)
+    # the service's map: the shared one merges after each update, the service at the end of the day,
+    # so a cluster or two may differ a little (test_two_workers_agree_with_one)
+    def pos(f):
+        return f["geometry"]["coordinates"][1], f["geometry"]["coordinates"][0]
+    same = [f for f in mine if any(dist_m(*pos(f), *pos(g)) < 2.0 and f["properties"]["label"] == g["properties"]["label"]
+                                   for g in theirs)]
+    assert len(same) >= len(mine) - 1 and abs(len(mine) - len(theirs)) <= 1
+    assert {f["properties"]["kind"] for f in pg.features(now=now, kind=None)} == {"main", "outlier"}
+    col = TileCollector()                                       # what a car takes from them
+    for t, feats in split_by_tile(mine).items():
+        assert col.offer(t, tile_payload(t, feats, now))
+    assert col.refused == 0 and len(col.known().anomalies) == len(mine)
+    json.dumps(mine)
+    later = now + 30 * 86_400.0
+    svc.advance_to(later)
+    assert pg.features(now=later) == svc.features(kind="main") == []
+    with pytest.raises(ValueError, match="kind"):
+        pg.features(kind="mains")
+
+
+def test_gateway_publish_map_sends_the_shared_map_to_the_cars(schemas, broker):
+    """`v2c2v gateway publish-map --map postgresql://… --broker …`: the tiles of the map the ingest
+    workers share reach a car that subscribes later (retained); the last day's reports follow; a
+    dropped database connection costs a round, not the publisher; SIGTERM ends it with its figures."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    import paho.mqtt.client as mqtt
+    import psycopg
+    from paho.mqtt.enums import CallbackAPIVersion
+
+    from gateway.link.map_tiles import tile_of_topic
+    from tests.waiting import wait_until
+    url = f"{PG}?schema={schemas[0]}"
+    reps, _ = city_stream(n_anomalies=10, days=12, seed=7, extent_m=800.0)
+    shift = math.floor((time.time() - reps[-1]["time"]) / 86_400.0) * 86_400.0   # the stream ends today
+    reps = [{**r, "time": r["time"] + shift} for r in reps]
+    pg = PgClusterMap(url)
+    late = [r for r in reps if r["time"] >= reps[-1]["time"] - 86_400.0]
+    for r in reps[:len(reps) - len(late)]:
+        pg.add(r)
+    pub = subprocess.Popen([sys.executable, "-m", "onboard.cli", "gateway", "publish-map", "--broker", broker.url,
+                            "--map", url, "--period", "0.3"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                           text=True)
+    got: dict = {}
+    c = mqtt.Client(CallbackAPIVersion.VERSION2, protocol=mqtt.MQTTv5)
+    c.on_message = lambda cl, u, m: got.__setitem__(m.topic, json.loads(m.payload))
+
+    def key(f):
+        return f["properties"]["cluster_id"], f["properties"]["report_count"]
+
+    def ids_received():
+        return sorted(key(f) for p in got.values() for f in p["features"])
+
+    def ids_wanted():
+        return sorted(key(f) for f in pg.features(now=time.time()))
+    import json
+    try:
+        time.sleep(2.0)                                          # it has published: subscribe only now
+        c.connect("127.0.0.1", broker.port)
+        c.subscribe("v2c2v/v1/map/#", qos=1)
+        c.loop_start()
+        first = ids_wanted()
+        assert first
+        assert wait_until(lambda: ids_received() == first, 15), (ids_received(), first, pub.stderr)
+        for t, p in got.items():
+            assert tile_of_topic(t) == tuple(p["tile"]) and p["schema"] == 1
+        with psycopg.connect(PG, autocommit=True) as admin:     # the database drops the publisher's connection
+            gone = admin.execute("SELECT pg_terminate_backend(pid) FROM pg_stat_activity WHERE pid <> pg_backend_pid() "
+                                 "AND pid <> %s AND query LIKE %s",
+                                 (pg.con.info.backend_pid, "%FROM clusters ORDER BY cid%")).fetchall()
+        assert len(gone) == 1
+        for r in late:                                           # the last day's reports come in
+            pg.add(r)
+        assert ids_wanted() != first
+        assert wait_until(lambda: ids_received() == ids_wanted(), 15)
+    finally:
+        c.loop_stop()
+        c.disconnect()
+        pub.send_signal(signal.SIGTERM)
+        out, err = pub.communicate(timeout=30)
+    assert pub.returncode == 0 and "Traceback" not in err
+    stats = json.loads(out.strip().splitlines()[-1])
+    assert stats["rounds"] >= 3 and stats["published"] >= len(got)
+    assert stats["skipped"] >= 1 and "the map could not be read" in err       # the dropped connection's round
+
+
+def test_gateway_publish_map_refuses_a_database_it_cannot_reach(tmp_path):
+    import subprocess
+    import sys
+
+    from tests.mqtt_broker import free_port
+    r = subprocess.run([sys.executable, "-m", "onboard.cli", "gateway", "publish-map", "--broker",
+                        f"mqtt://127.0.0.1:{free_port()}", "--map", f"postgresql://nobody@127.0.0.1:{free_port()}/x"],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode != 0 and "Traceback" not in r.stderr
+    assert "cannot connect to the PostgreSQL map" in r.stderr

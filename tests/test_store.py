@@ -94,3 +94,14 @@ def test_roughness_segments_stored_once_and_read_back_in_time_order(store_url):
     assert got[0]["slope"] == _seg(1)["slope"]                       # the payload round-trips
     assert [g["segment_id"] for g in s.all_segments(since=1.765e9 + 20)] == ["veh-1-seg-2", "veh-1-seg-3"]
     assert s.count() == 0                                            # reports untouched
+
+
+def test_a_postgresql_url_gives_up_its_schema_and_keeps_its_other_parameters():
+    """``?schema=NAME`` is ours, not libpq's: it leaves the URL, the rest (sslmode …) stays; a name that
+    could carry SQL is refused."""
+    from gateway.store import split_schema
+    assert split_schema("postgresql://u@h:5432/db?sslmode=disable&schema=t_1") == (
+        "postgresql://u@h:5432/db?sslmode=disable", "t_1")
+    assert split_schema("postgresql://u@h/db") == ("postgresql://u@h/db", None)
+    with pytest.raises(ValueError, match="schema name"):
+        split_schema("postgresql://h/db?schema=x;drop%20table%20reports")

@@ -17,12 +17,14 @@ locked neighbourhood right after each update (rather than at the end of day).
 from __future__ import annotations
 
 import json
+import logging
 import math
 from collections import Counter
 
-from gateway.cluster_cli import assisted_report
+from gateway.cluster_cli import assisted_report, cluster_feature
 from gateway.clustering.arsca import Arsca, ArscaConfig, Cluster
 
+log = logging.getLogger(__name__)
 DAY = 86_400.0
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS map_state (id INTEGER PRIMARY KEY, day INTEGER NOT NULL, day0 DOUBLE PRECISION NOT NULL,
@@ -31,7 +33,9 @@ CREATE TABLE IF NOT EXISTS clusters (cid BIGSERIAL PRIMARY KEY, tx INTEGER NOT N
                                      state JSONB NOT NULL);
 CREATE INDEX IF NOT EXISTS clusters_tile ON clusters (tx, ty);
 CREATE TABLE IF NOT EXISTS map_schema_version (version INTEGER NOT NULL);
+CREATE TABLE IF NOT EXISTS map_reports (report_id TEXT PRIMARY KEY);
 """
+SCHEMA_VERSION = 2      # 2: map_reports, the reports already applied (an add is applied once per report_id)
 
 
 def _to_json(c: Cluster) -> str:
@@ -52,49 +56,85 @@ def _from_json(cid: int, d: dict) -> Cluster:
 
 
 class PgClusterMap:
+    """The shared map: ``add`` a report (exactly once per ``report_id``), read its clusters.
+
+    ``dsn`` is a PostgreSQL URL; ``?schema=NAME`` (or ``schema``) keeps the tables in their own schema,
+    as for the report store.  A connection the server dropped is opened again on the next call (the
+    call that met the failure raises, so an ingest batch is redelivered and a publisher round retried).
+    """
+
     def __init__(self, dsn: str, cfg: ArscaConfig | None = None, schema: str | None = None) -> None:
-        import psycopg
+        from gateway.store import split_schema
         self.cfg = cfg or ArscaConfig()
-        self.con = psycopg.connect(dsn, autocommit=True)
-        if schema:
-            self.con.execute(f"CREATE SCHEMA IF NOT EXISTS {schema}")
-            self.con.execute(f"SET search_path TO {schema}")
+        self.dsn, url_schema = split_schema(dsn)
+        self.schema = schema or url_schema
+        self.con = self._connect()
         with self.con.transaction():
             self.con.execute("SELECT pg_advisory_xact_lock(724012)")
             self.con.execute(SCHEMA)
             row = self.con.execute("SELECT COUNT(*) FROM map_schema_version").fetchone()
             if row is None or row[0] == 0:
-                self.con.execute("INSERT INTO map_schema_version VALUES (1)")
+                self.con.execute("INSERT INTO map_schema_version VALUES (%s)", (SCHEMA_VERSION,))
+            else:
+                self.con.execute("UPDATE map_schema_version SET version = GREATEST(version, %s)", (SCHEMA_VERSION,))
+
+    def _connect(self):
+        import psycopg
+        try:
+            con = psycopg.connect(self.dsn, autocommit=True, connect_timeout=5)
+        except psycopg.OperationalError as exc:
+            raise ValueError(f"cannot connect to the PostgreSQL map at {self.dsn}: {exc}") from None
+        if self.schema:
+            con.execute(f"CREATE SCHEMA IF NOT EXISTS {self.schema}")
+            con.execute(f"SET search_path TO {self.schema}")
+        return con
+
+    def _live(self):
+        """The connection, opened again if the server dropped it."""
+        if self.con.closed or self.con.broken:
+            log.warning("PostgreSQL map: connection lost; connecting again")
+            self.con.close()
+            self.con = self._connect()
+        return self.con
 
     def _state(self, t: float, lat: float) -> tuple[int, float, float]:
         """Map day for time ``t`` (creating the map on the first report, advancing the day when needed)."""
-        row = self.con.execute("SELECT day, day0, ref_lat FROM map_state WHERE id = 1").fetchone()
+        con = self._live()
+        row = con.execute("SELECT day, day0, ref_lat FROM map_state WHERE id = 1").fetchone()
         want_day0 = math.floor(t / DAY) * DAY
         if row is None or int((t - row[1]) // DAY) + 1 > row[0]:
-            with self.con.transaction():
-                self.con.execute("SELECT pg_advisory_xact_lock(724013)")
-                row = self.con.execute("SELECT day, day0, ref_lat FROM map_state WHERE id = 1").fetchone()
+            with con.transaction():
+                con.execute("SELECT pg_advisory_xact_lock(724013)")
+                row = con.execute("SELECT day, day0, ref_lat FROM map_state WHERE id = 1").fetchone()
                 if row is None:
-                    self.con.execute("INSERT INTO map_state VALUES (1, 1, %s, %s)", (want_day0, lat))
+                    con.execute("INSERT INTO map_state VALUES (1, 1, %s, %s)", (want_day0, lat))
                     row = (1, want_day0, lat)
                 else:
                     day = int((t - row[1]) // DAY) + 1
                     if day > row[0]:
-                        self.con.execute("UPDATE map_state SET day = %s WHERE id = 1", (day,))
+                        con.execute("UPDATE map_state SET day = %s WHERE id = 1", (day,))
                         row = (day, row[1], row[2])
         return row
 
-    def add(self, rep: dict) -> None:
+    def add(self, rep: dict) -> bool:
+        """Apply one report in one transaction; False if its ``report_id`` was applied before (a
+        redelivery, or a batch the store had taken but the map had not: :class:`PgMapSink`)."""
         t, lon, lat = float(rep["time"]), float(rep["lon"]), float(rep["lat"])
         day, _, ref_lat = self._state(t, lat)
+        con = self.con
         a = Arsca(self.cfg, ref_lat=ref_lat)
         a._init_frame(ref_lat)
         cx, cy = a._cell(lon, lat)
         tiles = sorted((cx + i, cy + j) for i in (-1, 0, 1) for j in (-1, 0, 1))
-        with self.con.transaction():
+        rid = rep.get("report_id")
+        with con.transaction():
+            # first, before the tile locks: a second worker with the same report waits here, then skips
+            if rid is not None and con.execute("INSERT INTO map_reports VALUES (%s) ON CONFLICT DO NOTHING",
+                                               (rid,)).rowcount == 0:
+                return False
             for tx, ty in tiles:
-                self.con.execute("SELECT pg_advisory_xact_lock(%s, %s)", (tx, ty))
-            rows = self.con.execute(
+                con.execute("SELECT pg_advisory_xact_lock(%s, %s)", (tx, ty))
+            rows = con.execute(
                 "SELECT cid, state FROM clusters WHERE (tx, ty) IN (SELECT * FROM unnest(%s::int[], %s::int[]))",
                 ([t_[0] for t_ in tiles], [t_[1] for t_ in tiles])).fetchall()
             before = {}
@@ -114,31 +154,52 @@ class PgClusterMap:
                 a._merge_overlapping()
             gone = set(before) - set(a.clusters)
             if gone:
-                self.con.execute("DELETE FROM clusters WHERE cid = ANY(%s)", (list(gone),))
+                con.execute("DELETE FROM clusters WHERE cid = ANY(%s)", (list(gone),))
             for c in a.clusters.values():
                 if c.cid < 0:
-                    self.con.execute("INSERT INTO clusters (tx, ty, state) VALUES (%s, %s, %s)",
-                                     (c.cell[0], c.cell[1], _to_json(c)))
+                    con.execute("INSERT INTO clusters (tx, ty, state) VALUES (%s, %s, %s)",
+                                (c.cell[0], c.cell[1], _to_json(c)))
                 else:
-                    self.con.execute("UPDATE clusters SET tx = %s, ty = %s, state = %s WHERE cid = %s",
-                                     (c.cell[0], c.cell[1], _to_json(c), c.cid))
+                    con.execute("UPDATE clusters SET tx = %s, ty = %s, state = %s WHERE cid = %s",
+                                (c.cell[0], c.cell[1], _to_json(c), c.cid))
+        return True
 
-    def main_clusters(self) -> list[Cluster]:
-        """All clusters caught up to the map's day, the main ones returned."""
-        row = self.con.execute("SELECT day, day0, ref_lat FROM map_state WHERE id = 1").fetchone()
+    def _caught_up(self, now: float | None) -> tuple[Arsca, list[Cluster], float]:
+        """Every cluster of the map caught up through the day before ``now``'s (or, without ``now``, the
+        day before the last report's): the map as the in-memory service has it after ``advance_to(now)``.
+        Returns the transient ARSCA (for the covariances), the clusters left and the epoch of day 1."""
+        con = self._live()
+        row = con.execute("SELECT day, day0, ref_lat FROM map_state WHERE id = 1").fetchone()
+        a = Arsca(self.cfg, ref_lat=row[2] if row else None)
         if row is None:
-            return []
-        a = Arsca(self.cfg, ref_lat=row[2])
-        a._init_frame(row[2])
+            return a, [], 0.0
+        day, day0, ref_lat = int(row[0]), float(row[1]), float(row[2])
+        if now is not None:
+            day = max(day, int((now - day0) // DAY) + 1)
+        a._init_frame(ref_lat)
         out = []
-        for cid, st in self.con.execute("SELECT cid, state FROM clusters").fetchall():
+        for cid, st in con.execute("SELECT cid, state FROM clusters ORDER BY cid").fetchall():
             c = _from_json(cid, st)
             a.clusters[cid] = c
             c.cell = a._cell(c.v[0], c.v[1])
             a._grid.setdefault(c.cell, set()).add(cid)
-            if a._catch_up(c, row[0] - 1) and c.kind == "m":
+            if a._catch_up(c, day - 1):
                 out.append(c)
-        return out
+        return a, out, day0
+
+    def main_clusters(self, now: float | None = None) -> list[Cluster]:
+        """The main clusters, caught up through the day before ``now``'s (default: the last report's)."""
+        return [c for c in self._caught_up(now)[1] if c.kind == "m"]
+
+    def features(self, now: float | None = None, kind: str | None = "main") -> list[dict]:
+        """The clusters as the cluster contract's GeoJSON features (``GET /clusters`` of one
+        ``gateway serve``; ``cluster_id`` is the row's, stable across workers and restarts):
+        ``kind`` "main", "outlier" or None for all.  What ``gateway publish-map`` cuts into tiles."""
+        a, clusters, day0 = self._caught_up(now)
+        want = {"main": "m", "outlier": "o"}.get(kind) if kind is not None else None
+        if kind is not None and want is None:
+            raise ValueError(f"kind must be main, outlier or None, got {kind!r}")
+        return [cluster_feature(a, c, day0) for c in clusters if want is None or c.kind == want]
 
 
 class PgMapSink:
@@ -151,10 +212,12 @@ class PgMapSink:
         return self.put_many([report], received)[0]
 
     def put_many(self, reports: list[dict], received: float) -> list[bool]:
+        """Store the batch, then apply every report of it to the map, the ones the store already had
+        included: if the map failed after the store took a batch, the redelivered batch finds them
+        "stored" but not yet applied, and the map applies each once (:meth:`PgClusterMap.add`)."""
         oks = self.store.put_many(reports, received)
-        for r, ok in zip(reports, oks):
-            if ok:
-                self.cmap.add(r)
+        for r in reports:
+            self.cmap.add(r)
         return oks
 
     def count(self) -> int:

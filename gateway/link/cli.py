@@ -1,4 +1,5 @@
-"""CLIs of the link: ``gateway upload``, ``gateway ingest``, ``gateway reports``, ``gateway modes``, ``gateway routes``."""
+"""CLIs of the link: ``gateway upload``, ``gateway ingest``, ``gateway publish-map``, ``gateway reports``,
+``gateway modes``, ``gateway routes``."""
 from __future__ import annotations
 
 import json
@@ -75,6 +76,32 @@ def cmd_ingest(args) -> int:
     worker = IngestWorker(broker, sink, group=args.group, worker_id=args.worker_id, segment_sink=store)
     _run_until_signal(worker)
     print(json.dumps({**worker.stats.as_dict(), "stored_total": store.count()}))
+    return 0
+
+
+def cmd_publish_map(args) -> int:
+    """Publish the shared PostgreSQL map (``gateway ingest --map``) per tile, retained, until SIGTERM."""
+    from dataclasses import asdict
+
+    from gateway.clustering.pgmap import PgClusterMap
+    from gateway.link.map_publisher import MapPublisher
+    import psycopg
+    broker = parse_broker_url(args.broker)
+    cmap = PgClusterMap(args.map)            # an unreachable database is refused here, before the link
+
+    def read() -> list[dict] | None:
+        try:
+            return cmap.features(now=time.time())
+        except (psycopg.OperationalError, ValueError) as exc:    # ValueError: it could not connect again
+            log.warning("the map could not be read (%s); the tiles keep what they had, the next round tries "
+                        "again", str(exc).strip())
+            return None
+    try:
+        publisher = MapPublisher(broker, read, args.period)
+    except ValueError as exc:
+        raise V2C2VError(f"--period: {exc}") from None
+    _run_until_signal(publisher)
+    print(json.dumps(asdict(publisher.stats)))
     return 0
 
 
@@ -165,6 +192,12 @@ def add_parsers(gw) -> None:
     i.add_argument("--worker-id", default="w1")
     i.add_argument("--map", help="postgresql://… : also update the shared cluster map (several workers may)")
     i.set_defaults(func=cmd_ingest)
+    pm = gw.add_parser("publish-map", help="cloud side: publish the shared PostgreSQL map to the cars, per tile "
+                                           "(retained), until SIGTERM")
+    pm.add_argument("--broker", required=True)
+    pm.add_argument("--map", required=True, help="postgresql://… : the map the ingest workers update (ingest --map)")
+    pm.add_argument("--period", type=float, default=60.0, help="read the map and publish changed tiles every … s")
+    pm.set_defaults(func=cmd_publish_map)
     m = gw.add_parser("modes", help="cloud side: answer damping-mode requests (thesis ch. 5) until SIGTERM")
     m.add_argument("--broker", required=True)
     m.add_argument("--store", required=True, help="sqlite:///FILE or postgresql://… (reports and roughness segments)")

@@ -29,12 +29,15 @@ class MapPublisherStats:
     rounds: int = 0            # times the map was read and cut into tiles
     published: int = 0         # tile messages published (changed or republished)
     emptied: int = 0           # ... of them, tiles that lost their last cluster
+    skipped: int = 0           # rounds whose map could not be read (``features()`` gave None)
 
 
 class MapPublisher(SubscriberThread):
-    """Publish ``features()`` per tile every ``period_s`` (the first round as soon as connected)."""
+    """Publish ``features()`` per tile every ``period_s`` (the first round as soon as connected).
+    ``features()`` may return None when the map cannot be read now (its database is away): the round
+    is skipped, the tiles keep what they last published, and the next round tries again."""
 
-    def __init__(self, broker: BrokerConfig, features: Callable[[], list[dict]], period_s: float = 60.0,
+    def __init__(self, broker: BrokerConfig, features: Callable[[], list[dict] | None], period_s: float = 60.0,
                  zoom: int = MAP_ZOOM, clock: Callable[[], float] = time.time) -> None:
         super().__init__(broker)
         if not period_s > 0:
@@ -52,7 +55,11 @@ class MapPublisher(SubscriberThread):
     def publish_round(self, client: mqtt.Client) -> bool:
         """One round: every tile whose features changed. False if the client failed (reconnect)."""
         now = self.clock()
-        tiles = split_by_tile(self.features(), self.zoom)
+        feats_now = self.features()
+        if feats_now is None:
+            self.stats.skipped += 1
+            return True
+        tiles = split_by_tile(feats_now, self.zoom)
         self.stats.rounds += 1
         for t in sorted(set(tiles) | set(self._sent)):
             feats = tiles.get(t, [])
