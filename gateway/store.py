@@ -27,6 +27,7 @@ CREATE TABLE IF NOT EXISTS reports (
     received REAL NOT NULL
 );
 CREATE INDEX IF NOT EXISTS reports_time ON reports (time);
+CREATE INDEX IF NOT EXISTS reports_received ON reports (received);
 CREATE TABLE IF NOT EXISTS roughness_segments (
     segment_id TEXT PRIMARY KEY,
     vehicle_id TEXT NOT NULL,
@@ -37,6 +38,7 @@ CREATE TABLE IF NOT EXISTS roughness_segments (
     received REAL NOT NULL
 );
 CREATE INDEX IF NOT EXISTS roughness_time ON roughness_segments (t_start);
+CREATE INDEX IF NOT EXISTS roughness_received ON roughness_segments (received);
 """
 
 
@@ -96,6 +98,23 @@ class _Reads:
         rows = self._con().execute("SELECT payload FROM reports ORDER BY time, report_id").fetchall()
         return [p if isinstance(p, dict) else json.loads(p) for (p,) in rows]
 
+    def reports_received_since(self, since: float | None = None) -> list[tuple[float, str, Any]]:
+        """(received, report_id, payload) of the reports stored at or after ``since`` (all without it),
+        in the order they arrived: what a follower of the store takes (:mod:`gateway.store_follow`).
+        The payload is as stored (JSON text, or a dict from PostgreSQL's JSONB)."""
+        return self._since("SELECT received, report_id, payload FROM reports", "time, report_id", since)
+
+    def segments_received_since(self, since: float | None = None) -> list[tuple[float, str, Any]]:
+        """(received, segment_id, segment) of the roughness segments stored at or after ``since``."""
+        return self._since("SELECT received, segment_id, payload FROM roughness_segments", "t_start, segment_id",
+                           since)
+
+    def _since(self, q: str, then_by: str, since: float | None) -> list[tuple[float, str, Any]]:
+        order = f" ORDER BY received, {then_by}"        # a batch shares its stamp: then in time order
+        rows = (self._con().execute(q + order).fetchall() if since is None else
+                self._con().execute(q + f" WHERE received >= {self._PH}" + order, (float(since),)).fetchall())
+        return [(float(r), k, p) for r, k, p in rows]      # the payload as stored: decoded by who takes it
+
 
 class SqliteReportStore(_Reads):
     def __init__(self, path: str) -> None:
@@ -137,6 +156,7 @@ CREATE TABLE IF NOT EXISTS reports (
     received DOUBLE PRECISION NOT NULL
 );
 CREATE INDEX IF NOT EXISTS reports_time ON reports (time);
+CREATE INDEX IF NOT EXISTS reports_received ON reports (received);
 CREATE TABLE IF NOT EXISTS roughness_segments (
     segment_id TEXT PRIMARY KEY,
     vehicle_id TEXT NOT NULL,
@@ -147,6 +167,7 @@ CREATE TABLE IF NOT EXISTS roughness_segments (
     received DOUBLE PRECISION NOT NULL
 );
 CREATE INDEX IF NOT EXISTS roughness_time ON roughness_segments (t_start);
+CREATE INDEX IF NOT EXISTS roughness_received ON roughness_segments (received);
 CREATE TABLE IF NOT EXISTS schema_version (version INTEGER NOT NULL);
 """
 

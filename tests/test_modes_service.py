@@ -76,7 +76,7 @@ def test_cloud_selected_modes_reach_the_damper_and_fall_back(tmp_path, broker, v
     store = SqliteReportStore(str(tmp_path / "cloud.db"))
     store.put_segments_many(segs, time.time())
     car = dataclasses.replace(vehicle, default_mode=vehicle.n_modes - 1)      # fallback: the stiffest mode
-    source = PreviewSource(store.all_segments, lambda: [], refresh_s=60.0)
+    source = PreviewSource(store.all_segments, lambda now: [], refresh_s=60.0)
     responder = ModeResponder(parse_broker_url(broker.url), source, QuarterCar.from_vehicle(car), car.cg_to_left_m,
                               ModeServiceConfig(horizon_s=5.0, validity_s=1.5)).start()
     assert responder.subscribed.wait(10)

@@ -135,8 +135,7 @@ def cmd_modes(args) -> int:
     broker = parse_broker_url(args.broker)
     store = open_store(args.store)
     vehicle = load_vehicle(args.vehicle)
-
-    source = PreviewSource(store.all_segments, lambda: _main_clusters(store), refresh_s=args.refresh)
+    from gateway.store_follow import MapFollower, SegmentFollower
     cfg = ModeServiceConfig(horizon_s=args.horizon, validity_s=args.validity)
     table = None
     if args.reset_table:
@@ -145,9 +144,15 @@ def cmd_modes(args) -> int:
             table = ResetTable.from_json(json.loads(Path(args.reset_table).read_text()))
         except (OSError, ValueError, KeyError) as exc:
             raise ValueError(f"--reset-table {args.reset_table}: {exc}") from None
+    log.info("reading the store (the road preview and the anomaly map)...")
+    source = PreviewSource(SegmentFollower(store).segments, MapFollower(store).features,
+                           refresh_s=args.refresh).start()      # then refreshed in its own thread
     worker = ModeResponder(broker, source, QuarterCar.from_vehicle(vehicle), vehicle.cg_to_left_m, cfg,
                            group=args.group, worker_id=args.worker_id, reset_table=table)
-    _run_until_signal(worker)
+    try:
+        _run_until_signal(worker)
+    finally:
+        source.stop()
     print(json.dumps(worker.stats.as_dict()))
     return 0
 
@@ -205,7 +210,7 @@ def add_parsers(gw) -> None:
                    help="vehicle file of the fleet (quarter-car of ch. 5)")
     m.add_argument("--horizon", type=float, default=10.0, help="look-ahead horizon T (s)")
     m.add_argument("--validity", type=float, default=2.0, help="how long a command holds (s, ≤ 5)")
-    m.add_argument("--refresh", type=float, default=10.0, help="rebuild the preview from the store every … s")
+    m.add_argument("--refresh", type=float, default=10.0, help="take what the store got since into the preview every … s")
     m.add_argument("--reset-table", help="multi-phase pothole resets (v2c2v pothole reset-table); default: free fall")
     m.add_argument("--group", default="modes", help="shared-subscription group")
     m.add_argument("--worker-id", default="m1")

@@ -40,6 +40,7 @@ difference) is the label's default.
 """
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass, field
 from typing import Sequence
@@ -129,6 +130,25 @@ class PreviewIndex:
         self.ref = ref_latlon
         self._kx = EARTH_R * math.cos(math.radians(ref_latlon[0])) * math.pi / 180.0
         self._ky = EARTH_R * math.pi / 180.0
+        self.A, self.B, self.L, self.D = (np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0), np.zeros((0, 2)))
+        self.slopes: list[np.ndarray] = []
+        self.dx, self.odo, self.b0 = np.zeros(0), np.zeros(0), np.zeros(0)
+        self._grid: dict[tuple[int, int], list[int]] = {}
+        self._append(segs, shared_cells=False)
+
+    def extended(self, segments: list[dict]) -> "PreviewIndex":
+        """A new index with ``segments`` added, in this one's plane; this one is left as it was (a
+        reader may be walking it).  Its cost is that of the new segments, not of the whole index."""
+        if not len(self):
+            return PreviewIndex(segments, self.cfg)
+        new = copy.copy(self)
+        new._grid = dict(self._grid)                # cells shared until one gets a new segment
+        new.slopes = list(self.slopes)
+        new._append([s for s in segments if s.get("lat") is not None and s.get("lat_end") is not None
+                     and s.get("slope")], shared_cells=True)
+        return new
+
+    def _append(self, segs: list[dict], shared_cells: bool) -> None:
         A, B, slopes, odo, dxs, b0 = [], [], [], [], [], []
         for s in segs:
             a = self.to_en(s["lat"], s["lon"])
@@ -141,19 +161,26 @@ class PreviewIndex:
             odo.append(float(s["s_end_m"]) - float(s["s_start_m"]))
             nb = s.get("noise_b0")
             b0.append(np.nan if nb is None else nb * self.cfg.v0_mps / float(s.get("v0_mps", self.cfg.v0_mps)))
-        self.A = np.array(A).reshape(-1, 2)
-        self.B = np.array(B).reshape(-1, 2)
-        d = self.B - self.A
-        self.L = np.hypot(d[:, 0], d[:, 1])
-        self.D = d / np.maximum(self.L, 1e-9)[:, None]
-        self.slopes, self.dx, self.odo = slopes, np.array(dxs), np.array(odo)
-        self.b0 = np.array(b0)
-        self._grid: dict[tuple[int, int], list[int]] = {}
+        first = len(self.L)
+        A_, B_ = np.array(A).reshape(-1, 2), np.array(B).reshape(-1, 2)
+        d = B_ - A_
+        L = np.hypot(d[:, 0], d[:, 1])
+        self.A, self.B = np.concatenate([self.A, A_]), np.concatenate([self.B, B_])
+        self.L = np.concatenate([self.L, L])
+        self.D = np.concatenate([self.D, d / np.maximum(L, 1e-9)[:, None]])
+        self.slopes.extend(slopes)
+        self.dx, self.odo = np.concatenate([self.dx, dxs]), np.concatenate([self.odo, odo])
+        self.b0 = np.concatenate([self.b0, b0])
         c = self.cfg.cell_m
-        for i in range(len(self.L)):
-            n = int(math.ceil(self.L[i] / (c / 2))) + 1
-            for p in self.A[i] + np.linspace(0, 1, n)[:, None] * d[i]:
+        fresh: set[tuple[int, int]] = set()         # cells this call has copied (or made)
+        for k in range(len(L)):
+            i = first + k
+            n = int(math.ceil(L[k] / (c / 2))) + 1
+            for p in A_[k] + np.linspace(0, 1, n)[:, None] * d[k]:
                 key = (int(p[0] // c), int(p[1] // c))
+                if shared_cells and key not in fresh:
+                    self._grid[key] = list(self._grid.get(key, ()))
+                    fresh.add(key)
                 cell = self._grid.setdefault(key, [])
                 if not cell or cell[-1] != i:
                     cell.append(i)
