@@ -56,6 +56,7 @@ def create_app(service: ClusterService, token: str | None = None, ingest_stats=N
               weather: str = "clear", hour: int | None = None, weekday: int | None = None) -> dict:
         if network is None:
             raise HTTPException(404, "no road map loaded (serve --map FILE.osm.pbf)")
+        net = network.get(time.time()) if hasattr(network, "get") else network     # a NetworkSource: its latest
         from gateway.routing.network import PROFILES
         from gateway.routing.planner import RouteError
         from gateway.routing.risk import Conditions
@@ -65,7 +66,7 @@ def create_app(service: ClusterService, token: str | None = None, ingest_stats=N
             raise HTTPException(422, f"profile must be all or one of {', '.join(PROFILES)}")
         try:
             cond = Conditions(weather=weather, hour=hour, weekday=weekday)
-            feats = [network.geojson(network.route(a, b, PROFILES[n], cond), n) for n in names]
+            feats = [net.geojson(net.route(a, b, PROFILES[n], cond), n) for n in names]
         except RouteError as exc:
             raise HTTPException(404, str(exc)) from None
         except ValueError as exc:
@@ -198,14 +199,24 @@ def cmd_serve(args) -> int:
             publisher.start()
     network = None
     if args.map:
+        from gateway.link.route_responder import NetworkSource
         from gateway.routing.network import RoadNetwork
-        network = RoadNetwork.from_osm(args.map, clusters=service.features(kind="main"), segments=store.all_segments())
+        from gateway.store_follow import SegmentFollower
+
+        def main_now(now: float) -> list[dict]:
+            service.advance_to(now)
+            return service.features(kind="main")
+        # the routes see what the ingest brings: this map's clusters, the store's new segments
+        network = NetworkSource(RoadNetwork.from_osm(args.map), SegmentFollower(store).segments, main_now,
+                                refresh_s=60.0).start()
     app = create_app(service, token=args.token, ingest_stats=(lambda: worker.stats) if worker else None,
                      network=network)
     server = uvicorn.Server(uvicorn.Config(app, host=args.host, port=args.port, log_level="warning"))
     try:
         server.run()            # uvicorn handles SIGINT/SIGTERM: finishes requests, then returns
     finally:
+        if network is not None:
+            network.stop()
         if publisher is not None:
             publisher.stop()
         if worker is not None:

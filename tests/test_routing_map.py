@@ -105,6 +105,45 @@ def test_the_comfortable_route_avoids_reported_potholes(monaco):
     assert comf.totals["anomaly"] < net.planner.path_cost(fast.edges, Weights(0, 0, 1, 0))
 
 
+def test_the_route_service_takes_the_crowds_data_as_it_comes(monaco, tmp_path):
+    """The routes follow the store (`gateway routes --store`, `gateway serve --map`): potholes made main
+    and rough segments stored after the service started reach the network at its next refresh; the
+    network a route was being planned on is left as it was; and the refreshed network's RAC and RI
+    are those of a network built afresh from the same data."""
+    from gateway.link.route_responder import NetworkSource
+    from gateway.routing.network import PROFILES, RoadNetwork
+    from gateway.store import SqliteReportStore
+    from gateway.store_follow import MapFollower, SegmentFollower
+    from replay.sim.report_streams import DAY, T0, _report
+    store = SqliteReportStore(str(tmp_path / "cloud.db"))
+    src = NetworkSource(monaco, SegmentFollower(store).segments, MapFollower(store).features, refresh_s=60.0)
+    net0 = src.get(T0)
+    fast = net0.route(A, B, PROFILES["fastest"])
+    g = net0.graph
+    assert not net0.clusters and net0.planner.path_cost(fast.edges, Weights(0, 0, 1, 0)) == 0
+    reps, segs = [], []
+    mid = fast.edges[len(fast.edges) // 3: 2 * len(fast.edges) // 3]
+    for k, e in enumerate(mid):                     # two days of reports at each: main clusters (ARSCA)
+        la, lo = g.geometry[e][len(g.geometry[e]) // 2]
+        reps += [_report(1000 * k + 10 * d + j, T0 + d * DAY + 60 * j + k, float(la), float(lo), "large_pothole_left")
+                 for d in (0, 1) for j in range(6)]
+    for k, e in enumerate(fast.edges):              # and the crowd found the fast route rough
+        (la0, lo0), (la1, lo1) = g.geometry[e][0], g.geometry[e][-1]
+        segs.append({"segment_id": f"veh-1-seg-{k}", "vehicle_id": "veh-1", "t_start": T0 + k, "lat": float(la0),
+                     "lon": float(lo0), "lat_end": float(la1), "lon_end": float(lo1), "ri": 0.5})
+    store.put_many(sorted(reps, key=lambda r: r["time"]), T0 + 2 * DAY)
+    store.put_segments_many(segs, T0 + 2 * DAY)
+    assert src.get(T0 + 30.0) is net0                               # not due yet: the same network
+    net1 = src.get(T0 + 2 * DAY)
+    assert net1 is not net0 and not net0.clusters and not net0.crowd_rough.any()      # the old one as it was
+    assert len(net1.clusters) >= len(mid) // 2 and net1.crowd_rough.sum() >= len(fast.edges) // 2
+    fresh = RoadNetwork(g, clusters=net1.clusters, segments=net1.segments)
+    assert np.array_equal(net1.anomaly, fresh.anomaly) and np.array_equal(net1.roughness, fresh.roughness)
+    comf = net1.route(A, B, PROFILES["comfortable"])
+    assert comf.totals["anomaly"] < net1.planner.path_cost(fast.edges, Weights(0, 0, 1, 0))
+    assert src.get(T0 + 3 * DAY) is net1                           # a day on, nothing new: weights only
+
+
 def test_risk_index_and_its_corrections():
     m = SafetyModel(np.array([-6.0, 0.8, 1.0, 0.3, -0.2]), np.array([0.01, 0.09, 0.90]))
     r = m.rri(np.array([5000.0]), np.array([1609.344]), np.array([60 * 0.44704]), np.array([False]))
@@ -229,6 +268,49 @@ def test_route_requests_over_the_broker(monaco, broker):
     assert len(got) == 1 and got[0]["request_id"] == "q1" and got[0]["profile"] == "safe"
     assert len(got[0]["geometry"]) > 10 and got[0]["totals"]["time_s"] > 60
     assert w.stats.refused["invalid"] == 1 and w.stats.refused["not JSON"] == 1
+
+
+def test_gateway_routes_cli_answers_from_the_store_and_stops_cleanly(shared_data, broker, tmp_path):
+    """``v2c2v gateway routes --map … --store …`` as a process: it reads the store, answers a route
+    request on the car's topic, and ends on SIGTERM with its statistics."""
+    import signal
+    import threading
+    import time
+
+    import paho.mqtt.client as mqtt
+    from paho.mqtt.enums import CallbackAPIVersion
+
+    from gateway.link import contract
+    from gateway.store import SqliteReportStore
+    osm = shared_data / "osm" / "monaco.osm.pbf"
+    if not osm.is_file():
+        absent(f"{osm} not found")
+    SqliteReportStore(str(tmp_path / "cloud.db"))
+    proc = subprocess.Popen([sys.executable, "-m", "onboard.cli", "gateway", "routes", "--broker", broker.url,
+                             "--map", str(osm), "--store", f"sqlite:///{tmp_path / 'cloud.db'}", "--refresh", "1"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    got, ready = [], threading.Event()
+    c = mqtt.Client(CallbackAPIVersion.VERSION2, protocol=mqtt.MQTTv5)
+    c.on_message = lambda cl, u, m: got.append(json.loads(m.payload))
+    c.on_subscribe = lambda *a: ready.set()
+    c.connect("127.0.0.1", broker.port)
+    c.subscribe(contract.down("veh-0006", "route"), qos=1)
+    c.loop_start()
+    try:
+        assert ready.wait(10)
+        req = {"schema": 1, "request_id": "q9", "vehicle_id": "veh-0006", "from": list(A), "to": list(B),
+               "profile": "comfortable"}
+        t0 = time.monotonic()
+        while not got and time.monotonic() - t0 < 90 and proc.poll() is None:   # until the service is up
+            c.publish(contract.up("veh-0006", "route_request"), json.dumps(req), qos=1)
+            time.sleep(1.0)
+        assert got and got[0]["request_id"] == "q9" and len(got[0]["geometry"]) > 10
+    finally:
+        c.loop_stop(); c.disconnect()
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 0 and "Traceback" not in err, err
+    assert json.loads(out.strip().splitlines()[-1])["answered"] >= 1
 
 
 def test_bad_inputs_get_clear_errors(tmp_path):

@@ -116,15 +116,6 @@ def _run_until_signal(worker) -> None:
     worker.stop()
 
 
-def _main_clusters(store) -> list[dict]:
-    """The anomaly map's main clusters now, replayed from the stored reports (contract GeoJSON features)."""
-    from gateway.clustering.service import ClusterService
-    svc = ClusterService()
-    svc.rebuild(store)
-    svc.advance_to(time.time())
-    return svc.features(kind="main")
-
-
 def cmd_modes(args) -> int:
     """Answer mode requests from the road preview (roughness segments + main clusters in the store)."""
     from gateway.link.modes_responder import ModeResponder, PreviewSource
@@ -159,17 +150,24 @@ def cmd_modes(args) -> int:
 
 def cmd_routes(args) -> int:
     """Answer route requests on the road map until SIGTERM."""
-    from gateway.link.route_responder import RouteResponder
+    from gateway.link.route_responder import NetworkSource, RouteResponder
     from gateway.routing.network import RoadNetwork
     broker = parse_broker_url(args.broker)
-    clusters, segments = [], []
+    network = RoadNetwork.from_osm(args.map)
+    source = None
     if args.store:
         from gateway.store import open_store
+        from gateway.store_follow import MapFollower, SegmentFollower
         store = open_store(args.store)
-        clusters, segments = _main_clusters(store), store.all_segments()
-    worker = RouteResponder(broker, RoadNetwork.from_osm(args.map, clusters=clusters, segments=segments),
-                            group=args.group, worker_id=args.worker_id)
-    _run_until_signal(worker)
+        log.info("reading the store (roughness segments and the anomaly map)...")
+        source = NetworkSource(network, SegmentFollower(store).segments, MapFollower(store).features,
+                               refresh_s=args.refresh).start()      # then refreshed in its own thread
+    worker = RouteResponder(broker, source or network, group=args.group, worker_id=args.worker_id)
+    try:
+        _run_until_signal(worker)
+    finally:
+        if source is not None:
+            source.stop()
     print(json.dumps(worker.stats.as_dict()))
     return 0
 
@@ -219,6 +217,8 @@ def add_parsers(gw) -> None:
     ro.add_argument("--broker", required=True)
     ro.add_argument("--map", required=True, help="OpenStreetMap extract (.osm.pbf)")
     ro.add_argument("--store", help="sqlite:///FILE or postgresql://…: potholes and roughness for comfort")
+    ro.add_argument("--refresh", type=float, default=60.0,
+                    help="take the segments and reports the store got since into the network every … s")
     ro.add_argument("--group", default="routes")
     ro.add_argument("--worker-id", default="r1")
     ro.set_defaults(func=cmd_routes)

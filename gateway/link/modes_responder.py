@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import json
 import logging
-import threading
 import time
 from abc import ABC, abstractmethod
 from collections import Counter
@@ -22,6 +21,7 @@ from typing import Callable
 
 
 from gateway.link import contract
+from gateway.link.periodic import PeriodicRefresh
 from gateway.link.subscriber import SubscriberThread
 from gateway.link.uploader import BrokerConfig, dumps, json_properties
 from gateway.modes.quartercar import QuarterCar
@@ -31,7 +31,7 @@ from gateway.preview.index import PreviewConfig, PreviewIndex
 log = logging.getLogger(__name__)
 
 
-class PreviewSource:
+class PreviewSource(PeriodicRefresh):
     """The preview index and the main clusters, rebuilt from their sources every ``refresh_s``.
 
     ``segments()`` gives the roughness segments; a source that returns the same list object, grown,
@@ -43,22 +43,17 @@ class PreviewSource:
     refresh that fails (the store away) keeps the last view and is logged.
     """
 
+    thread_name = "preview-refresh"
+
     def __init__(self, segments: Callable[[], list[dict]], clusters: Callable[[float], list[dict]],
                  cfg: PreviewConfig | None = None, refresh_s: float = 10.0,
                  clock: Callable[[], float] = time.time) -> None:
-        if not refresh_s > 0:
-            raise ValueError(f"preview refresh: must be > 0 s, got {refresh_s}")
+        super().__init__(refresh_s, clock)
         self._segments, self._clusters = segments, clusters
         self.cfg = cfg or PreviewConfig()
-        self.refresh_s, self.clock = refresh_s, clock
-        self._at: float | None = None
         self._seen_list: list[dict] | None = None           # the segment list indexed, and its length then
         self._seen_len = 0
         self._view: tuple[PreviewIndex, list[dict]] = (PreviewIndex([], self.cfg), [])
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
-        self.refreshes = self.failures = 0
-        self.last_refresh_s = 0.0
 
     @property
     def index(self) -> PreviewIndex:
@@ -68,7 +63,7 @@ class PreviewSource:
     def clusters(self) -> list[dict]:
         return self._view[1]
 
-    def refresh(self, now: float) -> None:
+    def _refresh(self, now: float) -> None:
         t0 = time.perf_counter()
         segs = self._segments()
         index = self._view[0]
@@ -79,36 +74,12 @@ class PreviewSource:
         self._seen_list, self._seen_len = segs, len(segs)         # held, so its identity means the same list
         clusters = self._clusters(now)
         self._view = (index, clusters)          # one assignment: a reader sees the old view or the new
-        self._at = now
-        self.refreshes += 1
-        self.last_refresh_s = time.perf_counter() - t0
         log.info("road preview: %d segments, %d main clusters (%.2f s)", len(index), len(clusters),
-                 self.last_refresh_s)
+                 time.perf_counter() - t0)
 
     def get(self, now: float) -> tuple[PreviewIndex, list[dict]]:
-        if self._thread is None and (self._at is None or now - self._at >= self.refresh_s):
-            self.refresh(now)
+        self.due(now)
         return self._view
-
-    def start(self) -> "PreviewSource":
-        """Refresh now, then every ``refresh_s`` in a thread of its own."""
-        self.refresh(self.clock())
-        self._thread = threading.Thread(target=self._run, name="preview-refresh", daemon=True)
-        self._thread.start()
-        return self
-
-    def stop(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=30)
-
-    def _run(self) -> None:
-        while not self._stop.wait(self.refresh_s):
-            try:
-                self.refresh(self.clock())
-            except Exception:   # noqa: BLE001 - the store away: keep the last view, try again
-                self.failures += 1
-                log.exception("road preview: refresh failed; answering from the last view")
 
 
 @dataclass

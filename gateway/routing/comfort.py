@@ -22,6 +22,7 @@
 """
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass
 from typing import Sequence
@@ -90,33 +91,59 @@ def _dist(S: _Segs, px: float, py: float) -> np.ndarray:
     return np.hypot(S.ax + t * dx - px, S.ay + t * dy - py)
 
 
+class RoughnessSums:
+    """The crowd's roughness per edge, summed segment by segment: (7.1)'s RI of each segment matched
+    to the nearest edge piece within ``match_m`` and 45° of its heading.  :meth:`add` takes more
+    segments (the route service adds what the store got since its last refresh), :meth:`ri` gives
+    the mean per edge with the surface prior elsewhere.  Pure."""
+
+    def __init__(self, g: RoadGraph, match_m: float = 15.0) -> None:
+        self.g, self.match_m = g, match_m
+        self.acc, self.cnt = np.zeros(g.n_edges), np.zeros(g.n_edges)
+        self._S: _Segs | None = None
+        self._lat0 = float(np.mean(g.lat))
+
+    def copy(self) -> "RoughnessSums":
+        """The same sums, to add to without changing these (the edge pieces are shared: read only)."""
+        new = copy.copy(self)
+        new.acc, new.cnt = self.acc.copy(), self.cnt.copy()
+        return new
+
+    def add(self, segments: Sequence[dict]) -> "RoughnessSums":
+        if not len(segments):
+            return self
+        if self._S is None:
+            self._S = _segments(self.g)
+        S = self._S
+        for s in segments:
+            if s.get("lat") is None or s.get("lat_end") is None:
+                continue
+            x0, y0 = _local(s["lat"], s["lon"], self._lat0)
+            x1, y1 = _local(s["lat_end"], s["lon_end"], self._lat0)
+            hd = math.degrees(math.atan2(x1 - x0, y1 - y0)) % 360
+            d = _dist(S, 0.5 * (x0 + x1), 0.5 * (y0 + y1))
+            k = int(np.argmin(d))
+            if d[k] > self.match_m:
+                continue
+            e = int(S.edge[k])
+            seg_hd = math.degrees(math.atan2(S.bx[k] - S.ax[k], S.by[k] - S.ay[k])) % 360
+            if abs((hd - seg_hd + 180) % 360 - 180) > 45:
+                continue
+            self.acc[e] += s["ri"]
+            self.cnt[e] += 1
+        return self
+
+    def ri(self) -> tuple[np.ndarray, np.ndarray]:
+        """(RI per edge, True where crowdsourced) — the surface prior elsewhere; new arrays."""
+        ri = np.array([SURFACE_RI.get(s, RI_ISO["B"]) for s in self.g.surface], float)
+        got = self.cnt > 0
+        ri[got] = self.acc[got] / self.cnt[got]
+        return ri, got
+
+
 def edge_roughness(g: RoadGraph, segments: Sequence[dict] = (), match_m: float = 15.0) -> tuple[np.ndarray, np.ndarray]:
     """(RI per edge, True where crowdsourced) — the surface prior elsewhere."""
-    ri = np.array([SURFACE_RI.get(s, RI_ISO["B"]) for s in g.surface], float)
-    got = np.zeros(g.n_edges, bool)
-    if not len(segments):
-        return ri, got
-    S = _segments(g)
-    lat0 = float(np.mean(g.lat))
-    acc, cnt = np.zeros(g.n_edges), np.zeros(g.n_edges)
-    for s in segments:
-        if s.get("lat") is None or s.get("lat_end") is None:
-            continue
-        x0, y0 = _local(s["lat"], s["lon"], lat0)
-        x1, y1 = _local(s["lat_end"], s["lon_end"], lat0)
-        hd = math.degrees(math.atan2(x1 - x0, y1 - y0)) % 360
-        d = _dist(S, 0.5 * (x0 + x1), 0.5 * (y0 + y1))
-        k = int(np.argmin(d))
-        if d[k] > match_m:
-            continue
-        e = int(S.edge[k])
-        seg_hd = math.degrees(math.atan2(S.bx[k] - S.ax[k], S.by[k] - S.ay[k])) % 360
-        if abs((hd - seg_hd + 180) % 360 - 180) > 45:
-            continue
-        acc[e] += s["ri"]; cnt[e] += 1
-    got = cnt > 0
-    ri[got] = acc[got] / cnt[got]
-    return ri, got
+    return RoughnessSums(g, match_m).add(segments).ri()
 
 
 def edge_anomaly_cost(g: RoadGraph, clusters: list[dict], match_m: float = 10.0, lane_sigma_m: float = 0.3,

@@ -8,12 +8,13 @@ Table 7.1's large pothole (8) at α₁ = 0.1 min is 48 s).
 """
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
-from gateway.routing.comfort import COMFORT_SIGMOID, edge_anomaly_cost, edge_roughness, intersection_cost
+from gateway.routing.comfort import COMFORT_SIGMOID, RoughnessSums, edge_anomaly_cost, intersection_cost
 from gateway.routing.graph import RoadGraph
 from gateway.routing.planner import Planner, Route, Weights
 from gateway.routing.risk import Conditions, SafetyModel, edge_risk
@@ -24,6 +25,12 @@ PROFILES = {
     "safe": Weights(time=1.0, risk=400.0, anomaly=3.0, turn=0.5),
     "comfortable": Weights(time=1.0, risk=20.0, anomaly=6.0, turn=2.0, sigmoid=COMFORT_SIGMOID),
 }
+
+
+def _rac_key(clusters: list[dict]) -> list[tuple]:
+    """What RAC (7.4)–(7.5) reads of each cluster."""
+    return sorted((tuple(f["geometry"]["coordinates"][:2]), f.get("properties", {}).get("kind", "main"),
+                   f.get("properties", {}).get("label", "")) for f in clusters)
 
 
 @dataclass
@@ -40,11 +47,32 @@ class RoadNetwork:
         self.trans = g.transitions()
         pe, pl, ps, ph = g.pieces()
         self.risk = edge_risk(ph, pl, ps, self.model, self.conditions, pe, g.n_edges)      # (6.9)
-        self.roughness, self.crowd_rough = edge_roughness(g, self.segments)
+        self.rough_sums = RoughnessSums(g).add(self.segments)
+        self.roughness, self.crowd_rough = self.rough_sums.ri()
         self.anomaly = edge_anomaly_cost(g, self.clusters)
         self.iic = intersection_cost(g, self.trans)
         self.planner = Planner(g.n_nodes, g.u, g.v, g.time_s, self.trans.src, self.trans.dst, self.iic,
                                self.risk, self.anomaly, self.roughness)
+
+    def with_crowd(self, new_segments: list[dict], clusters: list[dict]) -> "RoadNetwork":
+        """The network with more roughness segments and the anomaly map's main clusters now: a new
+        network sharing this one's graph, risk and turns (a route being planned on this one is
+        undisturbed).  The segments are added to the running sums, so a refresh costs what came
+        since; RAC is recomputed only when what it reads of the clusters (their kind, label and
+        position, not their daily weight) changed; otherwise nothing new gives this network back."""
+        same_rac = _rac_key(clusters) == _rac_key(self.clusters)
+        if not new_segments and same_rac:
+            return self
+        new = copy.copy(self)
+        if new_segments:
+            new.rough_sums = self.rough_sums.copy().add(new_segments)
+            new.segments = self.segments + list(new_segments)
+            new.roughness, new.crowd_rough = new.rough_sums.ri()
+        new.clusters = list(clusters)
+        if not same_rac:
+            new.anomaly = edge_anomaly_cost(self.graph, new.clusters)
+        new.planner = self.planner.with_crowd(new.anomaly, new.roughness)
+        return new
 
     @classmethod
     def from_osm(cls, path: str | Path, **kw) -> "RoadNetwork":

@@ -17,6 +17,8 @@ Pure: arrays in, a :class:`Route` out.
 """
 from __future__ import annotations
 
+import copy
+
 import math
 from dataclasses import dataclass, field
 
@@ -111,6 +113,20 @@ class Planner:
     @property
     def n_edges(self) -> int:
         return len(self.u)
+
+    def with_crowd(self, anomaly: np.ndarray, roughness: np.ndarray) -> "Planner":
+        """The same graph and transitions with new RAC and RI per edge (the crowd's data refreshed):
+        a new planner, this one unchanged, without redoing the graph's structure."""
+        E = self.n_edges
+        anomaly, roughness = np.asarray(anomaly, float), np.asarray(roughness, float)
+        if len(anomaly) != E or not np.all(np.isfinite(anomaly)) or np.any(anomaly < 0):
+            raise ValueError(f"edge metric anomaly: {E} finite values >= 0 needed")
+        if len(roughness) != E:
+            raise ValueError(f"edge metric roughness: {E} values needed")
+        new = copy.copy(self)
+        new.anomaly, new.roughness = anomaly, roughness
+        new._rwt_cache = {}
+        return new
 
     def rwt(self, sigmoid: Sigmoid) -> np.ndarray:
         """RWT (7.2) per edge for this sigmoid (cached: requests reuse a few profiles' sigmoids)."""
