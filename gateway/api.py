@@ -16,11 +16,15 @@ from __future__ import annotations
 
 import hmac
 import time
+from typing import TYPE_CHECKING, Any, Callable
 
 from fastapi import FastAPI, Header, HTTPException, Query
 from fastapi.responses import HTMLResponse, PlainTextResponse
 
 from gateway.clustering.service import ClusterService
+
+if TYPE_CHECKING:
+    from gateway.clustering.pgview import PgMapView
 
 
 def parse_bbox(text: str) -> tuple[float, float, float, float]:
@@ -46,7 +50,9 @@ def _latlon(text: str, name: str) -> tuple[float, float]:
     return lat, lon
 
 
-def create_app(service: ClusterService, token: str | None = None, ingest_stats=None, network=None) -> FastAPI:
+def create_app(service: "ClusterService | PgMapView", token: str | None = None, ingest_stats=None,
+               network=None) -> FastAPI:
+    """The API over ``service``: the one-process map, or the shared PostgreSQL map's view."""
     app = FastAPI(title="v2c2v anomaly map", version="1",
                   description="Road anomaly clusters (ARSCA, thesis chapter 4) from crowdsourced vehicle reports.")
     started = time.time()
@@ -81,15 +87,16 @@ def create_app(service: ClusterService, token: str | None = None, ingest_stats=N
     @app.get("/metrics", response_class=PlainTextResponse)
     def metrics() -> str:
         c = service.counts()
-        s = service.arsca.stats
+        ev = service.event_counts()
         lines = ["# TYPE v2c2v_reports_total counter", f"v2c2v_reports_total {service.stats.reports}",
                  "# HELP v2c2v_assisted_reports_total reports a car made because the map held a cluster there",
-                 "# TYPE v2c2v_assisted_reports_total counter", f"v2c2v_assisted_reports_total {s.assisted}",
+                 "# TYPE v2c2v_assisted_reports_total counter", f"v2c2v_assisted_reports_total {ev['assisted']}",
                  "# TYPE v2c2v_clusters gauge", f'v2c2v_clusters{{kind="main"}} {c["main"]}',
                  f'v2c2v_clusters{{kind="outlier"}} {c["outlier"]}',
                  "# TYPE v2c2v_cluster_events_total counter"]
         for k in ("promoted", "demoted", "pruned", "merged"):
-            lines.append(f'v2c2v_cluster_events_total{{event="{k}"}} {getattr(s, k)}')
+            if k in ev:
+                lines.append(f'v2c2v_cluster_events_total{{event="{k}"}} {ev[k]}')
         lines.append(f"v2c2v_repaired_total {service.stats.repaired}")
         if ingest_stats is not None:
             st = ingest_stats()
@@ -180,18 +187,39 @@ def cmd_serve(args) -> int:
     from onboard.errors import V2C2VError
     log = logging.getLogger("v2c2v.serve")
     store = open_store(args.store)
-    service = ClusterService(ArscaConfig(mode="faithful" if args.thesis else "robust"))
-    n = service.rebuild(store)
-    log.info("map rebuilt from %d stored reports", n)
+    cfg = ArscaConfig(mode="faithful" if args.thesis else "robust")
+    service: ClusterService | PgMapView
+    sink: Callable[[], Any]                     # the ingest's sink, made only with --broker
+    if args.shared_map:
+        # the map the ingest workers share: this process reads it (one connection) and, with --broker,
+        # is one of those workers (another connection, the ingest thread's)
+        from gateway.clustering.pgmap import PgClusterMap, PgMapSink
+        from gateway.clustering.pgview import PgMapView
+        service = PgMapView(PgClusterMap(args.shared_map, cfg))
+        log.info("the shared map: %d main clusters", service.counts()["main"])
+
+        def main_now(now: float) -> list[dict]:
+            return service.features(kind="main")
+        sink = (lambda: PgMapSink(store, PgClusterMap(args.shared_map, cfg)))
+    else:
+        mem = ClusterService(cfg)
+        service = mem
+        n = mem.rebuild(store)
+        log.info("map rebuilt from %d stored reports", n)
+
+        def main_now(now: float) -> list[dict]:      # the map's days are its reports' (as GET /clusters)
+            return mem.features(kind="main")
+        sink = (lambda: MapSink(store, mem))
     worker = publisher = None
     if args.map_publish_s is not None and not args.broker:
         raise V2C2VError("--map-publish-s needs --broker")
     if args.broker:
-        worker = IngestWorker(parse_broker_url(args.broker), MapSink(store, service), group=args.group).start()
+        worker = IngestWorker(parse_broker_url(args.broker), sink(), group=args.group,
+                              segment_sink=store).start()
         if args.map_publish_s is not None:
             from gateway.link.map_publisher import MapPublisher
             try:
-                publisher = MapPublisher(parse_broker_url(args.broker), lambda: service.features(kind="main"),
+                publisher = MapPublisher(parse_broker_url(args.broker), lambda: main_now(time.time()),
                                          args.map_publish_s)
             except ValueError as exc:
                 worker.stop()
@@ -202,10 +230,6 @@ def cmd_serve(args) -> int:
         from gateway.link.route_responder import NetworkSource
         from gateway.routing.network import RoadNetwork
         from gateway.store_follow import SegmentFollower
-
-        def main_now(now: float) -> list[dict]:
-            service.advance_to(now)
-            return service.features(kind="main")
         # the routes see what the ingest brings: this map's clusters, the store's new segments
         network = NetworkSource(RoadNetwork.from_osm(args.map), SegmentFollower(store).segments, main_now,
                                 refresh_s=60.0).start()

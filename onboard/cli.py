@@ -397,6 +397,9 @@ def build_parser() -> argparse.ArgumentParser:
     sv.add_argument("--token", help="Bearer token for the maintenance call (omit: maintenance disabled)")
     sv.add_argument("--group", default="ingest")
     sv.add_argument("--thesis", action="store_true", help="faithful Algorithm 4.1")
+    sv.add_argument("--shared-map", metavar="postgresql://…",
+                    help="serve the map the ingest workers share in PostgreSQL (gateway ingest --map) instead of "
+                         "one of this process's own; with --broker this process is one of those workers")
     sv.add_argument("--map", help="OpenStreetMap extract (.osm.pbf): also serve /route")
     sv.add_argument("--map-publish-s", type=float, metavar="S",
                     help="with --broker: publish the main clusters per map tile (retained) every S seconds, "

@@ -1,6 +1,7 @@
 """Two workers updating one PostgreSQL cluster map give the same main clusters as one."""
 from __future__ import annotations
 
+import json
 import math
 import threading
 import uuid
@@ -53,7 +54,6 @@ def test_two_workers_agree_with_one(schemas):
 def test_shared_map_keeps_reports_the_map_helped_make_apart(schemas):
     """The PostgreSQL map applies rule 5 like the in-memory one: the same stream (a spot its own
     reports made main, then only reports the map helped make) gives the same clusters and counts."""
-    import json
 
     from gateway.cluster_cli import run_cluster
     from tests.test_arsca import _spot_stream
@@ -115,8 +115,6 @@ def test_the_shared_maps_features_are_the_services(schemas):
     """``PgClusterMap.features`` are the cluster contract's features, the same as the one-process
     service's for the same stream, and like its ``advance_to(now)`` they follow the clock: a month
     without reports demotes every main cluster."""
-    import json
-
     from gateway.clustering.service import ClusterService
     from gateway.link.map_tiles import TileCollector, split_by_tile, tile_payload
     reps, _ = city_stream(n_anomalies=12, days=12, seed=6, extent_m=1000.0)
@@ -192,7 +190,6 @@ def test_gateway_publish_map_sends_the_shared_map_to_the_cars(schemas, broker):
 
     def ids_wanted():
         return sorted(key(f) for f in pg.features(now=time.time()))
-    import json
     try:
         time.sleep(2.0)                                          # it has published: subscribe only now
         c.connect("127.0.0.1", broker.port)
@@ -233,3 +230,100 @@ def test_gateway_publish_map_refuses_a_database_it_cannot_reach(tmp_path):
                        capture_output=True, text=True, timeout=60)
     assert r.returncode != 0 and "Traceback" not in r.stderr
     assert "cannot connect to the PostgreSQL map" in r.stderr
+
+
+def _stream_ending_today(n_anomalies: int, seed: int) -> list[dict]:
+    import time
+    reps, _ = city_stream(n_anomalies=n_anomalies, days=12, seed=seed, extent_m=800.0)
+    shift = math.floor((time.time() - reps[-1]["time"]) / 86_400.0) * 86_400.0
+    return [{**r, "time": r["time"] + shift} for r in reps]
+
+
+def test_the_api_serves_the_shared_map(schemas):
+    """The HTTP API over the shared map (``gateway serve --shared-map``): the clusters as the map has
+    them, by box and by id, a repair under the tile's lock that a worker's next report does not undo
+    by mistake, and the metrics the shared map can give."""
+    import time
+
+    from fastapi.testclient import TestClient
+
+    from gateway.api import create_app
+    from gateway.clustering.pgview import PgMapView
+    url = f"{PG}?schema={schemas[0]}"
+    pg = PgClusterMap(url)
+    reps = _stream_ending_today(10, 9)
+    for r in reps:
+        pg.add(r)
+    view = PgMapView(PgClusterMap(url), cache_s=0.0)
+    c = TestClient(create_app(view, token="s3cret"))
+    fc = c.get("/clusters").json()["features"]
+    want = pg.features(now=time.time())
+    assert len(fc) >= 3 and [f["properties"]["cluster_id"] for f in fc] == [f["properties"]["cluster_id"] for f in want]
+    one = fc[0]
+    lon, lat = one["geometry"]["coordinates"]
+    inside = c.get(f"/clusters?bbox={lon - 1e-5},{lat - 1e-5},{lon + 1e-5},{lat + 1e-5}").json()["features"]
+    assert [f["properties"]["cluster_id"] for f in inside] == [one["properties"]["cluster_id"]]
+    cid = one["properties"]["cluster_id"]
+    assert c.get(f"/clusters/{cid}").json() == one
+    assert c.get("/clusters/c-999999").status_code == 404
+    assert c.post(f"/clusters/{cid}/repaired").status_code == 401
+    assert c.post(f"/clusters/{cid}/repaired", headers={"Authorization": "Bearer s3cret"}).status_code == 200
+    assert cid not in [f["properties"]["cluster_id"] for f in c.get("/clusters").json()["features"]]
+    assert c.get(f"/clusters/{cid}").json()["properties"]["kind"] == "outlier"
+    assert cid not in [f["properties"]["cluster_id"] for f in pg.features(now=time.time())]   # in the database
+    assert c.post("/clusters/c-999999/repaired", headers={"Authorization": "Bearer s3cret"}).status_code == 404
+    m = c.get("/metrics").text
+    assert f'v2c2v_clusters{{kind="main"}} {len(fc) - 1}' in m and "v2c2v_assisted_reports_total 0" in m
+    assert f"v2c2v_reports_total {len(reps)}" in m and "v2c2v_repaired_total 1" in m
+    assert c.get("/health").json()["clusters"]["main"] == len(fc) - 1
+
+
+def test_two_serve_processes_share_one_map(schemas, broker, tmp_path):
+    """The scaled deployment: two ``gateway serve --shared-map`` processes are two ingest workers on
+    the shared subscription and two APIs. A car's reports split between them, each goes into the one
+    PostgreSQL map once, and both APIs serve the same map: the map of all the car's reports."""
+    import signal
+    import subprocess
+    import sys
+    import time
+    import urllib.request
+
+    from gateway.link.outbox import Outbox
+    from gateway.link.uploader import Uploader, enqueue_report, parse_broker_url
+    from tests.mqtt_broker import free_port
+    from tests.waiting import wait_until
+    url = f"{PG}?schema={schemas[0]}"
+    reps = [{**r, "vehicle_id": "veh-0042"} for r in _stream_ending_today(6, 11)]
+    PgClusterMap(url)                                   # the schema is made before either process starts
+    ports = [free_port(), free_port()]
+    procs = [subprocess.Popen([sys.executable, "-m", "onboard.cli", "gateway", "serve", "--store", url,
+                               "--shared-map", url, "--broker", broker.url, "--port", str(p)],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for p in ports]
+
+    def get(port, path):
+        try:
+            return json.loads(urllib.request.urlopen(f"http://127.0.0.1:{port}{path}", timeout=2).read())
+        except OSError:
+            return None
+    try:
+        assert wait_until(lambda: all(get(p, "/health") is not None for p in ports), 60), "serve did not come up"
+        time.sleep(1.0)                                 # both subscribed
+        outbox = Outbox(str(tmp_path / "o.db"))
+        for r in reps:
+            enqueue_report(outbox, r, time.time())
+        up = Uploader("veh-0042", str(tmp_path / "o.db"), parse_broker_url(broker.url)).start()
+        assert wait_until(lambda: outbox.count() == 0, 60)
+        up.stop()
+        assert wait_until(lambda: get(ports[0], "/health")["reports"] == len(reps), 60)
+        a, b = (get(p, "/clusters?kind=all")["features"] for p in ports)
+        assert a == b and len([f for f in a if f["properties"]["kind"] == "main"]) >= 2
+        stored = []
+        for p in ports:
+            m = urllib.request.urlopen(f"http://127.0.0.1:{p}/metrics", timeout=2).read().decode()
+            stored.append(int(next(x for x in m.splitlines() if 'result="stored"' in x).split()[-1]))
+        assert sum(stored) == len(reps) and min(stored) > 0     # the shared subscription split them
+    finally:
+        for pr in procs:
+            pr.send_signal(signal.SIGTERM)
+        errs = [pr.communicate(timeout=30)[1] for pr in procs]
+    assert all("Traceback" not in e for e in errs), errs

@@ -164,6 +164,38 @@ class PgClusterMap:
                                 (c.cell[0], c.cell[1], _to_json(c), c.cid))
         return True
 
+    def mark_repaired(self, cid: int, now: float | None = None) -> bool:
+        """A road agency repaired cluster ``cid``: it leaves the main map at once and is pruned ``T_o``
+        days later unless reports bring it back (as :meth:`ClusterService.mark_repaired`), under its
+        tile's lock, so no worker's update of it is lost.  The day is the map's (its latest report's),
+        or ``now``'s if later.  False if there is no such cluster."""
+        con = self._live()
+        row = con.execute("SELECT day, day0, ref_lat FROM map_state WHERE id = 1").fetchone()
+        if row is None:
+            return False
+        day = int(row[0]) if now is None else max(int(row[0]), int((now - float(row[1])) // DAY) + 1)
+        a = Arsca(self.cfg, ref_lat=float(row[2]))
+        a._init_frame(float(row[2]))
+        with con.transaction():
+            got = con.execute("SELECT tx, ty FROM clusters WHERE cid = %s", (cid,)).fetchone()
+            if got is None:
+                return False
+            con.execute("SELECT pg_advisory_xact_lock(%s, %s)", got)
+            st = con.execute("SELECT state FROM clusters WHERE cid = %s", (cid,)).fetchone()
+            if st is None:                      # merged away while we waited for the lock
+                return False
+            c = _from_json(cid, st[0])
+            c.cell = a._cell(c.v[0], c.v[1])
+            a.clusters[cid] = c
+            a._grid.setdefault(c.cell, set()).add(cid)
+            if not a._catch_up(c, day - 1):
+                con.execute("DELETE FROM clusters WHERE cid = %s", (cid,))
+                return False
+            c.kind, c.demoted_day, c.since_demotion = "o", day, 0
+            c.w = min(c.w, self.cfg.h_m * 0.5)
+            con.execute("UPDATE clusters SET state = %s WHERE cid = %s", (_to_json(c), cid))
+        return True
+
     def _caught_up(self, now: float | None) -> tuple[Arsca, list[Cluster], float]:
         """Every cluster of the map caught up through the day before ``now``'s (or, without ``now``, the
         day before the last report's): the map as the in-memory service has it after ``advance_to(now)``.

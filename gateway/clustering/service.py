@@ -110,6 +110,13 @@ class ClusterService:
         self.add_many(rows)
         return len(rows)
 
+    def event_counts(self) -> dict[str, int]:
+        """The map's counters for ``/metrics``: assisted reports and the promotion, demotion, pruning
+        and merge events since the process started."""
+        st = self.arsca.stats
+        return {"assisted": st.assisted, "promoted": st.promoted, "demoted": st.demoted, "pruned": st.pruned,
+                "merged": st.merged}
+
     def counts(self) -> dict[str, int]:
         with self.lock:
             cl = self.arsca.snapshot()

@@ -91,7 +91,7 @@ def cmd_publish_map(args) -> int:
 
     def read() -> list[dict] | None:
         try:
-            return cmap.features(now=time.time())
+            return cmap.features()          # through the day before the latest report's, as gateway serve's
         except (psycopg.OperationalError, ValueError) as exc:    # ValueError: it could not connect again
             log.warning("the map could not be read (%s); the tiles keep what they had, the next round tries "
                         "again", str(exc).strip())
