@@ -327,3 +327,18 @@ def test_two_serve_processes_share_one_map(schemas, broker, tmp_path):
             pr.send_signal(signal.SIGTERM)
         errs = [pr.communicate(timeout=30)[1] for pr in procs]
     assert all("Traceback" not in e for e in errs), errs
+
+
+def test_the_mode_and_route_services_can_read_the_shared_map(schemas):
+    """``gateway modes|routes --shared-map``: their refresh reads the shared map, through their clock."""
+    import time
+
+    from gateway.link.cli import _cluster_source
+    url = f"{PG}?schema={schemas[0]}"
+    pg = PgClusterMap(url)
+    for r in _stream_ending_today(6, 12):
+        pg.add(r)
+    read = _cluster_source(None, url)
+    now = time.time()
+    assert read(now) == pg.features(now=now) and read(now)
+    assert read(now + 60 * 86_400.0) == []                  # two months on, nothing is main

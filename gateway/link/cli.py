@@ -116,6 +116,18 @@ def _run_until_signal(worker) -> None:
     worker.stop()
 
 
+def _cluster_source(store, shared_map: str | None):
+    """The main clusters a service reads at each refresh, maintained through its clock: the shared
+    PostgreSQL map the ingest workers update (``--shared-map``), or the store's reports followed into
+    a map of the service's own."""
+    if shared_map:
+        from gateway.clustering.pgmap import PgClusterMap
+        cmap = PgClusterMap(shared_map)         # read by the refresher's thread only
+        return lambda now: cmap.features(now=now)
+    from gateway.store_follow import MapFollower
+    return MapFollower(store).features
+
+
 def cmd_modes(args) -> int:
     """Answer mode requests from the road preview (roughness segments + main clusters in the store)."""
     from gateway.link.modes_responder import ModeResponder, PreviewSource
@@ -126,7 +138,7 @@ def cmd_modes(args) -> int:
     broker = parse_broker_url(args.broker)
     store = open_store(args.store)
     vehicle = load_vehicle(args.vehicle)
-    from gateway.store_follow import MapFollower, SegmentFollower
+    from gateway.store_follow import SegmentFollower
     cfg = ModeServiceConfig(horizon_s=args.horizon, validity_s=args.validity)
     table = None
     if args.reset_table:
@@ -136,7 +148,7 @@ def cmd_modes(args) -> int:
         except (OSError, ValueError, KeyError) as exc:
             raise ValueError(f"--reset-table {args.reset_table}: {exc}") from None
     log.info("reading the store (the road preview and the anomaly map)...")
-    source = PreviewSource(SegmentFollower(store).segments, MapFollower(store).features,
+    source = PreviewSource(SegmentFollower(store).segments, _cluster_source(store, args.shared_map),
                            refresh_s=args.refresh).start()      # then refreshed in its own thread
     worker = ModeResponder(broker, source, QuarterCar.from_vehicle(vehicle), vehicle.cg_to_left_m, cfg,
                            group=args.group, worker_id=args.worker_id, reset_table=table)
@@ -153,14 +165,16 @@ def cmd_routes(args) -> int:
     from gateway.link.route_responder import NetworkSource, RouteResponder
     from gateway.routing.network import RoadNetwork
     broker = parse_broker_url(args.broker)
+    if args.shared_map and not args.store:
+        raise V2C2VError("--shared-map needs --store (the roughness segments come from the store)")
     network = RoadNetwork.from_osm(args.map)
     source = None
     if args.store:
         from gateway.store import open_store
-        from gateway.store_follow import MapFollower, SegmentFollower
+        from gateway.store_follow import SegmentFollower
         store = open_store(args.store)
         log.info("reading the store (roughness segments and the anomaly map)...")
-        source = NetworkSource(network, SegmentFollower(store).segments, MapFollower(store).features,
+        source = NetworkSource(network, SegmentFollower(store).segments, _cluster_source(store, args.shared_map),
                                refresh_s=args.refresh).start()      # then refreshed in its own thread
     worker = RouteResponder(broker, source or network, group=args.group, worker_id=args.worker_id)
     try:
@@ -209,6 +223,8 @@ def add_parsers(gw) -> None:
     m.add_argument("--horizon", type=float, default=10.0, help="look-ahead horizon T (s)")
     m.add_argument("--validity", type=float, default=2.0, help="how long a command holds (s, ≤ 5)")
     m.add_argument("--refresh", type=float, default=10.0, help="take what the store got since into the preview every … s")
+    m.add_argument("--shared-map", metavar="postgresql://…",
+                   help="the anomaly map the ingest workers share (ingest --map), instead of one from the store's reports")
     m.add_argument("--reset-table", help="multi-phase pothole resets (v2c2v pothole reset-table); default: free fall")
     m.add_argument("--group", default="modes", help="shared-subscription group")
     m.add_argument("--worker-id", default="m1")
@@ -217,6 +233,8 @@ def add_parsers(gw) -> None:
     ro.add_argument("--broker", required=True)
     ro.add_argument("--map", required=True, help="OpenStreetMap extract (.osm.pbf)")
     ro.add_argument("--store", help="sqlite:///FILE or postgresql://…: potholes and roughness for comfort")
+    ro.add_argument("--shared-map", metavar="postgresql://…",
+                    help="with --store: the anomaly map the ingest workers share, instead of one from the store's reports")
     ro.add_argument("--refresh", type=float, default=60.0,
                     help="take the segments and reports the store got since into the network every … s")
     ro.add_argument("--group", default="routes")
