@@ -342,3 +342,31 @@ def test_the_mode_and_route_services_can_read_the_shared_map(schemas):
     now = time.time()
     assert read(now) == pg.features(now=now) and read(now)
     assert read(now + 60 * 86_400.0) == []                  # two months on, nothing is main
+
+
+def test_a_repair_and_a_workers_update_of_the_same_cluster_both_hold(schemas):
+    """A worker's add holds the rows of the clusters it loaded until it commits. A repair that comes
+    meanwhile waits for it, then repairs the updated cluster: neither change is lost."""
+    import psycopg
+
+    from gateway.clustering.pgmap import _from_json, _to_json
+    url = f"{PG}?schema={schemas[0]}"
+    pg = PgClusterMap(url)
+    for r in _stream_ending_today(4, 13):
+        pg.add(r)
+    c0 = pg.main_clusters()[0]
+    done = threading.Event()
+    with psycopg.connect(PG, autocommit=True) as worker:
+        worker.execute(f"SET search_path TO {schemas[0]}")
+        with worker.transaction():                       # a worker's add, in the middle of its transaction
+            st = worker.execute("SELECT state FROM clusters WHERE cid = %s FOR UPDATE", (c0.cid,)).fetchone()[0]
+            th = threading.Thread(target=lambda: (PgClusterMap(url).mark_repaired(c0.cid), done.set()))
+            th.start()
+            assert not done.wait(1.0)                    # the repair waits for the worker
+            c = _from_json(c0.cid, st)
+            c.count += 1                                 # the worker's update: one more report
+            worker.execute("UPDATE clusters SET state = %s WHERE cid = %s", (_to_json(c), c0.cid))
+        assert done.wait(10)
+        th.join()
+    st = pg.con.execute("SELECT state FROM clusters WHERE cid = %s", (c0.cid,)).fetchone()[0]
+    assert st["kind"] == "o" and st["count"] == c0.count + 1     # repaired, and the report kept

@@ -3,9 +3,11 @@
 Each report is processed in one transaction that first takes the advisory
 locks of the 3×3 map tiles around it (``pg_advisory_xact_lock``, in sorted order
 so two workers never deadlock), loads the clusters registered in those tiles
+(and their rows, so a road agency's repair, :meth:`PgClusterMap.mark_repaired`, waits for it)
 into a transient :class:`~gateway.clustering.arsca.Arsca`, applies the report
 (catching the loaded clusters up to the map's day first — the lazy decay), and
-writes back what changed.  Reports in different parts of the city proceed in
+writes back what changed; the report's id goes into ``map_reports`` in the same
+transaction, so a report is applied once however often it is delivered.  Reports in different parts of the city proceed in
 parallel; reports near each other are serialised, so no update is lost.  The
 map's day and origin live in one row, advanced under a global advisory lock by
 the first worker that sees a later day.  Tiles are the ARSCA grid cells, so a
@@ -135,7 +137,8 @@ class PgClusterMap:
             for tx, ty in tiles:
                 con.execute("SELECT pg_advisory_xact_lock(%s, %s)", (tx, ty))
             rows = con.execute(
-                "SELECT cid, state FROM clusters WHERE (tx, ty) IN (SELECT * FROM unnest(%s::int[], %s::int[]))",
+                "SELECT cid, state FROM clusters WHERE (tx, ty) IN (SELECT * FROM unnest(%s::int[], %s::int[])) "
+                "FOR UPDATE",       # and their rows: a repair (mark_repaired) of one of them waits, or is seen
                 ([t_[0] for t_ in tiles], [t_[1] for t_ in tiles])).fetchall()
             before = {}
             for cid, st in rows:
@@ -166,8 +169,8 @@ class PgClusterMap:
 
     def mark_repaired(self, cid: int, now: float | None = None) -> bool:
         """A road agency repaired cluster ``cid``: it leaves the main map at once and is pruned ``T_o``
-        days later unless reports bring it back (as :meth:`ClusterService.mark_repaired`), under its
-        tile's lock, so no worker's update of it is lost.  The day is the map's (its latest report's),
+        days later unless reports bring it back (as :meth:`ClusterService.mark_repaired`), under the
+        cluster row's lock, so neither it nor a worker's concurrent update is lost.  The day is the map's (its latest report's),
         or ``now``'s if later.  False if there is no such cluster."""
         con = self._live()
         row = con.execute("SELECT day, day0, ref_lat FROM map_state WHERE id = 1").fetchone()
@@ -177,12 +180,10 @@ class PgClusterMap:
         a = Arsca(self.cfg, ref_lat=float(row[2]))
         a._init_frame(float(row[2]))
         with con.transaction():
-            got = con.execute("SELECT tx, ty FROM clusters WHERE cid = %s", (cid,)).fetchone()
-            if got is None:
-                return False
-            con.execute("SELECT pg_advisory_xact_lock(%s, %s)", got)
-            st = con.execute("SELECT state FROM clusters WHERE cid = %s", (cid,)).fetchone()
-            if st is None:                      # merged away while we waited for the lock
+            # the row's lock: a worker's add that loaded this cluster has it until it commits (then this
+            # reads its update, or nothing if it merged the cluster away); one that comes later waits
+            st = con.execute("SELECT state FROM clusters WHERE cid = %s FOR UPDATE", (cid,)).fetchone()
+            if st is None:
                 return False
             c = _from_json(cid, st[0])
             c.cell = a._cell(c.v[0], c.v[1])
