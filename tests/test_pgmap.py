@@ -230,6 +230,14 @@ def test_gateway_publish_map_refuses_a_database_it_cannot_reach(tmp_path):
                        capture_output=True, text=True, timeout=60)
     assert r.returncode != 0 and "Traceback" not in r.stderr
     assert "cannot connect to the PostgreSQL map" in r.stderr
+    for args, why in ((["gateway", "publish-map", "--map", f"{PG}?schema=x;drop", "--broker", "mqtt://127.0.0.1:1"],
+                       "schema name"),
+                      (["gateway", "serve", "--store", f"sqlite:///{tmp_path}/r.db", "--shared-map",
+                        f"postgresql://nobody@127.0.0.1:{free_port()}/x"], "cannot connect to the PostgreSQL map"),
+                      (["gateway", "routes", "--map", "m.osm.pbf", "--broker", "mqtt://127.0.0.1:1",
+                        "--shared-map", PG], "--shared-map needs --store")):
+        r = subprocess.run([sys.executable, "-m", "onboard.cli", *args], capture_output=True, text=True, timeout=60)
+        assert r.returncode == 2 and why in r.stderr and "Traceback" not in r.stderr, (args, r.stderr)
 
 
 def _stream_ending_today(n_anomalies: int, seed: int) -> list[dict]:
