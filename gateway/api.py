@@ -172,6 +172,29 @@ draw();
 </script></body></html>"""
 
 
+def _start_map(store, cfg, log) -> ClusterService:
+    """The one-process map at start: the last checkpoint and the reports stored since, or (without a
+    usable checkpoint) every stored report replayed."""
+    import time as _time
+
+    from gateway.clustering.checkpoint import CheckpointError
+    t0 = _time.perf_counter()
+    saved = store.load_checkpoint() if hasattr(store, "load_checkpoint") else None
+    if saved is not None:
+        try:
+            svc = ClusterService.restore(saved[1], cfg)
+            n = svc.take_up(store)
+            log.info("map restored from the checkpoint of %s and %d reports stored since (%.1f s)",
+                     _time.strftime("%Y-%m-%d %H:%M:%S", _time.gmtime(saved[0])), n, _time.perf_counter() - t0)
+            return svc
+        except CheckpointError as exc:
+            log.warning("the map checkpoint cannot be used (%s): rebuilding from the reports", exc)
+    svc = ClusterService(cfg)
+    n = svc.rebuild(store)
+    log.info("map rebuilt from %d stored reports (%.1f s)", n, _time.perf_counter() - t0)
+    return svc
+
+
 def cmd_serve(args) -> int:
     """Ingest (MQTT shared subscription) + map + HTTP API in one process, until SIGTERM."""
     import json
@@ -186,6 +209,8 @@ def cmd_serve(args) -> int:
     from gateway.store import open_store
     from onboard.errors import V2C2VError
     log = logging.getLogger("v2c2v.serve")
+    if args.checkpoint_s < 0:
+        raise V2C2VError(f"--checkpoint-s: must be >= 0 (0: never), got {args.checkpoint_s}")
     store = open_store(args.store)
     cfg = ArscaConfig(mode="faithful" if args.thesis else "robust")
     service: ClusterService | PgMapView
@@ -202,10 +227,8 @@ def cmd_serve(args) -> int:
             return service.features(kind="main")
         sink = (lambda: PgMapSink(store, PgClusterMap(args.shared_map, cfg)))
     else:
-        mem = ClusterService(cfg)
+        mem = _start_map(store, cfg, log)
         service = mem
-        n = mem.rebuild(store)
-        log.info("map rebuilt from %d stored reports", n)
 
         def main_now(now: float) -> list[dict]:      # the map's days are its reports' (as GET /clusters)
             return mem.features(kind="main")
@@ -233,9 +256,20 @@ def cmd_serve(args) -> int:
         # the routes see what the ingest brings: this map's clusters, the store's new segments
         network = NetworkSource(RoadNetwork.from_osm(args.map), SegmentFollower(store).segments, main_now,
                                 refresh_s=60.0).start()
+    saver = None
+    if not args.shared_map and args.checkpoint_s > 0:
+        from gateway.clustering.checkpoint import CheckpointWriter
+        saver = CheckpointWriter(mem, store, args.checkpoint_s).start()
     app = create_app(service, token=args.token, ingest_stats=(lambda: worker.stats) if worker else None,
                      network=network)
     server = uvicorn.Server(uvicorn.Config(app, host=args.host, port=args.port, log_level="warning"))
+    import signal
+    stopped: list[int] = []
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        # uvicorn restores the handlers it found and raises the signal it caught again once it has
+        # shut down: with these that lands here, not in the default handler (which would end the
+        # process before the clean stop below: the workers, the last checkpoint, the figures)
+        signal.signal(sig, lambda signum, frame: stopped.append(signum))
     try:
         server.run()            # uvicorn handles SIGINT/SIGTERM: finishes requests, then returns
     finally:
@@ -245,5 +279,11 @@ def cmd_serve(args) -> int:
             publisher.stop()
         if worker is not None:
             worker.stop()
+        if saver is not None:
+            saver.stop()
+            try:
+                saver.refresh(time.time())      # the last state, for the next start
+            except Exception as exc:            # noqa: BLE001 - the next start replays more, loses nothing
+                log.warning("the last map checkpoint could not be saved (%s)", exc)
     print(json.dumps({"reports": service.stats.reports, "clusters": service.counts()}))
     return 0

@@ -10,10 +10,13 @@ PostgreSQL URL keeps the tables in their own schema (tests, tenants).
 from __future__ import annotations
 
 import json
+import logging
 import threading
 from typing import Any, Callable, Protocol
 
 from gateway.sqlite_db import ThreadLocalSqlite
+
+log = logging.getLogger(__name__)
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS reports (
@@ -39,6 +42,7 @@ CREATE TABLE IF NOT EXISTS roughness_segments (
 );
 CREATE INDEX IF NOT EXISTS roughness_time ON roughness_segments (t_start);
 CREATE INDEX IF NOT EXISTS roughness_received ON roughness_segments (received);
+CREATE TABLE IF NOT EXISTS map_checkpoint (id INTEGER PRIMARY KEY, taken REAL NOT NULL, state TEXT NOT NULL);
 """
 
 
@@ -109,6 +113,23 @@ class _Reads:
         return self._since("SELECT received, segment_id, payload FROM roughness_segments", "t_start, segment_id",
                            since)
 
+    def save_checkpoint(self, state: dict, taken: float) -> None:
+        """Keep the one-process map's state (:meth:`ClusterService.checkpoint`), replacing the last."""
+        text = json.dumps(state, separators=(",", ":"))
+        self._insert_many(f"INSERT INTO map_checkpoint VALUES (1, {self._PH}, {self._PH}) ON CONFLICT (id) DO UPDATE "
+                          "SET taken = excluded.taken, state = excluded.state", [(float(taken), text)])
+
+    def load_checkpoint(self) -> tuple[float, dict] | None:
+        """(when it was taken, the state) of the last checkpoint, or None; a broken one is None, logged."""
+        row = self._con().execute("SELECT taken, state FROM map_checkpoint WHERE id = 1").fetchone()
+        if row is None:
+            return None
+        try:
+            return float(row[0]), json.loads(row[1])
+        except (TypeError, ValueError) as exc:
+            log.warning("the map checkpoint is unreadable (%s): rebuilding from the reports", exc)
+            return None
+
     def _since(self, q: str, then_by: str, since: float | None) -> list[tuple[float, str, Any]]:
         order = f" ORDER BY received, {then_by}"        # a batch shares its stamp: then in time order
         rows = (self._con().execute(q + order).fetchall() if since is None else
@@ -168,6 +189,8 @@ CREATE TABLE IF NOT EXISTS roughness_segments (
 );
 CREATE INDEX IF NOT EXISTS roughness_time ON roughness_segments (t_start);
 CREATE INDEX IF NOT EXISTS roughness_received ON roughness_segments (received);
+CREATE TABLE IF NOT EXISTS map_checkpoint (id INTEGER PRIMARY KEY, taken DOUBLE PRECISION NOT NULL,
+                                          state TEXT NOT NULL);
 CREATE TABLE IF NOT EXISTS schema_version (version INTEGER NOT NULL);
 """
 

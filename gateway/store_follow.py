@@ -20,11 +20,11 @@ import logging
 from typing import Any, Callable
 
 from gateway.clustering.arsca import ArscaConfig
-from gateway.clustering.service import ClusterService
 
 log = logging.getLogger(__name__)
 
 Fetch = Callable[[float | None], list[tuple[float, str, Any]]]
+OVERLAP_S = 300.0       #: how far back each read looks again (clock differences, late commits)
 
 
 class ArrivalCursor:
@@ -32,13 +32,36 @@ class ArrivalCursor:
     once, in the order they arrived.  A payload of JSON text is decoded only when taken (the overlap
     reads rows again that were taken before)."""
 
-    def __init__(self, fetch: Fetch, overlap_s: float = 300.0) -> None:
+    def __init__(self, fetch: Fetch, overlap_s: float = OVERLAP_S) -> None:
         if not overlap_s >= 0:
             raise ValueError(f"overlap: must be >= 0 s, got {overlap_s}")
         self.fetch, self.overlap_s = fetch, float(overlap_s)
         self.latest: float | None = None        # the latest ``received`` taken
         self._taken: dict[str, float] = {}      # ids taken within the overlap, with their stamps
         self.taken = 0
+
+    def note(self, received: float, keys: list[str]) -> None:
+        """Rows taken by other means (the live ingest adds what it stores), so a later :meth:`take`
+        skips them."""
+        for k in keys:
+            self._taken[k] = received
+        if keys:
+            self.latest = received if self.latest is None else max(self.latest, received)
+            self._forget_old()
+        self.taken += len(keys)
+
+    def state(self) -> dict:
+        """Where the cursor stands (JSON-able), for a checkpoint."""
+        return {"latest": self.latest, "taken": dict(self._taken), "overlap_s": self.overlap_s}
+
+    def load_state(self, st: dict) -> None:
+        self.latest = None if st["latest"] is None else float(st["latest"])
+        self._taken = {str(k): float(v) for k, v in st["taken"].items()}
+
+    def _forget_old(self) -> None:
+        if self.latest is not None:          # the ids the next read cannot return again
+            keep = self.latest - self.overlap_s
+            self._taken = {k: r for k, r in self._taken.items() if r >= keep}
 
     def take(self) -> list[dict]:
         since = None if self.latest is None else self.latest - self.overlap_s
@@ -49,9 +72,7 @@ class ArrivalCursor:
             self._taken[key] = received
             new.append(json.loads(obj) if isinstance(obj, (str, bytes)) else obj)
             self.latest = received if self.latest is None else max(self.latest, received)
-        if self.latest is not None:          # the ids the next read cannot return again
-            keep = self.latest - self.overlap_s
-            self._taken = {k: r for k, r in self._taken.items() if r >= keep}
+        self._forget_old()
         self.taken += len(new)
         return new
 
@@ -61,7 +82,8 @@ class MapFollower:
     :meth:`ClusterService.rebuild` replays them; later ones in their order of arrival, as the live
     ``gateway serve`` adds them)."""
 
-    def __init__(self, store, cfg: ArscaConfig | None = None, overlap_s: float = 300.0) -> None:
+    def __init__(self, store, cfg: ArscaConfig | None = None, overlap_s: float = OVERLAP_S) -> None:
+        from gateway.clustering.service import ClusterService
         self.service = ClusterService(cfg)
         self.cursor = ArrivalCursor(store.reports_received_since, overlap_s)
 
@@ -81,7 +103,7 @@ class SegmentFollower:
     """The store's roughness segments, kept in memory and grown as they arrive.  ``segments()``
     returns the same list each time, grown when new ones came (so a reader can tell it unchanged)."""
 
-    def __init__(self, store, overlap_s: float = 300.0) -> None:
+    def __init__(self, store, overlap_s: float = OVERLAP_S) -> None:
         self.cursor = ArrivalCursor(store.segments_received_since, overlap_s)
         self._segments: list[dict] = []
 

@@ -397,6 +397,9 @@ def build_parser() -> argparse.ArgumentParser:
     sv.add_argument("--token", help="Bearer token for the maintenance call (omit: maintenance disabled)")
     sv.add_argument("--group", default="ingest")
     sv.add_argument("--thesis", action="store_true", help="faithful Algorithm 4.1")
+    sv.add_argument("--checkpoint-s", type=float, default=300.0, metavar="S",
+                    help="save this process's map into the store every S seconds (and at the end), so a restart "
+                         "replays only the reports stored since; 0: never, replay them all")
     sv.add_argument("--shared-map", metavar="postgresql://…",
                     help="serve the map the ingest workers share in PostgreSQL (gateway ingest --map) instead of "
                          "one of this process's own; with --broker this process is one of those workers")

@@ -10,12 +10,15 @@ mark a cluster repaired: it leaves the main map at once and is pruned
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import threading
 from dataclasses import dataclass
 
 from gateway.cluster_cli import DAY, assisted_report, cluster_feature
 from gateway.clustering.arsca import Arsca, ArscaConfig
+from gateway.clustering.checkpoint import CheckpointError, arsca_state, restore_arsca
+from gateway.store_follow import OVERLAP_S, ArrivalCursor
 
 
 @dataclass
@@ -32,15 +35,50 @@ class ClusterService:
         self.stats = ServiceStats()
         self.day0_epoch: float | None = None
         self.cur_day: int | None = None
+        # the reports' arrival in the store (their ``received`` stamps), so a checkpoint knows where
+        # to take up the store again after a restart (:meth:`checkpoint`, :meth:`restore`)
+        self.arrived = ArrivalCursor(lambda since: [], OVERLAP_S)
 
     def add(self, rep: dict) -> int:
         with self.lock:
             return self._add(rep)
 
-    def add_many(self, reps: list[dict]) -> None:
+    def add_many(self, reps: list[dict], received: float | None = None) -> None:
+        """Add reports in order; ``received``: the store's stamp on them (the live ingest's), noted for
+        the next checkpoint."""
         with self.lock:
             for r in reps:
                 self._add(r)
+            if received is not None:
+                self.arrived.note(received, [r["report_id"] for r in reps if "report_id" in r])
+
+    def checkpoint(self) -> dict:
+        """The whole state as JSON-able data (:mod:`gateway.clustering.checkpoint`), consistent: taken
+        under the lock, with the store's arrival stamps it has taken up to."""
+        with self.lock:
+            return {"arsca": arsca_state(self.arsca), "day0_epoch": self.day0_epoch, "cur_day": self.cur_day,
+                    "stats": dataclasses.asdict(self.stats), "arrived": self.arrived.state()}
+
+    @classmethod
+    def restore(cls, state: dict, cfg: ArscaConfig | None = None) -> "ClusterService":
+        """The service a :meth:`checkpoint` saved; :class:`CheckpointError` if it cannot be."""
+        svc = cls(cfg)
+        try:
+            svc.arsca = restore_arsca(state["arsca"], svc.arsca.cfg)
+            svc.day0_epoch, svc.cur_day = state["day0_epoch"], state["cur_day"]
+            svc.stats = ServiceStats(**state["stats"])
+            svc.arrived.load_state(state["arrived"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise CheckpointError(f"checkpoint: {exc}") from None
+        return svc
+
+    def take_up(self, store) -> int:
+        """Add, in their order of arrival, the reports the store got since the state was saved (the
+        last ``OVERLAP_S`` read again, the ids already taken skipped); how many."""
+        self.arrived.fetch = store.reports_received_since
+        new = self.arrived.take()
+        self.add_many(new)
+        return len(new)
 
     def _add(self, rep: dict) -> int:
         t = float(rep["time"])
@@ -105,8 +143,15 @@ class ClusterService:
             return True
 
     def rebuild(self, store) -> int:
-        """Replay every stored report in time order (the state after a restart)."""
-        rows = store.all_reports() if hasattr(store, "all_reports") else []
+        """Replay every stored report in time order (the state after a restart without a checkpoint),
+        noting their arrival so a checkpoint saved later knows where the store stood."""
+        if not hasattr(store, "reports_received_since"):
+            rows = store.all_reports() if hasattr(store, "all_reports") else []
+            self.add_many(rows)
+            return len(rows)
+        self.arrived.fetch = store.reports_received_since
+        rows = self.arrived.take()
+        rows.sort(key=lambda r: (float(r["time"]), r["report_id"]))
         self.add_many(rows)
         return len(rows)
 
@@ -143,7 +188,7 @@ class MapSink:
 
     def put_many(self, reports: list[dict], received: float) -> list[bool]:
         oks = self.store.put_many(reports, received)
-        self.service.add_many([r for r, ok in zip(reports, oks) if ok])
+        self.service.add_many([r for r, ok in zip(reports, oks) if ok], received=received)
         return oks
 
     def count(self) -> int:
