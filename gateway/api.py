@@ -260,6 +260,7 @@ def cmd_serve(args) -> int:
     if not args.shared_map and args.checkpoint_s > 0:
         from gateway.clustering.checkpoint import CheckpointWriter
         saver = CheckpointWriter(mem, store, args.checkpoint_s).start()
+        mem.on_change = saver.save_now      # a repair is in no stored report: saved at once, it survives a restart
     app = create_app(service, token=args.token, ingest_stats=(lambda: worker.stats) if worker else None,
                      network=network)
     server = uvicorn.Server(uvicorn.Config(app, host=args.host, port=args.port, log_level="warning"))

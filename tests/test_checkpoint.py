@@ -130,3 +130,24 @@ def test_gateway_serve_saves_its_map_and_starts_from_it(tmp_path):
     replayed = ClusterService()
     replayed.rebuild(store)
     assert got == replayed.features(kind=None)
+
+
+def test_a_repair_is_saved_at_once_and_survives_a_restart(tmp_path):
+    """A road agency's repair is in no stored report: the server saves its map right after it, so
+    the start after a crash still has the cluster repaired."""
+    from fastapi.testclient import TestClient
+
+    from gateway.api import _start_map, create_app
+    from gateway.clustering.checkpoint import CheckpointWriter
+    reps, _ = city_stream(n_anomalies=8, days=12, seed=17, extent_m=1000.0)
+    store = SqliteReportStore(str(tmp_path / "cloud.db"))
+    svc = ClusterService()
+    MapSink(store, svc).put_many(reps, 100.0)
+    saver = CheckpointWriter(svc, store, 3600.0)        # the next periodic save is an hour away
+    svc.on_change = saver.save_now
+    c = TestClient(create_app(svc, token="t"))
+    cid = c.get("/clusters").json()["features"][0]["properties"]["cluster_id"]
+    assert c.post(f"/clusters/{cid}/repaired", headers={"Authorization": "Bearer t"}).status_code == 200
+    again = _start_map(store, ArscaConfig(), logging.getLogger("test"))      # the process died: a new start
+    assert again.feature(cid)["properties"]["kind"] == "outlier"
+    assert cid not in [f["properties"]["cluster_id"] for f in again.features(kind="main")]

@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
+import time
 
 from gateway.clustering.arsca import Arsca, ArscaConfig, ArscaStats
 from gateway.link.periodic import PeriodicRefresh
@@ -78,3 +79,11 @@ class CheckpointWriter(PeriodicRefresh):
         state = self.service.checkpoint()
         self.store.save_checkpoint(state, now)
         log.info("map checkpoint saved: %d clusters", len(state["arsca"]["clusters"]))
+
+    def save_now(self) -> None:
+        """Save at once (after a repair); a failure is logged, and the next period tries again."""
+        try:
+            self.refresh(time.time())
+        except Exception as exc:    # noqa: BLE001 - the repair stands in memory; the next save keeps it
+            self.failures += 1
+            log.warning("map checkpoint after a change failed (%s); the next one in %.0f s", exc, self.refresh_s)

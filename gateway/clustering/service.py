@@ -14,6 +14,7 @@ import dataclasses
 import math
 import threading
 from dataclasses import dataclass
+from typing import Callable
 
 from gateway.cluster_cli import DAY, assisted_report, cluster_feature
 from gateway.clustering.arsca import Arsca, ArscaConfig
@@ -38,6 +39,9 @@ class ClusterService:
         # the reports' arrival in the store (their ``received`` stamps), so a checkpoint knows where
         # to take up the store again after a restart (:meth:`checkpoint`, :meth:`restore`)
         self.arrived = ArrivalCursor(lambda since: [], OVERLAP_S)
+        #: called (outside the lock) after a change no stored report carries, a repair: so the server
+        #: can save a checkpoint at once and the change survives a restart
+        self.on_change: Callable[[], None] | None = None
 
     def add(self, rep: dict) -> int:
         with self.lock:
@@ -140,7 +144,9 @@ class ClusterService:
             c.since_demotion = 0
             c.w = min(c.w, self.arsca.cfg.h_m * 0.5)
             self.stats.repaired += 1
-            return True
+        if self.on_change is not None:
+            self.on_change()
+        return True
 
     def rebuild(self, store) -> int:
         """Replay every stored report in time order (the state after a restart without a checkpoint),
