@@ -144,7 +144,7 @@ def test_the_shared_maps_features_are_the_services(schemas):
     for t, feats in split_by_tile(mine).items():
         assert col.offer(t, tile_payload(t, feats, now))
     assert col.refused == 0 and len(col.known().anomalies) == len(mine)
-    json.dumps(mine)
+    assert json.loads(json.dumps(mine)) == mine                  # JSON as it is
     later = now + 30 * 86_400.0
     svc.advance_to(later)
     assert pg.features(now=later) == svc.features(kind="main") == []

@@ -83,9 +83,10 @@ def cmd_publish_map(args) -> int:
     """Publish the shared PostgreSQL map (``gateway ingest --map``) per tile, retained, until SIGTERM."""
     from dataclasses import asdict
 
+    import psycopg
+
     from gateway.clustering.pgmap import PgClusterMap
     from gateway.link.map_publisher import MapPublisher
-    import psycopg
     broker = parse_broker_url(args.broker)
     cmap = PgClusterMap(args.map)            # an unreachable database is refused here, before the link
 
