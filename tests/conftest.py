@@ -59,3 +59,19 @@ def broker():
     b = Broker()
     yield b
     b.close()
+
+
+@pytest.fixture(params=["sqlite", "postgresql"])
+def report_store(request, tmp_path):
+    """A fresh report store of each kind: a SQLite file, and a PostgreSQL schema of its own (dropped after)."""
+    from gateway.store import SqliteReportStore, open_store
+    if request.param == "sqlite":
+        yield SqliteReportStore(str(tmp_path / "cloud.db"))
+        return
+    request.getfixturevalue("postgres")
+    import uuid
+    schema = f"v2c2v_s_{uuid.uuid4().hex[:10]}"
+    yield open_store(f"{PG}?schema={schema}")
+    import psycopg
+    with psycopg.connect(PG, autocommit=True) as con:
+        con.execute(f"DROP SCHEMA IF EXISTS {schema} CASCADE")

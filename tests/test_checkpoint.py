@@ -5,35 +5,21 @@ from __future__ import annotations
 
 import json
 import logging
-import uuid
 
 import pytest
 
 from gateway.clustering.arsca import ArscaConfig
 from gateway.clustering.checkpoint import CheckpointError
 from gateway.clustering.service import ClusterService, MapSink
-from gateway.store import SqliteReportStore, open_store
+from gateway.store import SqliteReportStore
 from replay.sim.report_streams import city_stream
-from tests.conftest import PG
 
 
-@pytest.fixture(params=["sqlite", "postgresql"])
-def store(request, tmp_path):
-    if request.param == "sqlite":
-        yield SqliteReportStore(str(tmp_path / "cloud.db"))
-        return
-    request.getfixturevalue("postgres")
-    schema = f"v2c2v_c_{uuid.uuid4().hex[:10]}"
-    yield open_store(f"{PG}?schema={schema}")
-    import psycopg
-    with psycopg.connect(PG, autocommit=True) as con:
-        con.execute(f"DROP SCHEMA IF EXISTS {schema} CASCADE")
-
-
-def test_a_restart_from_the_checkpoint_has_the_live_map(store):
+def test_a_restart_from_the_checkpoint_has_the_live_map(report_store):
     """The live service takes batches as the ingest stores them (some twice); a checkpoint is saved
     half way; the service goes on, then "restarts": the checkpoint and the reports stored since give
     every cluster (main and outlier) and every counter the live service has."""
+    store = report_store
     reps, _ = city_stream(n_anomalies=12, days=12, seed=14, extent_m=1000.0)
     live = ClusterService()
     sink = MapSink(store, live)

@@ -235,7 +235,11 @@ def test_gateway_publish_map_refuses_a_database_it_cannot_reach(tmp_path):
                       (["gateway", "serve", "--store", f"sqlite:///{tmp_path}/r.db", "--shared-map",
                         f"postgresql://nobody@127.0.0.1:{free_port()}/x"], "cannot connect to the PostgreSQL map"),
                       (["gateway", "routes", "--map", "m.osm.pbf", "--broker", "mqtt://127.0.0.1:1",
-                        "--shared-map", PG], "--shared-map needs --store")):
+                        "--shared-map", PG], "--shared-map needs --store"),
+                      (["gateway", "modes", "--broker", "mqtt://127.0.0.1:1", "--store", f"sqlite:///{tmp_path}/r.db",
+                        "--refresh", "0"], "--refresh: must be > 0"),
+                      (["gateway", "serve", "--store", f"sqlite:///{tmp_path}/r.db", "--checkpoint-s", "-1"],
+                       "--checkpoint-s: must be >= 0")):
         r = subprocess.run([sys.executable, "-m", "onboard.cli", *args], capture_output=True, text=True, timeout=60)
         assert r.returncode == 2 and why in r.stderr and "Traceback" not in r.stderr, (args, r.stderr)
 

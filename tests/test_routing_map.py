@@ -237,26 +237,34 @@ def test_http_route_endpoint(monaco):
     assert TestClient(create_app(ClusterService())).get("/route", params={"from": "1,2", "to": "3,4"}).status_code == 404
 
 
-def test_route_requests_over_the_broker(monaco, broker):
-    import time
+def _answers(broker, vid: str):
+    """A car's client subscribed to its route answers: (client, the answers as they come)."""
+    import threading
 
     import paho.mqtt.client as mqtt
     from paho.mqtt.enums import CallbackAPIVersion
+
+    from gateway.link import contract
+    got, ready = [], threading.Event()
+    c = mqtt.Client(CallbackAPIVersion.VERSION2, protocol=mqtt.MQTTv5)
+    c.on_message = lambda cl, u, m: got.append(json.loads(m.payload))
+    c.on_subscribe = lambda *a: ready.set()
+    c.connect("127.0.0.1", broker.port)
+    c.subscribe(contract.down(vid, "route"), qos=1)
+    c.loop_start()
+    assert ready.wait(10)                                          # the answer topic is subscribed
+    return c, got
+
+
+def test_route_requests_over_the_broker(monaco, broker):
+    import time
 
     from gateway.link import contract
     from gateway.link.route_responder import RouteResponder
     from gateway.link.uploader import parse_broker_url
     w = RouteResponder(parse_broker_url(broker.url), monaco).start()
     assert w.subscribed.wait(10)
-    import threading
-    got, ready = [], threading.Event()
-    c = mqtt.Client(CallbackAPIVersion.VERSION2, protocol=mqtt.MQTTv5)
-    c.on_message = lambda cl, u, m: got.append(json.loads(m.payload))
-    c.on_subscribe = lambda *a: ready.set()
-    c.connect("127.0.0.1", broker.port)
-    c.subscribe(contract.down("veh-0005", "route"), qos=1)
-    c.loop_start()
-    assert ready.wait(10)                                          # the answer topic is subscribed
+    c, got = _answers(broker, "veh-0005")
     req = {"schema": 1, "request_id": "q1", "vehicle_id": "veh-0005", "from": list(A), "to": list(B), "profile": "safe"}
     c.publish(contract.up("veh-0005", "route_request"), json.dumps(req), qos=1)
     c.publish(contract.up("veh-0005", "route_request"), json.dumps({**req, "profile": "scenic"}), qos=1)
@@ -274,11 +282,7 @@ def test_gateway_routes_cli_answers_from_the_store_and_stops_cleanly(shared_data
     """``v2c2v gateway routes --map … --store …`` as a process: it reads the store, answers a route
     request on the car's topic, and ends on SIGTERM with its statistics."""
     import signal
-    import threading
     import time
-
-    import paho.mqtt.client as mqtt
-    from paho.mqtt.enums import CallbackAPIVersion
 
     from gateway.link import contract
     from gateway.store import SqliteReportStore
@@ -289,15 +293,8 @@ def test_gateway_routes_cli_answers_from_the_store_and_stops_cleanly(shared_data
     proc = subprocess.Popen([sys.executable, "-m", "onboard.cli", "gateway", "routes", "--broker", broker.url,
                              "--map", str(osm), "--store", f"sqlite:///{tmp_path / 'cloud.db'}", "--refresh", "1"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    got, ready = [], threading.Event()
-    c = mqtt.Client(CallbackAPIVersion.VERSION2, protocol=mqtt.MQTTv5)
-    c.on_message = lambda cl, u, m: got.append(json.loads(m.payload))
-    c.on_subscribe = lambda *a: ready.set()
-    c.connect("127.0.0.1", broker.port)
-    c.subscribe(contract.down("veh-0006", "route"), qos=1)
-    c.loop_start()
+    c, got = _answers(broker, "veh-0006")
     try:
-        assert ready.wait(10)
         req = {"schema": 1, "request_id": "q9", "vehicle_id": "veh-0006", "from": list(A), "to": list(B),
                "profile": "comfortable"}
         t0 = time.monotonic()

@@ -5,16 +5,14 @@ from __future__ import annotations
 
 import threading
 import time
-import uuid
 
 import pytest
 
 from gateway.clustering.service import ClusterService
 from gateway.link.modes_responder import PreviewSource
-from gateway.store import SqliteReportStore, open_store
+from gateway.store import SqliteReportStore
 from gateway.store_follow import ArrivalCursor, MapFollower, SegmentFollower
 from replay.sim.report_streams import city_stream
-from tests.conftest import PG
 from tests.waiting import wait_until
 
 
@@ -35,23 +33,11 @@ def test_a_cursor_takes_each_row_once_and_one_that_committed_late():
         ArrivalCursor(fetch, overlap_s=-1.0)
 
 
-@pytest.fixture(params=["sqlite", "postgresql"])
-def store(request, tmp_path):
-    if request.param == "sqlite":
-        yield SqliteReportStore(str(tmp_path / "cloud.db"))
-        return
-    request.getfixturevalue("postgres")
-    schema = f"v2c2v_f_{uuid.uuid4().hex[:10]}"
-    yield open_store(f"{PG}?schema={schema}")
-    import psycopg
-    with psycopg.connect(PG, autocommit=True) as con:
-        con.execute(f"DROP SCHEMA IF EXISTS {schema} CASCADE")
-
-
-def test_the_map_follower_keeps_the_live_services_map(store):
+def test_the_map_follower_keeps_the_live_services_map(report_store):
     """Reports come into the store in batches (some twice: QoS 1). After each batch the follower's
     main clusters are the live service's (``gateway serve`` adds each report as it is stored), and a
     follower that starts on a full store has the rebuilt map."""
+    store = report_store
     reps, _ = city_stream(n_anomalies=12, days=12, seed=8, extent_m=1000.0)
     live = ClusterService()
     follower = MapFollower(store)

@@ -148,6 +148,8 @@ def cmd_modes(args) -> int:
             table = ResetTable.from_json(json.loads(Path(args.reset_table).read_text()))
         except (OSError, ValueError, KeyError) as exc:
             raise ValueError(f"--reset-table {args.reset_table}: {exc}") from None
+    if not args.refresh > 0:
+        raise V2C2VError(f"--refresh: must be > 0 s, got {args.refresh}")
     log.info("reading the store (the road preview and the anomaly map)...")
     source = PreviewSource(SegmentFollower(store).segments, _cluster_source(store, args.shared_map),
                            refresh_s=args.refresh).start()      # then refreshed in its own thread
@@ -166,6 +168,8 @@ def cmd_routes(args) -> int:
     from gateway.link.route_responder import NetworkSource, RouteResponder
     from gateway.routing.network import RoadNetwork
     broker = parse_broker_url(args.broker)
+    if not args.refresh > 0:
+        raise V2C2VError(f"--refresh: must be > 0 s, got {args.refresh}")
     if args.shared_map and not args.store:
         raise V2C2VError("--shared-map needs --store (the roughness segments come from the store)")
     network = RoadNetwork.from_osm(args.map)
