@@ -57,18 +57,19 @@ log = logging.getLogger("bench.detection")
 
 
 def suite(n: int, duration: float, pothole_model: str = "envelope", noise: float = 1.0,
-          seed0: int | tuple[int, ...] = 100):
+          seed0: int | tuple[int, ...] = 100, damping_mode: int | None = None):
     """The fixed suite (seeds 100…; ``seed0`` another set, e.g. 200… to confirm an operating point
     chosen on it, or several sets of ``n`` drives each, e.g. (100, 200): 48 drives for ``n`` 24);
     ``pothole_model`` and ``noise`` (× the sensor noise) vary it away from what the detector was
-    calibrated and trained on, to see how each decision holds up."""
+    calibrated and trained on, to see how each decision holds up; ``damping_mode`` drives every
+    drive in that mode (None: the car's default, the mode of every training drive)."""
     base = DriveSpec()
     for s0 in ((seed0,) if isinstance(seed0, int) else seed0):
         for seed in range(n):
             yield DriveSpec(duration_s=duration, seed=s0 + seed, speed_range_mps=(5, 25),
                             road_class=["A", "B", "C"][seed % 3], pothole_model=pothole_model,
                             accel_noise=base.accel_noise * noise, roll_noise=base.roll_noise * noise,
-                            defl_noise=base.defl_noise * noise)
+                            defl_noise=base.defl_noise * noise, damping_mode=damping_mode)
 
 
 def seed_sets(text: str) -> tuple[int, ...]:
@@ -248,6 +249,8 @@ def main() -> None:
     ap.add_argument("--pothole-model", choices=("envelope", "multiphase"), default="envelope",
                     help="how the simulator renders pothole crossings (training and calibration used envelope)")
     ap.add_argument("--noise", type=float, default=1.0, help="sensor noise, times the simulator's default")
+    ap.add_argument("--damping-mode", type=int, default=None, metavar="M",
+                    help="drive in damping mode M (default: the vehicle file's default_mode, as in training)")
     ap.add_argument("--plot", help="write recall by kind and speed (JDP, nominal plant) to this PNG")
     ap.add_argument("--defl", default="",
                     help="suspension deflection sensors of the car, e.g. FL or FL,FR,RL,RR (default: the "
@@ -291,13 +294,16 @@ def main() -> None:
         car = dataclasses.replace(load_vehicle(args.plant), sensors=v.sensors) if args.plant else v
     except ConfigError as e:
         ap.error(str(e))
+    if args.damping_mode is not None and not 0 <= args.damping_mode < car.n_modes:
+        ap.error(f"--damping-mode: 0 to {car.n_modes - 1} for vehicle {car.name!r}, got {args.damping_mode}")
     for off in (0.0, args.off):
         totals: dict[str, dict] = {}
         by_class: dict[str, dict] = {}
         base: dict[float, dict] = {}
         traces: list[dict] = []
         label = "nominal plant" if not off else f"plant ~{off:.0%} off"
-        specs = list(suite(args.drives, args.duration, args.pothole_model, args.noise, args.seed0))
+        specs = list(suite(args.drives, args.duration, args.pothole_model, args.noise, args.seed0,
+                           args.damping_mode))
         jobs = [(spec, off, car, v, pipelines, args.model, args.ceiling, args.runtime_knows_plant) for spec in specs]
         with ProcessPoolExecutor(max_workers=args.jobs) if args.jobs > 1 else nullcontext() as ex:
             results = ex.map(score_drive, jobs) if ex is not None else map(score_drive, jobs)
