@@ -17,7 +17,8 @@ Per tick:
    missed ticks filled in, :meth:`~onboard.detection.window.WindowDetector.bridge`),
    with no warm-up;
 3. the damping mode in force (``DampingModeActual``; the vehicle's
-   ``default_mode`` until the damper ECU reports one) selects gain and c_s;
+   ``default_mode`` until the damper ECU reports one) selects gain and c_s, and
+   the learned decision's template banks where its model holds one per mode;
 4. x̂ (JDP or KF), ŵ = [v̂₁, v̂₂] (observer 3.5), the odometer and GPS track;
 5. Algorithm 3.1 and the roughness accumulator; detections wait for a GPS fix
    after them (at most ``gps_wait_s``) and become reports.
@@ -109,6 +110,8 @@ class OnboardPipeline:
         self._pending: list[Detection] = []
         self._last_fix_age_key: float | None = None
         self._mode = vehicle.default_mode
+        if isinstance(self.detector, WindowDetector):
+            self.detector.set_damping_mode(self._mode)        # its template banks follow the mode too
         self._y = np.zeros(len(self.outputs))
         self.known: KnownAnomalies | None = None
 
@@ -265,6 +268,8 @@ class OnboardPipeline:
             if m != self._mode and 0 <= m < self.vehicle.n_modes:
                 log.info("t=%.2f: damping mode %d -> %d", t, self._mode, m)
                 self._mode = m
+                if isinstance(self.detector, WindowDetector):
+                    self.detector.set_damping_mode(m)
 
     def _update_gps(self, vals: Mapping[str, SignalValue], t: float) -> None:
         fix, lat_sv, lon_sv = vals.get("GpsFixValid"), vals.get("GpsLatitude"), vals.get("GpsLongitude")

@@ -139,7 +139,7 @@ def test_streaming_decision_equals_the_batch_rule_the_threshold_was_chosen_with(
     """The trainer picks the threshold with chain_best on collected features; the runtime must decide
     exactly that: same candidates, same features, same survivors."""
     from onboard.detection.select import _load
-    models, bank, _ = _load(SHIPPED_MODEL)
+    models, bank, *_ = _load(SHIPPED_MODEL)
     model = models["decide"]
     cfg = PipelineConfig()
     frames = list(drive_frames(held_out_drive))

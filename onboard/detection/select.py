@@ -23,6 +23,7 @@ import logging
 from pathlib import Path
 
 from onboard.detection.algorithm31 import AnomalyDetector, DetectorConfig
+from onboard.detection.modebanks import ModeBanks, bank_cs, bank_mode, bank_modes_for, read_mode_banks
 from onboard.detection.plantid import HopBands, hop_frequency_hz
 from onboard.detection.templates import TemplateBank
 from onboard.detection.trees import TreeEnsemble, load_models, read_arrays, read_meta
@@ -50,17 +51,22 @@ def vehicle_signals(vehicle: Vehicle) -> set[str]:
     return s
 
 
-def _load(path: str | Path) -> tuple[dict[str, TreeEnsemble], TemplateBank | None, TemplateBank | None]:
+Loaded = tuple[dict[str, TreeEnsemble], TemplateBank | None, TemplateBank | None, dict[int, ModeBanks]]
+
+
+def _load(path: str | Path) -> Loaded:
     """The model file's ensembles: ``decide`` (and ``label``, if trained; a single unnamed one
-    decides), its template bank and its rear-axle bank, where the decision reads them."""
+    decides), its template bank and its rear-axle bank, where the decision reads them, and the banks
+    of other damping modes it holds (:mod:`onboard.detection.modebanks`)."""
     arrs = read_arrays(path)
     models = load_models(path, arrs)
     if "" in models:
         models["decide"] = models.pop("")
     if "decide" not in models:
         raise ConfigError(f"detector model {path}: no 'decide' ensemble")
-    return (models, TemplateBank.from_arrays(arrs, where=f"detector model {path}"),
-            TemplateBank.from_arrays(arrs, prefix="rear_bank.", where=f"detector model {path}"))
+    where = f"detector model {path}"
+    return (models, TemplateBank.from_arrays(arrs, where=where),
+            TemplateBank.from_arrays(arrs, prefix="rear_bank.", where=where), read_mode_banks(arrs, where))
 
 
 def _fit(meta: dict[str, str], vehicle: Vehicle, estimator_kind: str) -> None:
@@ -84,14 +90,28 @@ def plant_bands(layout: WindowLayout, vehicle: Vehicle, period_s: float) -> HopB
                     layout.plant_tau_s)
 
 
-def _applicable(loaded: tuple[dict[str, TreeEnsemble], TemplateBank | None, TemplateBank | None],
-                cfg: DetectorConfig, vehicle: Vehicle, estimator_kind: str, period_s: float) -> WindowDetector:
-    models, bank, rear = loaded
+def _applicable(loaded: Loaded, cfg: DetectorConfig, vehicle: Vehicle, estimator_kind: str,
+                period_s: float) -> WindowDetector:
+    models, bank, rear, mode_banks = loaded
     model = models["decide"]
     _fit(model.meta, vehicle, estimator_kind)
     layout = WindowLayout.from_meta(model.meta)
+    # a model that records no bank mode was made in the training car's default mode: where it holds no
+    # other modes' banks, its one bank judges every mode, as it always did
+    own_mode = bank_mode(model.meta)
+    if mode_banks and own_mode is None:
+        raise ConfigError("detector model holds banks per damping mode but records no bank.damping_mode "
+                          "for its own bank")
+    mode_map: dict[int, int] = {}
+    if own_mode is not None and mode_banks:
+        cs = bank_cs(model.meta)
+        mode_map = bank_modes_for(vehicle.damping_modes_ns_per_m, {own_mode, *mode_banks}, cs)
+        if cs is not None and any(m != b for m, b in mode_map.items()):
+            log.info("detector: vehicle %r's damping modes are judged with the model's banks of modes %s "
+                     "(nearest c_s)", vehicle.name, ", ".join(f"{m}->{b}" for m, b in mode_map.items()))
     det = WindowDetector(cfg, model, layout, cfg.model_threshold or None, models.get("label"), bank,
-                         plant_bands(layout, vehicle, period_s), rear_bank=rear, wheelbase_m=vehicle.wheelbase_m)
+                         plant_bands(layout, vehicle, period_s), rear_bank=rear, wheelbase_m=vehicle.wheelbase_m,
+                         bank_mode=own_mode, mode_banks=mode_banks, mode_map=mode_map)
     bank_car = model.meta.get("bank.vehicle", model.meta.get("training.vehicle"))
     if bank is not None and bank_car is not None and bank_car != vehicle.name:
         log.info("detector model's template banks were built for vehicle %r, not %r: `v2c2v sim fit-bank "

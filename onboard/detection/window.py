@@ -48,19 +48,23 @@ the features it was trained on; ``replay/sim/train_detector.py`` trains one.
 from __future__ import annotations
 
 import ast
+import logging
 import math
 from collections import deque
 from dataclasses import asdict, dataclass, field, replace
 from functools import cached_property
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
 from onboard.detection.algorithm31 import Detection, DetectorConfig, _interp, classify
+from onboard.detection.modebanks import ModeBanks, check_like, mode_thresholds
 from onboard.detection.plantid import HopBands
 from onboard.detection.templates import TemplateBank
 from onboard.detection.trees import TreeEnsemble
 from onboard.errors import ConfigError
+
+log = logging.getLogger(__name__)
 
 DEFAULT_CHANNELS = ("SuspDeflFL", "SuspDeflRL", "BodyAccelZ", "RollRate")
 LABELS = {"large_pothole_left", "large_pothole_right", "small_pothole_left", "small_pothole_right",
@@ -315,6 +319,7 @@ class _Pending:
     idx: int            # absolute sample index
     s: float
     rear_idx: int | None = None     # absolute index of the row where the rear axle meets it (rear bank)
+    mode: int | None = None         # the damping mode in force when it was found (which bank judges it)
 
 
 class WindowDetector:
@@ -329,7 +334,9 @@ class WindowDetector:
                  threshold: float | None = None, label_model: TreeEnsemble | None = None,
                  bank: TemplateBank | None = None, plant: HopBands | None = None,
                  rear_bank: TemplateBank | None = None, wheelbase_m: float | None = None,
-                 trained_wheelbase_m: float | None = None) -> None:
+                 trained_wheelbase_m: float | None = None, bank_mode: int | None = None,
+                 mode_banks: Mapping[int, ModeBanks] | None = None,
+                 mode_map: Mapping[int, int] | None = None) -> None:
         """``plant``: the car's wheel-hop bands, where the layout reads them
         (:func:`~onboard.detection.plantid.HopBands` on the vehicle file's wheel-hop frequency).
         ``rear_bank``: a bank aligned where the rear axle meets the feature (its ``axle_offset_m``
@@ -338,7 +345,13 @@ class WindowDetector:
         trained on (:func:`trained_wheelbase`), the rear axle's signals are read that much further
         on (:attr:`rear_shift_m`) and a rear-axle echo is merged that much further on.
         ``trained_wheelbase_m``: in collect mode (no model), the wheelbase the rear reads are aligned
-        to (the trainer's base car, when each drive is another car of a family: ``--family``)."""
+        to (the trainer's base car, when each drive is another car of a family: ``--family``).
+        ``bank_mode``: the damping mode ``bank`` and ``rear_bank`` were built in; ``mode_banks``: the
+        banks of other modes (:mod:`onboard.detection.modebanks`), each like the model's own.  A
+        candidate is judged with the banks of the mode in force when it was found
+        (:meth:`set_damping_mode`); a mode without banks of its own is judged with the model's.
+        ``mode_map``: the car's mode → the mode of the banks (and threshold) that judge it, where the
+        car's dampers are not the banks' car's (:func:`~onboard.detection.modebanks.bank_modes_for`)."""
         lay = layout or (WindowLayout.from_meta(model.meta) if model is not None else WindowLayout())
         if lay.n_plant != (plant.n_features if plant is not None else 0) or (
                 plant is not None and plant.channels != len(lay.defl_columns)):
@@ -355,6 +368,7 @@ class WindowDetector:
         if rear_bank is not None and (set(rear_bank.channels) - set(lay.channels) or not rear_bank.axle_offset_m > 0):
             raise ConfigError(f"detector rear-axle bank: channels {rear_bank.channels} not all the layout's, or "
                               f"no axle offset ({rear_bank.axle_offset_m} m)")
+        explicit = threshold is not None
         if model is not None:
             layout = layout or WindowLayout.from_meta(model.meta)
             if model.n_features != layout.n_features:
@@ -380,6 +394,14 @@ class WindowDetector:
         self.layout = layout or WindowLayout()
         self.bank = bank
         self.rear_bank = rear_bank
+        self.bank_mode = bank_mode
+        self.mode_banks: dict[int, ModeBanks] = dict(mode_banks or {})
+        for m, (front, rear) in self.mode_banks.items():
+            check_like(bank, front, f"detector: damping mode {m}'s template bank")
+            check_like(rear_bank, rear, f"detector: damping mode {m}'s rear-axle bank")
+        self.mode_map: dict[int, int] = dict(mode_map or {})
+        self._damping_mode: int | None = bank_mode
+        self._unbanked: set[int] = set()     # modes met without banks of their own (logged once each)
         if rear_bank is not None:
             self._rear_cols = np.array([self.layout.channels.index(c) for c in rear_bank.channels], np.intp)
             self._rear_defl = np.array([j for j, c in enumerate(rear_bank.channels) if c.startswith("SuspDefl")],
@@ -387,6 +409,8 @@ class WindowDetector:
             self._rear_all = tuple(rear_bank.channels) == tuple(self.layout.channels)
         self.plant = plant
         self.threshold = threshold
+        #: the model's thresholds for damping modes that have their own (a threshold given overrides them)
+        self.mode_thresholds = {} if (explicit or model is None) else mode_thresholds(model.meta)
         trained = trained_wheelbase(model, rear_bank) if model is not None else trained_wheelbase_m
         for what, wb in (("wheelbase", wheelbase_m), ("training wheelbase", trained_wheelbase_m)):
             if wb is not None and not (math.isfinite(wb) and wb > 0):
@@ -413,6 +437,26 @@ class WindowDetector:
     @property
     def channels(self) -> tuple[str, ...]:
         return self.layout.channels
+
+    def set_damping_mode(self, mode: int) -> None:
+        """The damping mode now in force (``DampingModeActual``): candidates found from now on are
+        judged with its template banks (those of the mode :attr:`mode_map` gives), where the model file
+        holds them."""
+        mode = self.mode_map.get(mode, mode)
+        self._damping_mode = mode
+        if (self.bank is not None and self.bank_mode is not None and mode != self.bank_mode
+                and mode not in self.mode_banks and mode not in self._unbanked):
+            self._unbanked.add(mode)
+            log.info("detector model has no template bank for damping mode %d (it has %s): its mode-%s bank "
+                     "judges; `v2c2v sim fit-bank MODEL --vehicle FILE --modes all` builds them", mode,
+                     ", ".join(map(str, sorted({*self.mode_banks, *([] if self.bank_mode is None else [self.bank_mode])}))),
+                     self.bank_mode)
+
+    def _banks(self, mode: int | None) -> tuple[TemplateBank | None, TemplateBank | None]:
+        """The (front, rear) banks that judge a candidate found in ``mode``."""
+        if mode is not None and mode != self.bank_mode and mode in self.mode_banks:
+            return self.mode_banks[mode]
+        return self.bank, self.rear_bank
 
     @property
     def nms_m(self) -> float:
@@ -512,7 +556,7 @@ class WindowDetector:
         if lo + int(np.argmax(buf[lo:hi, 5])) != k:      # not the (first) largest within ± peak_m
             return
         self.stats.candidates += 1
-        self._pending.append(_Pending(j, float(s[k])))
+        self._pending.append(_Pending(j, float(s[k]), mode=self._damping_mode))
 
     def _rear_ready(self, c: _Pending, s_now: float) -> bool:
         """Whether the rows the rear-axle bank reads for ``c`` are all in."""
@@ -533,10 +577,10 @@ class WindowDetector:
         t, s, v, w, ch, a = b[:, 0], b[:, 1], b[:, 2], b[:, 3:5], b[:, 6:], b[:, 5]
         i -= lo
         x = window_features(self.layout, i, t, s, v, w, ch, a, self.rear_shift_m)
-        if self.bank is not None:
-            x = np.concatenate([x, self.bank.features(t, ch, self.layout.defl_columns, i, float(v[i]))])
-        if self.rear_bank is not None:
-            rb = self.rear_bank
+        bank, rb = self._banks(c.mode)
+        if bank is not None:
+            x = np.concatenate([x, bank.features(t, ch, self.layout.defl_columns, i, float(v[i]))])
+        if rb is not None:
             k = min(int(np.searchsorted(s, s[i] + self._rear_offset_m, "left")), len(s) - 1)
             rch = ch if self._rear_all else ch[:, self._rear_cols]
             x = np.concatenate([x, rb.features(t, rch, self._rear_defl, k, float(v[i]))])
@@ -551,7 +595,8 @@ class WindowDetector:
         if self.judged is not None:
             det = self._detection(i, t, s, v, w, x)
             self.judged.append(JudgedCandidate(det.t_onset, float(s[i]), float(p), det.label))
-        if p < self.threshold:
+        thr = self.threshold if c.mode is None else self.mode_thresholds.get(c.mode, self.threshold)
+        if p < thr:
             if self.known_threshold_at is None:
                 return []
             det = det or self._detection(i, t, s, v, w, x)

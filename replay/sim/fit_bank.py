@@ -18,11 +18,13 @@ training car", has the figures.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import os
 from pathlib import Path
 from typing import Any
 
+from onboard.detection.modebanks import bank_mode, mode_prefix, read_mode_banks
 from onboard.detection.select import vehicle_signals
 from onboard.detection.templates import TemplateBank
 from onboard.detection.trees import read_arrays, read_meta, with_meta, write_arrays
@@ -33,18 +35,39 @@ from replay.sim.road import Feature
 log = logging.getLogger(__name__)
 
 
+def parse_modes(text: str, vehicle: Vehicle) -> tuple[int, ...]:
+    """``--modes``: ``all`` or a comma list of the car's damping modes (0 … n_modes − 1)."""
+    if text.strip() == "all":
+        return tuple(range(vehicle.n_modes))
+    try:
+        modes = tuple(sorted({int(x) for x in text.split(",")}))
+    except ValueError:
+        raise ConfigError(f"--modes: 'all' or a comma list of damping modes, got {text!r}") from None
+    bad = [m for m in modes if not 0 <= m < vehicle.n_modes]
+    if bad or not modes:
+        raise ConfigError(f"--modes: vehicle {vehicle.name!r} has damping modes 0 to {vehicle.n_modes - 1}, "
+                          f"got {text!r}")
+    return modes
+
+
 def fit_bank(path: str | Path, vehicle: Vehicle, out: str | Path, jobs: int = 1, progress: bool = True,
              speeds: tuple[float, ...] | None = None, features: list[tuple[str, Feature]] | None = None,
-             phases_s: tuple[float, ...] | None = None, noise_s: float = 300.0) -> dict[str, str]:
+             phases_s: tuple[float, ...] | None = None, noise_s: float = 300.0,
+             modes: tuple[int, ...] | None = None) -> dict[str, str]:
     """Write to ``out`` the model file ``path`` with its template banks built for ``vehicle``; returns the
-    metadata keys it set.  ``speeds``, ``features``, ``phases_s`` and ``noise_s`` replace the bank's
-    speed bins and :func:`~replay.sim.template_bank.build_bank`'s defaults (smaller banks, for tests)."""
+    metadata keys it set.  ``modes``: the damping modes to build banks in (None: the car's
+    ``default_mode`` only, the model's own bank).  The model's own bank is built in the default mode;
+    each other mode's goes under :func:`~onboard.detection.modebanks.mode_prefix`.  Where the default
+    mode is not among ``modes`` the model's own bank is kept, which must then be this car's.
+    ``speeds``, ``features``, ``phases_s`` and ``noise_s`` replace the bank's speed bins and
+    :func:`~replay.sim.template_bank.build_bank`'s defaults (smaller banks, for tests)."""
     from replay.sim.template_bank import NOISE_CLASSES, PHASES_S, build_bank
     from replay.sim.train_detector import _delay_ms
     arrs: dict[str, Any] = read_arrays(path)
     meta = read_meta(path)
-    front = TemplateBank.from_arrays(arrs, where=f"detector model {path}")
-    rear = TemplateBank.from_arrays(arrs, prefix="rear_bank.", where=f"detector model {path}")
+    where = f"detector model {path}"
+    front = TemplateBank.from_arrays(arrs, where=where)
+    rear = TemplateBank.from_arrays(arrs, prefix="rear_bank.", where=where)
     if front is None:
         raise ConfigError(f"detector model {path}: it reads no template bank, so there is none to build")
     lacking = sorted(set(front.channels) - vehicle_signals(vehicle))
@@ -54,22 +77,52 @@ def fit_bank(path: str | Path, vehicle: Vehicle, out: str | Path, jobs: int = 1,
     lo, hi = _delay_ms(meta.get("training.defl_delay_ms", "0"))
     if not (0.0 <= lo <= hi):
         raise ConfigError(f"detector model {path}: bad training.defl_delay_ms {meta['training.defl_delay_ms']!r}")
+    own = vehicle.default_mode
+    build = (own,) if modes is None else tuple(sorted(set(modes)))
+    bad = [m for m in build if not 0 <= m < vehicle.n_modes]
+    if bad:
+        raise ConfigError(f"damping modes {bad}: vehicle {vehicle.name!r} has 0 to {vehicle.n_modes - 1}")
+    bank_car = meta.get("bank.vehicle", meta.get("training.vehicle"))
+    old_modes = read_mode_banks(arrs, where)
+    if own not in build:
+        recorded = bank_mode(meta, where)
+        if bank_car != vehicle.name or (recorded if recorded is not None else own) != own:
+            raise ConfigError(f"detector model {path}: its own bank was built for vehicle {bank_car!r} in damping "
+                              f"mode {recorded if recorded is not None else 'not recorded'}, not for "
+                              f"{vehicle.name!r} in its default mode {own}: build that too (--modes with {own})")
     kw: dict[str, Any] = dict(jobs=jobs, progress=progress, features=features, noise_s=noise_s,
                               phases_s=PHASES_S if phases_s is None else phases_s,
                               defl_delay_s=(lo + hi) / 2000.0)
-    new = {k: v for k, v in arrs.items() if not k.startswith(("bank.", "rear_bank."))}
-    for prefix, old in (("bank.", front), ("rear_bank.", rear)):
-        if old is None:
-            continue
-        log.info("building the %s bank for %s (%d speed bins)", "rear-axle" if prefix == "rear_bank." else "front",
-                 vehicle.name, len(old.speeds) if speeds is None else len(speeds))
-        bank = build_bank(vehicle, old.channels, speeds=tuple(old.speeds) if speeds is None else speeds,
-                          pre=old.pre, post=old.post, lag_lo=old.lag_lo, lag_hi=old.lag_hi,
-                          road_classes=old.noise_classes or NOISE_CLASSES, rear=prefix == "rear_bank.", **kw)
-        new |= bank.to_arrays(prefix)
-    changes = {"bank.vehicle": vehicle.name, "bank.wheelbase_m": f"{vehicle.wheelbase_m:g}",
-               "bank_from": f"sim fit-bank for {vehicle.name} (trees trained on "
-                            f"{meta.get('training.vehicle', 'a car not recorded')})"}
+    # the banks kept: another car's (or the model's old own bank's car's) modes go with a rebuilt own bank
+    keep = set(old_modes) - set(build) if (own not in build or bank_car == vehicle.name) else set()
+    dropped = sorted(set(old_modes) - set(build) - keep)
+    if dropped:
+        log.info("dropping the model's banks for damping modes %s: they were built for %r", dropped, bank_car)
+    new = {k: v for k, v in arrs.items() if not (k.startswith(("bank.", "rear_bank.")) and own in build)
+           and not any(k.startswith(mode_prefix(m)) or k.startswith(mode_prefix(m, rear=True))
+                       for m in old_modes if m not in keep)}
+    for m in build:
+        car = dataclasses.replace(vehicle, default_mode=m)      # the bank's drives run in mode m
+        for axle, old in (("front", front), ("rear-axle", rear)):
+            if old is None:
+                continue
+            is_rear = axle == "rear-axle"
+            log.info("building the %s bank for %s in damping mode %d (%d speed bins)", axle, vehicle.name, m,
+                     len(old.speeds) if speeds is None else len(speeds))
+            bank = build_bank(car, old.channels, speeds=tuple(old.speeds) if speeds is None else speeds,
+                              pre=old.pre, post=old.post, lag_lo=old.lag_lo, lag_hi=old.lag_hi,
+                              road_classes=old.noise_classes or NOISE_CLASSES, rear=is_rear, **kw)
+            prefix = ("rear_bank." if is_rear else "bank.") if m == own else mode_prefix(m, rear=is_rear)
+            new |= bank.to_arrays(prefix)
+    held = sorted({own, *keep, *build})
+    changes = {"bank.damping_mode": str(own), "bank.modes": ",".join(map(str, held)),
+               "bank.cs_ns_per_m": ",".join(f"{c:g}" for c in vehicle.damping_modes_ns_per_m)}
+    if own in build:
+        changes |= {"bank.vehicle": vehicle.name, "bank.wheelbase_m": f"{vehicle.wheelbase_m:g}",
+                    "bank_from": f"sim fit-bank for {vehicle.name} (trees trained on "
+                                 f"{meta.get('training.vehicle', 'a car not recorded')})"}
+    else:
+        changes["bank_from"] = meta.get("bank_from", "the model's own (trainer's) bank")
     write_arrays(out, with_meta(new, changes, where=str(path)))
     return changes
 
@@ -81,6 +134,9 @@ def add_parser(sub) -> None:
     t.add_argument("--vehicle", required=True, help="the car's vehicle file (shared/contracts/vehicle.md)")
     t.add_argument("--out", required=True, help="where to write the model for that car")
     t.add_argument("--jobs", type=int, default=2, help="processes (default 2)")
+    t.add_argument("--modes", default="",
+                   help="damping modes to build banks in: 'all' or a comma list (default: the car's default_mode, "
+                        "the model's own bank; without it, the model's own bank is kept and must be this car's)")
     t.set_defaults(func=cmd_fit_bank)
 
 
@@ -93,7 +149,8 @@ def cmd_fit_bank(args: argparse.Namespace) -> int:
     if not (where.is_dir() and os.access(where, os.W_OK)):      # before 11 minutes of building, not after
         raise ConfigError(f"--out {args.out}: cannot write into {where} (no such folder, or not writable)")
     vehicle = load_vehicle(args.vehicle)
-    changes = fit_bank(args.model, vehicle, args.out, jobs=args.jobs)
+    modes = parse_modes(args.modes, vehicle) if args.modes else None
+    changes = fit_bank(args.model, vehicle, args.out, jobs=args.jobs, modes=modes)
     log.info("wrote %s: %s; run it with detector.model = %r and --vehicle %s", args.out, changes["bank_from"],
              str(args.out), args.vehicle)
     return 0

@@ -7,6 +7,11 @@ picks a threshold for another target precision from that stored curve, without t
 and rewrites the model file's threshold with a record of where it came from
 (``v2c2v sim set-threshold MODEL --precision P``).  The trees, the label model and the template banks
 are kept as they are.
+
+``--mode M --threshold P`` instead records a threshold for damping mode M alone
+(``threshold.mode{M}``, :mod:`onboard.detection.modebanks`): the trees were trained in one mode, and in
+another their probabilities sit elsewhere, so its threshold is chosen on calibration drives in that
+mode (``benchmarks/detection_accuracy.py --seed0 500 --damping-mode M --operating-points …``).
 """
 from __future__ import annotations
 
@@ -67,17 +72,40 @@ def set_threshold(path: str | Path, target_precision: float, out: str | Path | N
     return pt
 
 
+def set_mode_threshold(path: str | Path, mode: int, value: float, out: str | Path | None = None,
+                       name: str = "decide", note: str = "set by hand") -> None:
+    """Record ``value`` as ensemble ``name``'s threshold in damping mode ``mode`` (``threshold.mode{M}``),
+    and ``note``, where it came from, as ``threshold.mode{M}_from``."""
+    if not 0.0 < value < 1.0:
+        raise ConfigError(f"--threshold must be in (0, 1), got {value}")
+    if mode < 0:
+        raise ConfigError(f"--mode must be a damping mode (0, 1, …), got {mode}")
+    meta = read_meta(path, name)
+    was = meta.get(f"threshold.mode{mode}", "none")
+    update_meta(path, {f"threshold.mode{mode}": f"{value:g}",
+                       f"threshold.mode{mode}_from": f"{note} (was {was})"}, out, name)
+
+
 def add_parser(sub) -> None:
     t = sub.add_parser("set-threshold", help="move a learned-decision model's threshold along its stored "
                                              "out-of-fold curve to a target precision")
     t.add_argument("model", help="model file (.npz, as v2c2v sim train-detector writes it)")
-    t.add_argument("--precision", type=float, required=True,
+    t.add_argument("--precision", type=float,
                    help="target out-of-fold precision: the lowest threshold of the stored curve reaching it")
+    t.add_argument("--mode", type=int, help="with --threshold: the damping mode whose own threshold this is")
+    t.add_argument("--threshold", type=float, help="with --mode: that mode's threshold, in (0, 1)")
+    t.add_argument("--note", default="set by hand", help="with --mode: where the threshold came from, for the record")
     t.add_argument("--out", help="write the result here instead of rewriting MODEL")
     t.set_defaults(func=cmd_set_threshold)
 
 
 def cmd_set_threshold(args: argparse.Namespace) -> int:
+    if (args.mode is None) != (args.threshold is None) or (args.mode is None) == (args.precision is None):
+        raise ConfigError("set-threshold: give --precision P, or --mode M with --threshold P")
+    if args.mode is not None:
+        set_mode_threshold(args.model, args.mode, args.threshold, args.out, note=args.note)
+        log.info("%s: threshold %.2f in damping mode %d", args.out or args.model, args.threshold, args.mode)
+        return 0
     if not 0.0 < args.precision < 1.0:
         raise ConfigError(f"--precision must be in (0, 1), got {args.precision}")
     pt = set_threshold(args.model, args.precision, args.out)
