@@ -141,8 +141,12 @@ def test_fit_bank_builds_banks_per_damping_mode_and_keeps_or_drops_the_others(ve
     from replay.sim.template_bank import template_features
     one_each = [next(f for f in template_features() if f[0] == fam) for fam in FAMILIES]
     small = dict(progress=False, speeds=(12.5,), features=one_each, phases_s=(0.0,), noise_s=30.0)
+    from replay.sim.rethreshold import set_mode_threshold
     sedan = tmp_path / "sedan.npz"
-    changes = fit_bank(_plain_model(tmp_path), vehicle, sedan, modes=(4,), **small)
+    plain = _plain_model(tmp_path)
+    set_mode_threshold(plain, 4, 0.55)                  # chosen for the sedan's mode-4 bank: it stays with it
+    changes = fit_bank(plain, vehicle, sedan, modes=(4,), **small)
+    assert read_meta(sedan)["threshold.mode4"] == "0.55"
     assert changes["bank.damping_mode"] == "2" and changes["bank.modes"] == "2,4"
     assert changes["bank.cs_ns_per_m"] == ",".join(f"{c:g}" for c in vehicle.damping_modes_ns_per_m)
     own = _load(SHIPPED_MODEL)[1]
@@ -159,6 +163,7 @@ def test_fit_bank_builds_banks_per_damping_mode_and_keeps_or_drops_the_others(ve
     changes = fit_bank(sedan, hatch, tmp_path / "hatch.npz", **small)
     assert changes["bank.vehicle"] == "hatch" and changes["bank.modes"] == "2"
     assert not _load(tmp_path / "hatch.npz")[3]                        # the sedan's mode-4 bank is gone
+    assert not any(k.startswith("threshold.mode") for k in read_meta(tmp_path / "hatch.npz"))   # and its threshold
 
     for bad in ("7", "soft", ","):
         caplog.clear()

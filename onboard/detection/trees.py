@@ -26,7 +26,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterable
 
 import numpy as np
 
@@ -294,14 +294,15 @@ def read_arrays(path: str | Path) -> dict[str, np.ndarray]:
 
 
 def with_meta(arrs: dict[str, Any], changes: dict[str, str], name: str = "decide",
-              where: str = "model") -> dict[str, Any]:
-    """A model file's arrays (:func:`read_arrays`) with metadata keys of ensemble ``name`` set; the rest
-    is the same arrays."""
+              where: str = "model", drop: Iterable[str] = ()) -> dict[str, Any]:
+    """A model file's arrays (:func:`read_arrays`) with metadata keys of ensemble ``name`` set (and the
+    keys ``drop`` removed); the rest is the same arrays."""
     prefix = f"{name}." if "names" in arrs and name in arrs["names"].tolist() else ""
     if prefix + "meta_keys" not in arrs:
         raise ConfigError(f"detector model {where}: no ensemble {name!r}")
     meta = dict(zip(arrs[prefix + "meta_keys"].tolist(), arrs[prefix + "meta_values"].tolist()))
-    new = meta | {str(k): str(v) for k, v in changes.items()}
+    gone = set(drop)
+    new = {k: v for k, v in meta.items() if k not in gone} | {str(k): str(v) for k, v in changes.items()}
     return arrs | {prefix + "meta_keys": np.array(list(new.keys()), dtype=str),
                    prefix + "meta_values": np.array(list(new.values()), dtype=str)}
 

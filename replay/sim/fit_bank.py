@@ -123,7 +123,16 @@ def fit_bank(path: str | Path, vehicle: Vehicle, out: str | Path, jobs: int = 1,
                                  f"{meta.get('training.vehicle', 'a car not recorded')})"}
     else:
         changes["bank_from"] = meta.get("bank_from", "the model's own (trainer's) bank")
-    write_arrays(out, with_meta(new, changes, where=str(path)))
+    # a mode's threshold was chosen for that mode's bank of the banks' car: it goes with the bank
+    def stale(key: str) -> bool:
+        mode = key.removeprefix("threshold.mode").removesuffix("_from")
+        return (key.startswith("threshold.mode") and mode.isdigit()
+                and (bank_car != vehicle.name or int(mode) in set(dropped)))
+    drop = [k for k in meta if stale(k)]
+    if drop:
+        log.info("dropping the model's thresholds %s: they were chosen for the banks it had", ", ".join(
+            k for k in drop if not k.endswith("_from")))
+    write_arrays(out, with_meta(new, changes, where=str(path), drop=drop))
     return changes
 
 
