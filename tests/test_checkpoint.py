@@ -80,10 +80,9 @@ def test_gateway_serve_saves_its_map_and_starts_from_it(tmp_path):
     import subprocess
     import sys
     import time
-    import urllib.request
 
     from tests.mqtt_broker import free_port
-    from tests.waiting import wait_until
+    from tests.waiting import get_json, wait_until
     reps, _ = city_stream(n_anomalies=8, days=12, seed=16, extent_m=1000.0)
     db = tmp_path / "cloud.db"
     store = SqliteReportStore(str(db))
@@ -97,10 +96,7 @@ def test_gateway_serve_saves_its_map_and_starts_from_it(tmp_path):
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
         def clusters():
-            try:
-                return json.loads(urllib.request.urlopen(f"http://127.0.0.1:{port}/clusters?kind=all", timeout=1).read())
-            except OSError:
-                return None
+            return get_json(f"http://127.0.0.1:{port}/clusters?kind=all")
         assert wait_until(lambda: clusters() is not None, 60), "gateway serve did not come up"
         got = clusters()["features"]
         time.sleep(1.0)

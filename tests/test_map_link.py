@@ -15,7 +15,7 @@ from gateway.link.map_tiles import (MAP_ZOOM, TileCollector, split_by_tile, tile
                                     tiles_around, topic)
 from gateway.link.uploader import Uploader, parse_broker_url
 from replay.sim.report_streams import DAY, T0, _offset, _report
-from tests.waiting import wait_until
+from tests.waiting import get_json, wait_until
 
 LAT0, LON0 = 42.3001, -83.2101          # the simulator's origin (DriveSpec.origin_latlon)
 
@@ -187,7 +187,6 @@ def test_gateway_serve_publishes_the_map_tiles(broker, tmp_path):
     subscribes later still gets every tile holding a main cluster (retained), as GET /clusters has them."""
     import subprocess
     import sys
-    import urllib.request
 
     import paho.mqtt.client as mqtt
     from paho.mqtt.enums import CallbackAPIVersion
@@ -210,10 +209,7 @@ def test_gateway_serve_publishes_the_map_tiles(broker, tmp_path):
     c.on_message = lambda cl, u, m: got.__setitem__(m.topic, json.loads(m.payload))
     try:
         def served():
-            try:
-                return json.loads(urllib.request.urlopen(f"http://127.0.0.1:{port}/clusters", timeout=1).read())
-            except OSError:
-                return None
+            return get_json(f"http://127.0.0.1:{port}/clusters")
         assert wait_until(lambda: served() is not None, 60), "gateway serve did not come up"
         want = sorted(f["properties"]["cluster_id"] for f in served()["features"])
         assert want
