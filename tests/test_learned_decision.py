@@ -318,7 +318,7 @@ def test_trainer_can_give_the_runtime_each_drives_true_plant():
     from replay.sim.train_detector import _collect_job
     lay = WindowLayout()
     job = lambda k, knows: _collect_job((k, 7000, 40.0, 0.2, None, lay, ("envelope",), (1.0, 1.0), None, knows, "ABC",
-                                                (0.0, 0.0), None, None))
+                                                (0.0, 0.0), None, None, (), None))
     off, off_known = job(1, False), job(1, True)           # odd drives have the plant off
     assert np.allclose(off.truth_s, off_known.truth_s) and off.truth_kind == off_known.truth_kind
     assert len(off.s) > 5 and not (off.X.shape == off_known.X.shape and np.allclose(off.X, off_known.X))

@@ -43,6 +43,7 @@ from pathlib import Path
 import numpy as np
 
 from onboard.config import PipelineConfig
+from onboard.detection.modebanks import ModeBanks, mode_bank_arrays, read_mode_banks
 from onboard.detection.select import estimator_outputs, plant_bands
 from onboard.detection.templates import FAMILIES, TemplateBank
 from onboard.detection.trees import TreeEnsemble, save_models
@@ -69,6 +70,7 @@ class DriveCandidates:
     truth_s: np.ndarray    # (m,)
     truth_kind: list[str]
     road_class: str = ""   # the drive's ISO 8608 class ("" in caches written before it was kept)
+    damping_mode: int | None = None   # the damping mode it was driven in (None: the car's default)
 
     def road_class_of(self, k: int) -> str:
         """This drive's road class; for caches that did not keep it, the shipped recipe's for drive ``k``."""
@@ -99,14 +101,28 @@ ROAD_CLASSES = "ABC"
 FAMILY_SEED = 4242
 
 
+def drive_mode(k: int, modes: tuple[int, ...], renderings: tuple[str, ...] = ("envelope",),
+               road_classes: str = ROAD_CLASSES) -> int | None:
+    """The damping mode drive ``k`` runs in: ``modes`` in turn, a block of drives each, the block one
+    period of the recipe's plant, road class and rendering (12 drives for A, B, C and two
+    renderings), so that every mode meets each of their combinations; None (no ``modes``): the car's
+    default mode, as every drive before modes were drawn."""
+    if not modes:
+        return None
+    block = math.lcm(2 * len(renderings), len(road_classes))
+    return modes[(k // block) % len(modes)]
+
+
 def training_spec(k: int, seed0: int, duration_s: float, renderings: tuple[str, ...] = ("envelope",),
                   noise: tuple[float, float] = (1.0, 1.0), road_classes: str = ROAD_CLASSES,
-                  defl_delay_s: tuple[float, float] = (0.0, 0.0)) -> DriveSpec:
+                  defl_delay_s: tuple[float, float] = (0.0, 0.0),
+                  damping_modes: tuple[int, ...] = ()) -> DriveSpec:
     """Drive ``k``: road class ``road_classes[k % n]`` (A, B, C in turn by default; an odd number of
     them, so each meets the plant nominal and off); pothole rendering ``renderings[(k // 2) % n]`` (so
     each comes with the plant nominal and off); sensor noise scaled by a factor drawn in ``noise``;
     the deflections sampled after the body sensors by a delay drawn in ``defl_delay_s`` (seconds: a
-    car whose suspension ECU samples on its own clock, ``DriveSpec.defl_delay_s``)."""
+    car whose suspension ECU samples on its own clock, ``DriveSpec.defl_delay_s``); the damping mode
+    :func:`drive_mode` gives."""
     if not road_classes or len(road_classes) % 2 == 0:
         raise ValueError(f"road classes: an odd number of them (drive k's plant is off for odd k), got {road_classes!r}")
     scale = float(np.random.default_rng(seed0 + k + 555).uniform(*noise)) if noise[1] > noise[0] else noise[0]
@@ -116,18 +132,23 @@ def training_spec(k: int, seed0: int, duration_s: float, renderings: tuple[str, 
     return DriveSpec(duration_s=duration_s, seed=seed0 + k, speed_range_mps=(5, 25),
                      road_class=road_classes[k % len(road_classes)],
                      pothole_model=renderings[(k // 2) % len(renderings)], accel_noise=base.accel_noise * scale,
-                     roll_noise=base.roll_noise * scale, defl_noise=base.defl_noise * scale, defl_delay_s=delay)
+                     roll_noise=base.roll_noise * scale, defl_noise=base.defl_noise * scale, defl_delay_s=delay,
+                     damping_mode=drive_mode(k, damping_modes, renderings, road_classes))
 
 
 def collect_drive(spec: DriveSpec, plant: Vehicle, vehicle: Vehicle, cfg: PipelineConfig,
                   layout: WindowLayout, bank: TemplateBank | None = None,
                   rear_bank: TemplateBank | None = None,
-                  trained_wheelbase_m: float | None = None) -> DriveCandidates:
+                  trained_wheelbase_m: float | None = None,
+                  mode_banks: dict[int, ModeBanks] | None = None) -> DriveCandidates:
     """Simulate, replay through the pipeline with a collecting detector, label nothing yet.
     ``trained_wheelbase_m``: the wheelbase the rear axle's rows are aligned to (the model's
-    ``training.wheelbase_m``); ``None``: ``vehicle``'s own (no shift)."""
+    ``training.wheelbase_m``); ``None``: ``vehicle``'s own (no shift).  ``mode_banks``: the banks of
+    the damping modes other than ``vehicle``'s default (whose are ``bank`` and ``rear_bank``): a
+    candidate's family scores are those of the mode it was found in, as the runtime's."""
     sim = simulate_drive(spec, plant, vehicle)
     det = WindowDetector(cfg.detector, None, layout, bank=bank, rear_bank=rear_bank,
+                         bank_mode=vehicle.default_mode if bank is not None else None, mode_banks=mode_banks,
                          plant=plant_bands(layout, vehicle, cfg.runtime.period_s),
                          wheelbase_m=vehicle.wheelbase_m,
                          trained_wheelbase_m=trained_wheelbase_m if trained_wheelbase_m is not None
@@ -139,29 +160,30 @@ def collect_drive(spec: DriveSpec, plant: Vehicle, vehicle: Vehicle, cfg: Pipeli
              if f["anomaly"] and f["time"] is not None]
     X = np.array([c.features for c in cands]).reshape(len(cands), layout.n_features)
     return DriveCandidates(spec.seed, np.array([c.s for c in cands]), X,
-                           np.array([s for s, _ in truth]), [k for _, k in truth], spec.road_class)
+                           np.array([s for s, _ in truth]), [k for _, k in truth], spec.road_class,
+                           spec.damping_mode)
 
 
 def _collect_job(args) -> DriveCandidates:
     k, seed0, duration, off, vehicle_path, layout, renderings, noise, bank, knows_plant, classes, delay, rear, \
-        family = args
+        family, modes, mode_banks = args
     with quieter():
         return _collect(k, seed0, duration, off, vehicle_path, layout, renderings, noise, bank, knows_plant, classes,
-                        delay, rear, family)
+                        delay, rear, family, modes, mode_banks)
 
 
 def _collect(k, seed0, duration, off, vehicle_path, layout, renderings, noise, bank, knows_plant, classes, delay,
-             rear, family) -> DriveCandidates:
+             rear, family, modes=(), mode_banks=None) -> DriveCandidates:
     base = load_vehicle(vehicle_path)
     # family: drive k is its own car, drawn around the file; that car is its runtime's vehicle file
     car = draw_car(base, np.random.default_rng(seed0 + k + FAMILY_SEED), family) if family is not None else base
     plant = plant_off(car, off, np.random.default_rng(seed0 + k + 7777)) if (off and k % 2) else car
-    spec = training_spec(k, seed0, duration, renderings, noise, classes, delay)
+    spec = training_spec(k, seed0, duration, renderings, noise, classes, delay, modes)
     # knows_plant: the runtime is given the drive's true plant as its vehicle file (the estimator's
     # gains, observer and c_s fit the car; the bank stays the file's), as detection_accuracy.py's
     # --runtime-knows-plant: the decision an ideal plant identification would be trained for
     return collect_drive(spec, plant, plant if knows_plant else car, PipelineConfig(), layout, bank, rear,
-                         trained_wheelbase_m=base.wheelbase_m)
+                         trained_wheelbase_m=base.wheelbase_m, mode_banks=mode_banks)
 
 
 def true_kinds(d: DriveCandidates, layout: WindowLayout) -> tuple[np.ndarray, list[str]]:
@@ -267,11 +289,36 @@ def out_of_fold(drives: list[DriveCandidates], layout: WindowLayout, folds: int 
     return probs
 
 
+def mode_figures(drives: list[DriveCandidates], probs: list[np.ndarray], layout: WindowLayout,
+                 target_precision: float) -> dict[str, str]:
+    """Where the drives ran in more than one damping mode: each mode's own threshold, the lowest whose
+    out-of-fold precision on that mode's drives reaches the target (``threshold.mode{M}``, which the
+    runtime judges that mode's candidates by: :mod:`onboard.detection.modebanks`), and its
+    out-of-fold figures there (``oof_mode{M}`` = threshold:recall:precision:drives)."""
+    modes = sorted({d.damping_mode for d in drives if d.damping_mode is not None})
+    if len(modes) < 2:
+        return {}
+    out: dict[str, str] = {}
+    for m in modes:
+        ds = [d for d in drives if d.damping_mode == m]
+        ps = [p for d, p in zip(drives, probs) if d.damping_mode == m]
+        thr, rec, prec = choose_threshold(ds, ps, layout, target_precision)
+        log.info("decision, damping mode %d: threshold %.2f (out of fold recall %.4f, precision %.4f, %d drives)",
+                 m, thr, rec, prec, len(ds))
+        out[f"threshold.mode{m}"] = f"{thr:.2f}"
+        out[f"threshold.mode{m}_from"] = (f"out of fold on the {len(ds)} training drives in mode {m}: the lowest "
+                                          f"threshold reaching precision {target_precision}")
+        out[f"oof_mode{m}"] = f"{thr:.2f}:{rec:.4f}:{prec:.4f}:{len(ds)}"
+    return out
+
+
 def train(drives: list[DriveCandidates], layout: WindowLayout, target_precision: float = 0.97,
           folds: int = 5, training: dict[str, str] | None = None,
-          estimator_outputs: str | None = None) -> tuple[dict[str, TreeEnsemble], dict]:
+          estimator_outputs: str | None = None,
+          extra_meta: dict[str, str] | None = None) -> tuple[dict[str, TreeEnsemble], dict]:
     """Fit on all drives; the threshold from out-of-fold probabilities grouped by drive.  Returns the
-    ensembles ``decide`` and ``label`` (for :func:`~onboard.detection.trees.save_models`) and the figures."""
+    ensembles ``decide`` and ``label`` (for :func:`~onboard.detection.trees.save_models`) and the figures.
+    ``extra_meta``: more of the decision's metadata (its banks' damping modes)."""
     probs = out_of_fold(drives, layout, folds)
     X = np.concatenate([d.X for d in drives])
     y = np.concatenate([labels(d, layout) for d in drives])
@@ -288,11 +335,12 @@ def train(drives: list[DriveCandidates], layout: WindowLayout, target_precision:
                "oof_curve": " ".join(curve),
                "drives": len(drives), "candidates": int(len(y)), "positives": int(y.sum()),
                "anomalies": int(sum(len(d.truth_s) for d in drives))}
+    figures |= mode_figures(drives, probs, layout, target_precision)
     label_model, label_acc = train_labels(drives, layout, folds)
     figures["oof_label_accuracy"] = round(label_acc, 4)
     meta = (layout.to_meta() | {k: str(v) for k, v in figures.items()}
             | {"estimator": "jdp"} | ({"estimator_outputs": estimator_outputs} if estimator_outputs else {})
-            | {f"training.{k}": v for k, v in (training or {}).items()})
+            | {f"training.{k}": v for k, v in (training or {}).items()} | (extra_meta or {}))
     return {"decide": TreeEnsemble.from_sklearn(clf, meta), "label": label_model}, figures
 
 
@@ -301,11 +349,14 @@ def collect(n: int, seed0: int, duration: float, off: float, vehicle_path: str |
             noise: tuple[float, float] = (1.0, 1.0), bank: TemplateBank | None = None,
             runtime_knows_plant: bool = False, start: int = 0,
             road_classes: str = ROAD_CLASSES, defl_delay_s: tuple[float, float] = (0.0, 0.0),
-            rear_bank: TemplateBank | None = None, family: FamilySpread | None = None) -> list[DriveCandidates]:
+            rear_bank: TemplateBank | None = None, family: FamilySpread | None = None,
+            damping_modes: tuple[int, ...] = (), mode_banks: dict[int, ModeBanks] | None = None
+            ) -> list[DriveCandidates]:
     """Candidates of drives ``start`` … ``n - 1`` of the recipe; with ``family``, each drive's car is
-    drawn around the vehicle file (:func:`~replay.sim.family.draw_car`)."""
+    drawn around the vehicle file (:func:`~replay.sim.family.draw_car`); with ``damping_modes``, each
+    drive runs in the mode :func:`drive_mode` gives, judged with that mode's banks (``mode_banks``)."""
     args = [(k, seed0, duration, off, vehicle_path, layout, renderings, noise, bank, runtime_knows_plant,
-             road_classes, defl_delay_s, rear_bank, family)
+             road_classes, defl_delay_s, rear_bank, family, damping_modes, mode_banks)
             for k in range(start, n)]
     from tqdm import tqdm
     with ProcessPoolExecutor(max_workers=jobs) as ex:
@@ -382,6 +433,14 @@ def add_parser(sub) -> None:
                         "are aligned to the file's wheelbase, which the model records. The template bank stays "
                         "the file's car's. Measured on 400 drives: less recall than the car's own model on "
                         "every car tried (docs/estimation.md), so no shipped model uses it")
+    t.add_argument("--damping-modes", metavar="M[,M...]",
+                   help="the damping modes the drives take in turn, a block of drives each (one period of "
+                        "the recipe's plants, road classes and renderings: 12 drives by default); a mode may "
+                        "be listed more than once to weigh it; 'all': each of the car's. Each drive's "
+                        "candidates are scored with its mode's template bank (with --bank-from, that model's, "
+                        "which must hold every listed mode's: sim fit-bank --modes), the model keeps them all "
+                        "and a threshold per mode, chosen out of fold on that mode's drives (default: every "
+                        "drive in the car's default mode, as the shipped models until 2026-12-21)")
     t.add_argument("--c0", type=float, default=WindowLayout.c0,
                    help="candidate threshold: a peak of max(|v̂₁|, |v̂₂|) at or above this fraction of th₂(v) "
                         f"is judged (default {WindowLayout.c0}); stored in the model's layout")
@@ -391,6 +450,60 @@ def add_parser(sub) -> None:
                                    "(same drives and layout: refit without re-simulating); a cache of the same "
                                    "recipe on fewer drives is grown: its drives kept, the rest collected")
     t.set_defaults(func=cmd_train_detector)
+
+
+def parse_damping_modes(text: str | None, vehicle: Vehicle) -> tuple[int, ...]:
+    """``--damping-modes``: ``all``, or the car's damping modes in the order the drives take them (a mode
+    may repeat, to weigh it); None: () (every drive in the car's default mode)."""
+    if text is None:
+        return ()
+    if text.strip().lower() == "all":
+        return tuple(range(vehicle.n_modes))
+    try:
+        modes = tuple(int(x) for x in text.split(","))
+    except ValueError:
+        raise ValueError(f"--damping-modes: 'all' or a comma list of damping modes, got {text!r}") from None
+    if not modes or any(not 0 <= m < vehicle.n_modes for m in modes):
+        raise ValueError(f"--damping-modes: vehicle {vehicle.name!r} has damping modes 0 to {vehicle.n_modes - 1}, "
+                         f"got {text!r}")
+    return modes
+
+
+def drive_mode_banks(modes: tuple[int, ...], vehicle: Vehicle, bank: TemplateBank | None,
+                     rear: TemplateBank | None, source: str | None, jobs: int = 1,
+                     road_classes: tuple[str, ...] = ("B",), defl_delay_s: float = 0.0) -> dict[int, ModeBanks]:
+    """The template banks of the listed damping modes other than the car's default (whose are ``bank``
+    and ``rear``): from model file ``source`` (``--bank-from``), which must hold each, built in the
+    mode its metadata records; else built here by simulating the car in each mode
+    (:func:`~replay.sim.template_bank.build_bank`, about 8 min a mode on two cores)."""
+    others = sorted(set(modes) - {vehicle.default_mode})
+    if bank is None or not others:
+        return {}
+    if source:
+        from onboard.detection.modebanks import bank_mode
+        from onboard.detection.trees import read_arrays, read_meta
+        own = bank_mode(read_meta(source), f"--bank-from {source}")
+        if own is not None and own != vehicle.default_mode:
+            raise ConfigError(f"--bank-from {source}: its bank was built in damping mode {own}, not vehicle "
+                              f"{vehicle.name!r}'s default {vehicle.default_mode}")
+        held = read_mode_banks(read_arrays(source), f"--bank-from {source}")
+        missing = [m for m in others if m not in held or (rear is not None and held[m][1] is None)]
+        if missing:
+            raise ConfigError(f"--bank-from {source}: no {'rear-axle ' if rear is not None else ''}template bank "
+                              f"for damping modes {', '.join(map(str, missing))} (`v2c2v sim fit-bank {source} "
+                              f"--vehicle FILE --modes all` builds them)")
+        return {m: (held[m][0], held[m][1] if rear is not None else None) for m in others}
+    import dataclasses
+    from replay.sim.template_bank import build_bank
+    out: dict[int, ModeBanks] = {}
+    for m in others:
+        car = dataclasses.replace(vehicle, default_mode=m)      # the bank's drives run in mode m
+        log.info("building the template banks for damping mode %d", m)
+        front = build_bank(car, bank.channels, jobs=jobs, road_classes=road_classes, defl_delay_s=defl_delay_s)
+        back = build_bank(car, rear.channels, pre=REAR_PRE, jobs=jobs, road_classes=road_classes,
+                          defl_delay_s=defl_delay_s, rear=True) if rear is not None else None
+        out[m] = (front, back)
+    return out
 
 
 def bank_from(path: str | Path, vehicle: Vehicle, channels: tuple[str, ...]) -> TemplateBank:
@@ -561,6 +674,9 @@ def cmd_train_detector(args: argparse.Namespace) -> int:
             from replay.sim.template_bank import build_bank
             rear = build_bank(vehicle, channels, pre=REAR_PRE, jobs=args.jobs, road_classes=classes,
                               defl_delay_s=(delay_s[0] + delay_s[1]) / 2, rear=True)
+    modes = parse_damping_modes(args.damping_modes, vehicle)
+    mode_banks = drive_mode_banks(modes, vehicle, bank, rear, args.bank_from, jobs=args.jobs, road_classes=classes,
+                                  defl_delay_s=(delay_s[0] + delay_s[1]) / 2)
     layout = WindowLayout(channels=channels, templates=bank.n_features if bank is not None else 0,
                           rear_templates=rear.n_features if rear is not None else 0,
                           plant_bands=bands, c0=args.c0)
@@ -569,11 +685,14 @@ def cmd_train_detector(args: argparse.Namespace) -> int:
            (f"road classes {road_classes}",) if road_classes != ROAD_CLASSES else ()) + (
            (f"deflections late {delay_s}",) if delay_s[1] > 0 else ()) + (
            (f"rear bank {bank_digest(rear)}",) if rear is not None else ()) + (
-           (f"family {family.describe()}",) if family is not None else ())
+           (f"family {family.describe()}",) if family is not None else ()) + (
+           (f"damping modes {modes}",) + tuple(f"mode {m} banks {bank_digest(f)} {bank_digest(r)}"
+                                               for m, (f, r) in sorted(mode_banks.items())) if modes else ())
     drives = collect_cached(args.cache, key, args.drives, args.seed0, args.duration, args.off, args.vehicle,
                             layout, args.jobs, renderings=renderings, noise=noise, bank=bank,
                             runtime_knows_plant=args.runtime_knows_plant, road_classes=road_classes,
-                            defl_delay_s=delay_s, rear_bank=rear, family=family)
+                            defl_delay_s=delay_s, rear_bank=rear, family=family, damping_modes=modes,
+                            mode_banks=mode_banks or None)
     models, figures = train(drives, layout, args.precision,
                             training={"renderings": ",".join(renderings), "noise": args.noise,
                                       "seed0": str(args.seed0), "plant_off": str(args.off),
@@ -581,10 +700,17 @@ def cmd_train_detector(args: argparse.Namespace) -> int:
                             | ({"road_classes": road_classes} if road_classes != ROAD_CLASSES else {})
                             | ({"defl_delay_ms": args.defl_delay} if delay_s[1] > 0 else {})
                             | ({"runtime_knows_plant": "true"} if args.runtime_knows_plant else {})
-                            | ({"family": family.describe()} if family is not None else {}),
-                            estimator_outputs=estimator_outputs(vehicle))
+                            | ({"family": family.describe()} if family is not None else {})
+                            | ({"damping_modes": ",".join(map(str, modes))} if modes else {}),
+                            estimator_outputs=estimator_outputs(vehicle),
+                            extra_meta=({"bank.damping_mode": str(vehicle.default_mode),
+                                         "bank.modes": ",".join(map(str, sorted({vehicle.default_mode, *mode_banks}))),
+                                         "bank.cs_ns_per_m": ",".join(f"{c:g}" for c in vehicle.damping_modes_ns_per_m)}
+                                        if bank is not None else {}))
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     extra = (bank.to_arrays() if bank is not None else {}) | (rear.to_arrays("rear_bank.") if rear is not None else {})
+    for m, (front_m, rear_m) in sorted(mode_banks.items()):
+        extra |= mode_bank_arrays(m, front_m, rear_m)
     save_models(args.out, models, extra or None)
     log.info("wrote %s: %s", args.out, figures)
     import json
