@@ -214,9 +214,10 @@ def test_a_damping_mode_can_have_its_own_threshold(vehicle, mode4_drive, tmp_pat
 
 
 def test_the_default_model_has_a_bank_and_a_threshold_for_every_damping_mode(vehicle):
-    """The shipped default car's model holds its own bank (mode 2, its training mode) and one for each
-    other mode, each made from drives in that mode (so each differs from the others), and a threshold
-    for each mode that has one of its own; the other shipped models record their bank's mode."""
+    """The shipped default car's model holds its own bank (mode 2, the car's default) and one for each
+    other mode, each made from drives in that mode (so each differs from the others); its trees were
+    trained on drives in every mode, and each mode has the threshold chosen out of fold on its own
+    drives; the other shipped models record their bank's mode."""
     from onboard.detection.select import shipped_models
     models, bank, _, modes = _load(SHIPPED_MODEL)
     meta = models["decide"].meta
@@ -227,8 +228,10 @@ def test_the_default_model_has_a_bank_and_a_threshold_for_every_damping_mode(veh
         for b in range(a + 1, len(norms)):
             assert np.abs(norms[a] - norms[b]).max() > 0.02 * norms[a].max()
     det = make_detector(DetectorConfig(), vehicle, "jdp")
-    assert isinstance(det, WindowDetector) and sorted(det.mode_thresholds) == [0, 1, 3, 4]
+    assert isinstance(det, WindowDetector) and sorted(det.mode_thresholds) == [0, 1, 2, 3, 4]
     assert all(0.0 < t < 1.0 for t in det.mode_thresholds.values())
+    assert set(meta["training.damping_modes"].split(",")) == {"0", "1", "2", "3", "4"}
+    assert all(meta[f"threshold.mode{m}_from"].startswith("out of fold") for m in range(5))
     for path in shipped_models():
         assert bank_mode(read_meta(path)) == 2
 

@@ -6,7 +6,8 @@ one with the plant about 20 % off the vehicle file; optionally (``--renderings``
 enveloping and the chapter 2 multi-phase model — and the sensor noise scaled by
 a factor drawn per drive; ``--defl-delay``: the deflections sampled some ms after
 the body sensors, in the drives and the bank, for a car whose suspension ECU
-samples on its own clock; seeds from ``seed0`` —
+samples on its own clock; ``--damping-modes``: each drive in a damping mode, its candidates scored with
+that mode's template bank, and a threshold per mode chosen out of fold on its drives; seeds from ``seed0`` —
 disjoint from the benchmark suite's 100–123 and the threshold calibration's
 500–) is written through the DBC and replayed by the full pipeline, whose
 detector collects every candidate's feature window instead of deciding
@@ -636,6 +637,7 @@ def cmd_train_detector(args: argparse.Namespace) -> int:
         except ValueError:
             raise ValueError(f"--plant-bands: a comma list of band edges or 'none', got {args.plant_bands!r}") from None
     vehicle = load_vehicle(args.vehicle)  # a bad vehicle file is refused here, not in every worker
+    modes = parse_damping_modes(args.damping_modes, vehicle)   # refused here, before a bank is built
     family = FamilySpread() if args.family else None
     # bad band edges too, before the bank is built
     plant_bands(WindowLayout(plant_bands=bands), vehicle, PipelineConfig().runtime.period_s)
@@ -674,7 +676,6 @@ def cmd_train_detector(args: argparse.Namespace) -> int:
             from replay.sim.template_bank import build_bank
             rear = build_bank(vehicle, channels, pre=REAR_PRE, jobs=args.jobs, road_classes=classes,
                               defl_delay_s=(delay_s[0] + delay_s[1]) / 2, rear=True)
-    modes = parse_damping_modes(args.damping_modes, vehicle)
     mode_banks = drive_mode_banks(modes, vehicle, bank, rear, args.bank_from, jobs=args.jobs, road_classes=classes,
                                   defl_delay_s=(delay_s[0] + delay_s[1]) / 2)
     layout = WindowLayout(channels=channels, templates=bank.n_features if bank is not None else 0,
