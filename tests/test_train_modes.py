@@ -107,3 +107,23 @@ def test_each_mode_gets_the_threshold_its_own_drives_need_out_of_fold():
     assert mode_figures(drives[:2], probs[:2], WindowLayout(), 0.99) == {}
     old = [dataclasses.replace(d, damping_mode=None) for d in drives]       # caches from before modes
     assert mode_figures(old, probs, WindowLayout(), 0.99) == {}
+
+
+def test_without_a_source_the_modes_banks_are_built_like_the_models_own(vehicle, caplog):
+    """No --bank-from: each other listed mode's bank is built by simulating the car in that mode, with
+    the own bank's channels, windows and noise classes (here small: one speed bin, one template per
+    family, one phase), so it differs from a bank built the same way in the default mode."""
+    from onboard.detection.templates import FAMILIES
+    from replay.sim.fit_bank import bank_like
+    from replay.sim.template_bank import template_features
+    _, bank, _, _ = _load(SHIPPED_MODEL)
+    one_each = [next(f for f in template_features() if f[0] == fam) for fam in FAMILIES]
+    small = dict(progress=False, speeds=(12.5,), features=one_each, phases_s=(0.0,), noise_s=30.0)
+    with caplog.at_level("INFO", logger="replay.sim.train_detector"):
+        got = drive_mode_banks((2, 4), vehicle, bank, None, None, **small)
+    assert list(got) == [4] and got[4][1] is None and "damping mode 4" in caplog.text
+    built = got[4][0]
+    assert built.channels == bank.channels and (built.pre, built.post) == (bank.pre, bank.post)
+    assert built.noise_classes == bank.noise_classes and built.speeds.tolist() == [12.5]
+    default = bank_like(bank, vehicle, vehicle.default_mode, **small)
+    assert np.abs(built.norms - default.norms).max() > 0.02 * default.norms.max()

@@ -50,6 +50,18 @@ def parse_modes(text: str, vehicle: Vehicle) -> tuple[int, ...]:
     return modes
 
 
+def bank_like(old: TemplateBank, vehicle: Vehicle, mode: int, rear: bool = False,
+              speeds: tuple[float, ...] | None = None, **kw: Any) -> TemplateBank:
+    """A bank like ``old`` (its channels, speed bins, windows, shifts and noise classes, so the trees read
+    its family scores as ``old``'s) built by simulating ``vehicle`` in damping mode ``mode``
+    (:func:`~replay.sim.template_bank.build_bank`; ``speeds`` and ``kw`` replace its defaults)."""
+    from replay.sim.template_bank import NOISE_CLASSES, build_bank
+    car = dataclasses.replace(vehicle, default_mode=mode)      # the bank's drives run in mode m
+    return build_bank(car, old.channels, speeds=tuple(old.speeds) if speeds is None else speeds,
+                      pre=old.pre, post=old.post, lag_lo=old.lag_lo, lag_hi=old.lag_hi,
+                      road_classes=old.noise_classes or NOISE_CLASSES, rear=rear, **kw)
+
+
 def fit_bank(path: str | Path, vehicle: Vehicle, out: str | Path, jobs: int = 1, progress: bool = True,
              speeds: tuple[float, ...] | None = None, features: list[tuple[str, Feature]] | None = None,
              phases_s: tuple[float, ...] | None = None, noise_s: float = 300.0,
@@ -61,7 +73,7 @@ def fit_bank(path: str | Path, vehicle: Vehicle, out: str | Path, jobs: int = 1,
     mode is not among ``modes`` the model's own bank is kept, which must then be this car's.
     ``speeds``, ``features``, ``phases_s`` and ``noise_s`` replace the bank's speed bins and
     :func:`~replay.sim.template_bank.build_bank`'s defaults (smaller banks, for tests)."""
-    from replay.sim.template_bank import NOISE_CLASSES, PHASES_S, build_bank
+    from replay.sim.template_bank import PHASES_S
     from replay.sim.train_detector import _delay_ms
     arrs: dict[str, Any] = read_arrays(path)
     meta = read_meta(path)
@@ -102,16 +114,13 @@ def fit_bank(path: str | Path, vehicle: Vehicle, out: str | Path, jobs: int = 1,
            and not any(k.startswith(mode_prefix(m)) or k.startswith(mode_prefix(m, rear=True))
                        for m in old_modes if m not in keep)}
     for m in build:
-        car = dataclasses.replace(vehicle, default_mode=m)      # the bank's drives run in mode m
         for axle, old in (("front", front), ("rear-axle", rear)):
             if old is None:
                 continue
             is_rear = axle == "rear-axle"
             log.info("building the %s bank for %s in damping mode %d (%d speed bins)", axle, vehicle.name, m,
                      len(old.speeds) if speeds is None else len(speeds))
-            bank = build_bank(car, old.channels, speeds=tuple(old.speeds) if speeds is None else speeds,
-                              pre=old.pre, post=old.post, lag_lo=old.lag_lo, lag_hi=old.lag_hi,
-                              road_classes=old.noise_classes or NOISE_CLASSES, rear=is_rear, **kw)
+            bank = bank_like(old, vehicle, m, rear=is_rear, speeds=speeds, **kw)
             prefix = ("rear_bank." if is_rear else "bank.") if m == own else mode_prefix(m, rear=is_rear)
             new |= bank.to_arrays(prefix)
     held = sorted({own, *keep, *build})

@@ -40,6 +40,7 @@ import math
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -471,12 +472,12 @@ def parse_damping_modes(text: str | None, vehicle: Vehicle) -> tuple[int, ...]:
 
 
 def drive_mode_banks(modes: tuple[int, ...], vehicle: Vehicle, bank: TemplateBank | None,
-                     rear: TemplateBank | None, source: str | None, jobs: int = 1,
-                     road_classes: tuple[str, ...] = ("B",), defl_delay_s: float = 0.0) -> dict[int, ModeBanks]:
+                     rear: TemplateBank | None, source: str | None, **build: Any) -> dict[int, ModeBanks]:
     """The template banks of the listed damping modes other than the car's default (whose are ``bank``
     and ``rear``): from model file ``source`` (``--bank-from``), which must hold each, built in the
-    mode its metadata records; else built here by simulating the car in each mode
-    (:func:`~replay.sim.template_bank.build_bank`, about 8 min a mode on two cores)."""
+    mode its metadata records; else built here like ``bank`` and ``rear`` by simulating the car in each
+    mode (:func:`~replay.sim.fit_bank.bank_like`, about 8 min a mode on two cores; ``build``: its
+    keywords)."""
     others = sorted(set(modes) - {vehicle.default_mode})
     if bank is None or not others:
         return {}
@@ -494,16 +495,12 @@ def drive_mode_banks(modes: tuple[int, ...], vehicle: Vehicle, bank: TemplateBan
                               f"for damping modes {', '.join(map(str, missing))} (`v2c2v sim fit-bank {source} "
                               f"--vehicle FILE --modes all` builds them)")
         return {m: (held[m][0], held[m][1] if rear is not None else None) for m in others}
-    import dataclasses
-    from replay.sim.template_bank import build_bank
+    from replay.sim.fit_bank import bank_like
     out: dict[int, ModeBanks] = {}
     for m in others:
-        car = dataclasses.replace(vehicle, default_mode=m)      # the bank's drives run in mode m
         log.info("building the template banks for damping mode %d", m)
-        front = build_bank(car, bank.channels, jobs=jobs, road_classes=road_classes, defl_delay_s=defl_delay_s)
-        back = build_bank(car, rear.channels, pre=REAR_PRE, jobs=jobs, road_classes=road_classes,
-                          defl_delay_s=defl_delay_s, rear=True) if rear is not None else None
-        out[m] = (front, back)
+        out[m] = (bank_like(bank, vehicle, m, **build),
+                  bank_like(rear, vehicle, m, rear=True, **build) if rear is not None else None)
     return out
 
 
@@ -676,7 +673,7 @@ def cmd_train_detector(args: argparse.Namespace) -> int:
             from replay.sim.template_bank import build_bank
             rear = build_bank(vehicle, channels, pre=REAR_PRE, jobs=args.jobs, road_classes=classes,
                               defl_delay_s=(delay_s[0] + delay_s[1]) / 2, rear=True)
-    mode_banks = drive_mode_banks(modes, vehicle, bank, rear, args.bank_from, jobs=args.jobs, road_classes=classes,
+    mode_banks = drive_mode_banks(modes, vehicle, bank, rear, args.bank_from, jobs=args.jobs,
                                   defl_delay_s=(delay_s[0] + delay_s[1]) / 2)
     layout = WindowLayout(channels=channels, templates=bank.n_features if bank is not None else 0,
                           rear_templates=rear.n_features if rear is not None else 0,
