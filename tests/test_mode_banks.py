@@ -213,27 +213,34 @@ def test_a_damping_mode_can_have_its_own_threshold(vehicle, mode4_drive, tmp_pat
     assert "--mode M with --threshold P" in caplog.text
 
 
-def test_the_default_model_has_a_bank_and_a_threshold_for_every_damping_mode(vehicle):
-    """The shipped default car's model holds its own bank (mode 2, the car's default) and one for each
-    other mode, each made from drives in that mode (so each differs from the others); its trees were
-    trained on drives in every mode, and each mode has the threshold chosen out of fold on its own
-    drives; the other shipped models record their bank's mode."""
-    from onboard.detection.select import shipped_models
-    models, bank, _, modes = _load(SHIPPED_MODEL)
+@pytest.mark.parametrize("model_name, car_file", [("window_jdp.npz", "midsize-sedan.toml"),
+                                                   ("window_jdp_fl.npz", "midsize-sedan-fl.toml")])
+def test_the_models_trained_over_the_modes_have_a_bank_and_a_threshold_for_every_damping_mode(model_name, car_file):
+    """The shipped default car's model and the thesis's sensor set's (FL) hold their own bank (mode 2,
+    the car's default) and one for each other mode, each made from drives in that mode (so each differs
+    from the others); their trees were trained on drives in every mode, and each mode has the threshold
+    chosen out of fold on its own drives; the runtime picks that model for its car and runs with those
+    thresholds.  Every other shipped model records its bank's mode."""
+    from onboard.detection.select import MODELS_DIR, shipped_models
+    from onboard.vehicle import load_vehicle
+    car = load_vehicle(SEDAN_FILE.parent / car_file)
+    path = MODELS_DIR / model_name
+    models, bank, _, modes = _load(path)
     meta = models["decide"].meta
-    assert bank is not None and bank_mode(meta) == vehicle.default_mode == 2
-    assert sorted(modes) == [m for m in range(vehicle.n_modes) if m != 2] and meta["bank.modes"] == "0,1,2,3,4"
+    assert bank is not None and bank_mode(meta) == car.default_mode == 2
+    assert sorted(modes) == [m for m in range(car.n_modes) if m != 2] and meta["bank.modes"] == "0,1,2,3,4"
     norms = [bank.norms] + [modes[m][0].norms for m in sorted(modes)]
     for a in range(len(norms)):
         for b in range(a + 1, len(norms)):
             assert np.abs(norms[a] - norms[b]).max() > 0.02 * norms[a].max()
-    det = make_detector(DetectorConfig(), vehicle, "jdp")
-    assert isinstance(det, WindowDetector) and sorted(det.mode_thresholds) == [0, 1, 2, 3, 4]
+    det = make_detector(DetectorConfig(), car, "jdp")
+    assert isinstance(det, WindowDetector) and det.model.meta["training.vehicle"] == car.name
+    assert sorted(det.mode_thresholds) == [0, 1, 2, 3, 4]
     assert all(0.0 < t < 1.0 for t in det.mode_thresholds.values())
     assert set(meta["training.damping_modes"].split(",")) == {"0", "1", "2", "3", "4"}
     assert all(meta[f"threshold.mode{m}_from"].startswith("out of fold") for m in range(5))
-    for path in shipped_models():
-        assert bank_mode(read_meta(path)) == 2
+    for other in shipped_models():
+        assert bank_mode(read_meta(other)) == 2
 
 
 def test_a_car_with_other_dampers_is_judged_with_the_banks_of_the_nearest_c_s(vehicle, caplog):
