@@ -214,13 +214,14 @@ def test_a_damping_mode_can_have_its_own_threshold(vehicle, mode4_drive, tmp_pat
 
 
 @pytest.mark.parametrize("model_name, car_file", [("window_jdp.npz", "midsize-sedan.toml"),
-                                                   ("window_jdp_fl.npz", "midsize-sedan-fl.toml")])
+                                                   ("window_jdp_fl.npz", "midsize-sedan-fl.toml"),
+                                                   ("window_jdp_4corner.npz", "midsize-sedan-4corner.toml")])
 def test_the_models_trained_over_the_modes_have_a_bank_and_a_threshold_for_every_damping_mode(model_name, car_file):
-    """The shipped default car's model and the thesis's sensor set's (FL) hold their own bank (mode 2,
-    the car's default) and one for each other mode, each made from drives in that mode (so each differs
-    from the others); their trees were trained on drives in every mode, and each mode has the threshold
-    chosen out of fold on its own drives; the runtime picks that model for its car and runs with those
-    thresholds.  Every other shipped model records its bank's mode."""
+    """The shipped default car's model, the thesis's sensor set's (FL) and the four-corner car's hold
+    their own bank (mode 2, the car's default) and one for each other mode, each made from drives in
+    that mode (so each differs from the others); their trees were trained on drives in every mode, and
+    each mode has the threshold chosen out of fold on its own drives; the runtime picks that model for
+    its car and runs with those thresholds.  Every other shipped model records its bank's mode."""
     from onboard.detection.select import MODELS_DIR, shipped_models
     from onboard.vehicle import load_vehicle
     car = load_vehicle(SEDAN_FILE.parent / car_file)
