@@ -213,15 +213,25 @@ def test_a_damping_mode_can_have_its_own_threshold(vehicle, mode4_drive, tmp_pat
     assert "--mode M with --threshold P" in caplog.text
 
 
-@pytest.mark.parametrize("model_name, car_file", [("window_jdp.npz", "midsize-sedan.toml"),
-                                                   ("window_jdp_fl.npz", "midsize-sedan-fl.toml"),
-                                                   ("window_jdp_4corner.npz", "midsize-sedan-4corner.toml")])
+#: every shipped model and the car it was trained for
+SHIPPED = [("window_jdp.npz", "midsize-sedan.toml"), ("window_jdp_fl.npz", "midsize-sedan-fl.toml"),
+           ("window_jdp_front.npz", "midsize-sedan-front.toml"),
+           ("window_jdp_4corner.npz", "midsize-sedan-4corner.toml")]
+
+
+def test_every_shipped_model_is_among_those_checked_for_banks_in_every_mode():
+    """A model added to the package without being listed here would escape the test below."""
+    from onboard.detection.select import shipped_models
+    assert sorted(p.name for p in shipped_models()) == sorted(name for name, _ in SHIPPED)
+
+
+@pytest.mark.parametrize("model_name, car_file", SHIPPED)
 def test_the_models_trained_over_the_modes_have_a_bank_and_a_threshold_for_every_damping_mode(model_name, car_file):
-    """The shipped default car's model, the thesis's sensor set's (FL) and the four-corner car's hold
-    their own bank (mode 2, the car's default) and one for each other mode, each made from drives in
-    that mode (so each differs from the others); their trees were trained on drives in every mode, and
-    each mode has the threshold chosen out of fold on its own drives; the runtime picks that model for
-    its car and runs with those thresholds.  Every other shipped model records its bank's mode."""
+    """Every shipped model (the default car's, the thesis's sensor set's (FL), the front car's and the
+    four-corner car's) holds its own bank (mode 2, the car's default) and one for each other mode, each
+    made from drives in that mode (so each differs from the others); its trees were trained on drives in
+    every mode, and each mode has the threshold chosen out of fold on its own drives; the runtime picks
+    that model for its car and runs with those thresholds.  Every shipped model records its bank's mode."""
     from onboard.detection.select import MODELS_DIR, shipped_models
     from onboard.vehicle import load_vehicle
     car = load_vehicle(SEDAN_FILE.parent / car_file)
