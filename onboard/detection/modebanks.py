@@ -17,7 +17,7 @@ read the same family scores, each whitened for the mode it was made in.
 
 A mode may also carry its own decision threshold, ``threshold.mode{M}`` in the model's metadata:
 chosen out of fold on that mode's training drives where the trees were trained over the modes
-(``v2c2v sim train-detector --damping-modes``: the default, FL and four-corner models), or set on
+(``v2c2v sim train-detector --damping-modes``: every shipped model), or set on
 calibration drives in that mode for trees trained in one (``v2c2v sim set-threshold MODEL --mode M
 --threshold P``); a threshold given in the detector's config overrides them all.
 
