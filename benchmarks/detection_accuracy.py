@@ -11,7 +11,9 @@ confounder, a duplicate, or the road itself), for JDP and KF, at nominal plant
 parameters and with the plant off the vehicle file (``--operating-points``: the
 learned decision at other probability thresholds too, its operating curve);
 and, as a baseline measured in the same run, a plain threshold on the
-deflection rate.  Recall and precision carry their 95 % Wilson intervals: the
+deflection rate, with its operating curve set against what the issue says it
+scores on the outside producer's logs (how hard these drives are against
+theirs).  Recall and precision carry their 95 % Wilson intervals: the
 suite's ~190 anomalies measure recall to about ±0.07, a class to about ±0.17.
 
 With ``--ceiling N`` (default 40) it also bounds what a better estimator
@@ -47,7 +49,8 @@ from onboard.detection.select import shipped_models
 from onboard.detection.trees import read_meta
 from onboard.vehicle import load_vehicle
 from replay.logs import drive_frames
-from replay.sim.drive import DriveSpec, simulate_drive
+from replay.sim.drive import DEFAULT_MIX, DriveSpec, simulate_drive
+from replay.sim.road import ISO8608_GD0
 from replay.sim.scoring import fmt, merge, score
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -57,19 +60,66 @@ log = logging.getLogger("bench.detection")
 
 
 def suite(n: int, duration: float, pothole_model: str = "envelope", noise: float = 1.0,
-          seed0: int | tuple[int, ...] = 100, damping_mode: int | None = None):
+          seed0: int | tuple[int, ...] = 100, damping_mode: int | None = None,
+          mix: dict[str, float] | None = None, road_classes: str = "ABC",
+          speeds: tuple[float, float] = (5.0, 25.0)):
     """The fixed suite (seeds 100…; ``seed0`` another set, e.g. 200… to confirm an operating point
     chosen on it, or several sets of ``n`` drives each, e.g. (100, 200): 48 drives for ``n`` 24);
     ``pothole_model`` and ``noise`` (× the sensor noise) vary it away from what the detector was
     calibrated and trained on, to see how each decision holds up; ``damping_mode`` drives every
-    drive in that mode (None: the car's default, the mode of every training drive)."""
+    drive in that mode (None: the car's default, the mode of every training drive); ``mix`` (the
+    relative frequency of each feature kind, default the simulator's), ``road_classes`` (drive k
+    on ``road_classes[k mod n]``) and ``speeds`` (the range of each drive's speed profile, m/s) make
+    suites of other mixes, e.g. as hard for the baseline as the issue says the outside producer's logs
+    are."""
     base = DriveSpec()
     for s0 in ((seed0,) if isinstance(seed0, int) else seed0):
         for seed in range(n):
-            yield DriveSpec(duration_s=duration, seed=s0 + seed, speed_range_mps=(5, 25),
-                            road_class=["A", "B", "C"][seed % 3], pothole_model=pothole_model,
+            yield DriveSpec(duration_s=duration, seed=s0 + seed, speed_range_mps=tuple(speeds),
+                            road_class=road_classes[seed % len(road_classes)], pothole_model=pothole_model,
                             accel_noise=base.accel_noise * noise, roll_noise=base.roll_noise * noise,
-                            defl_noise=base.defl_noise * noise, damping_mode=damping_mode)
+                            defl_noise=base.defl_noise * noise, damping_mode=damping_mode,
+                            mix=dict(DEFAULT_MIX if mix is None else mix))
+
+
+def feature_mix(text: str) -> dict[str, float]:
+    """``--mix``: KIND=WEIGHT pairs over the simulator's mix (``replay.sim.drive.DEFAULT_MIX``); a kind
+    not named keeps its weight, 0 leaves it out."""
+    out = dict(DEFAULT_MIX)
+    for item in (x.strip() for x in text.split(",") if x.strip()):
+        kind, eq, w = item.partition("=")
+        if not eq or kind.strip() not in DEFAULT_MIX:
+            raise argparse.ArgumentTypeError(
+                f"KIND=WEIGHT with KIND one of {', '.join(DEFAULT_MIX)}, got {item!r}")
+        try:
+            weight = float(w)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{kind.strip()}: a weight, got {w!r}") from None
+        if not np.isfinite(weight) or weight < 0:
+            raise argparse.ArgumentTypeError(f"{kind.strip()}: a weight >= 0, got {w!r}")
+        out[kind.strip()] = weight
+    if not any(out.values()):
+        raise argparse.ArgumentTypeError(f"at least one kind with a weight above 0, got {text!r}")
+    return out
+
+
+def speed_range(text: str) -> tuple[float, float]:
+    """``--speeds``: LO,HI m/s, 1 <= LO < HI <= 40."""
+    try:
+        lo, hi = (float(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"LO,HI in m/s, got {text!r}") from None
+    if not 1.0 <= lo < hi <= 40.0:
+        raise argparse.ArgumentTypeError(f"1 <= LO < HI <= 40 m/s, got {text!r}")
+    return lo, hi
+
+
+def road_class_cycle(text: str) -> str:
+    """``--road-classes``: the ISO 8608 classes drive k takes in turn (letters of A–E)."""
+    letters = text.strip().upper()
+    if not letters or set(letters) - set(ISO8608_GD0):
+        raise argparse.ArgumentTypeError(f"letters of {''.join(ISO8608_GD0)}, got {text!r}")
+    return letters
 
 
 def seed_sets(text: str) -> tuple[int, ...]:
@@ -109,7 +159,11 @@ def pipeline_config(name: str, model: str = "") -> PipelineConfig:
     return cfg
 
 
-BASELINE_THRESHOLDS = (0.2, 0.25, 0.3, 0.4, 0.5, 0.6, 0.8, 1.0, 1.2, 1.5, 2.0)
+BASELINE_THRESHOLDS = (0.2, 0.25, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.2, 1.5, 2.0)
+
+#: what the onboard-pipeline issue says the baseline scores on the outside producer's logs:
+#: recall 0.64-0.73 at precision 0.85-0.94 (how hard a set of drives is, set against theirs)
+ISSUE_BASELINE_BAND = ((0.64, 0.73), (0.85, 0.94))
 
 
 def deflection_rate_baseline(r, th: float) -> list[dict]:
@@ -134,6 +188,20 @@ def precise_baseline(scores: dict[float, dict], min_precision: float = 0.95) -> 
     ok = [k for k in scores if prec(scores[k]) >= min_precision]
     th = max(ok, key=lambda k: scores[k]["tp"]) if ok else max(scores, key=lambda k: prec(scores[k]))
     return th, scores[th]
+
+
+def baseline_curve(scores: dict[float, dict]) -> str:
+    """The baseline's operating curve, threshold: recall / precision, and its highest recall at the
+    precision floor of the issue's band (``ISSUE_BASELINE_BAND``): a set of drives on which that
+    recall is below the band's is harder for the baseline than the outside producer's logs."""
+    prec = lambda sc: sc["tp"] / max(sc["tp"] + sc["fp"], 1)
+    rec = lambda sc: sc["tp"] / max(sc["n_true"], 1)
+    (r_lo, r_hi), (p_lo, p_hi) = ISSUE_BASELINE_BAND
+    pts = "  ".join(f"{th:g}: {rec(sc):.3f}/{prec(sc):.3f}" for th, sc in sorted(scores.items()))
+    ok = [rec(sc) for sc in scores.values() if prec(sc) >= p_lo]
+    at = f"{max(ok):.3f}" if ok else "none"
+    return (f"{pts}\n{'':29}recall at precision >= {p_lo:g}: {at} (the issue's band: recall "
+            f"{r_lo:g}-{r_hi:g} at precision {p_lo:g}-{p_hi:g})")
 
 
 def best_baseline(scores: dict[float, dict]) -> tuple[float, dict]:
@@ -249,6 +317,14 @@ def main() -> None:
     ap.add_argument("--pothole-model", choices=("envelope", "multiphase"), default="envelope",
                     help="how the simulator renders pothole crossings (training and calibration used envelope)")
     ap.add_argument("--noise", type=float, default=1.0, help="sensor noise, times the simulator's default")
+    ap.add_argument("--mix", type=feature_mix, default=None, metavar="KIND=W,...",
+                    help="relative frequency of feature kinds over the simulator's "
+                         f"({', '.join(f'{k}={w:g}' for k, w in DEFAULT_MIX.items())}); a kind not named "
+                         "keeps its weight, 0 leaves it out")
+    ap.add_argument("--road-classes", type=road_class_cycle, default="ABC", metavar="LETTERS",
+                    help="the ISO 8608 classes drive k takes in turn, LETTERS[k mod n] (default ABC)")
+    ap.add_argument("--speeds", type=speed_range, default=(5.0, 25.0), metavar="LO,HI",
+                    help="range of the drives' speed profiles, m/s (default 5,25)")
     ap.add_argument("--damping-mode", type=int, default=None, metavar="M",
                     help="drive in damping mode M (default: the vehicle file's default_mode, as in training)")
     ap.add_argument("--plot", help="write recall by kind and speed (JDP, nominal plant) to this PNG")
@@ -303,7 +379,7 @@ def main() -> None:
         traces: list[dict] = []
         label = "nominal plant" if not off else f"plant ~{off:.0%} off"
         specs = list(suite(args.drives, args.duration, args.pothole_model, args.noise, args.seed0,
-                           args.damping_mode))
+                           args.damping_mode, args.mix, args.road_classes, args.speeds))
         jobs = [(spec, off, car, v, pipelines, args.model, args.ceiling, args.runtime_knows_plant) for spec in specs]
         with ProcessPoolExecutor(max_workers=args.jobs) if args.jobs > 1 else nullcontext() as ex:
             results = ex.map(score_drive, jobs) if ex is not None else map(score_drive, jobs)
@@ -324,10 +400,15 @@ def main() -> None:
         th, sc = precise_baseline(base)
         totals[f"baseline |dq/dt| > {th:g}, prec>=0.95"] = sc
         sets = "" if args.seed0 == (100,) else f" (seeds from {', '.join(map(str, args.seed0))})"
+        if args.mix is not None or args.road_classes != "ABC" or args.speeds != (5.0, 25.0):
+            mix = args.mix or DEFAULT_MIX
+            sets += (f" (classes {args.road_classes} in turn; {args.speeds[0]:g}-{args.speeds[1]:g} m/s; mix "
+                     f"{', '.join(f'{k}={w:g}' for k, w in mix.items())})")
         print(f"--- plant {'nominal' if not off else f'~{off:.0%} off the vehicle file'}, "
               f"{len(seeds)} drives x {args.duration:.0f} s{sets}")
         for name, s in {**totals, **dict(sorted(by_class.items()))}.items():
             print(fmt(name, s))
+        print(f"{'baseline curve':29}{baseline_curve(base)}")
         if args.plot and not off and "jdp" in totals:
             from onboard.plotting import plot_recall_by_speed
             plot_recall_by_speed(args.plot, totals["jdp"]["matched"],

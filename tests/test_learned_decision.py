@@ -627,6 +627,49 @@ def test_benchmark_helpers_bin_uncovered_anomalies_take_seed_sets_and_score_extr
         assert e.value.code == 2 and why in capsys.readouterr().err
 
 
+def test_detection_accuracy_takes_other_mixes_and_road_classes_and_sets_its_baseline_against_the_issues_band(
+        monkeypatch):
+    """--mix reweights the simulator's feature kinds (unnamed kinds keep theirs, 0 leaves one out),
+    --road-classes sets the classes the drives take in turn and --speeds their speed range; each
+    refuses bad input with a clear error.
+    The baseline's curve line gives its highest recall at the band's precision floor, 0.85."""
+    import argparse
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[1]
+    monkeypatch.syspath_prepend(str(root))
+    monkeypatch.syspath_prepend(str(root / "benchmarks"))
+    from benchmarks import detection_accuracy as da
+    from replay.sim.drive import DEFAULT_MIX, random_features
+    mix = da.feature_mix("small_pothole=0, road_joint=0.5")
+    assert mix == {**DEFAULT_MIX, "small_pothole": 0.0, "road_joint": 0.5}
+    for bad, why in (("potato=1", "KIND one of"), ("small_pothole", "KIND=WEIGHT"), ("small_pothole=x", "a weight"),
+                     ("small_pothole=-1", ">= 0"), ("manhole=nan", ">= 0"),
+                     (",".join(f"{k}=0" for k in DEFAULT_MIX), "above 0")):
+        with pytest.raises(argparse.ArgumentTypeError, match=why):
+            da.feature_mix(bad)
+    assert da.road_class_cycle("ab") == "AB"
+    for bad in ("", "AZ", "A-B"):
+        with pytest.raises(argparse.ArgumentTypeError):
+            da.road_class_cycle(bad)
+    assert da.speed_range("5,18") == (5.0, 18.0)
+    for bad in ("5", "18,5", "0,10", "5,x", "5,50"):
+        with pytest.raises(argparse.ArgumentTypeError):
+            da.speed_range(bad)
+    specs = list(da.suite(4, 120.0, mix=mix, road_classes="AB", speeds=(5.0, 18.0)))
+    assert [s.road_class for s in specs] == list("ABAB") and all(s.mix == mix for s in specs)
+    assert all(s.speed_range_mps == (5.0, 18.0) for s in specs)
+    assert all(s.mix == DEFAULT_MIX and s.speed_range_mps == (5.0, 25.0) for s in da.suite(2, 30.0))
+    kinds = {f.kind for s in specs for f in random_features(s, 2000.0, np.random.default_rng(s.seed))}
+    assert "small_pothole_left" not in kinds and "small_pothole_right" not in kinds and "road_joint" in kinds
+
+    def sc(tp, fp, n=100):
+        return {"tp": tp, "fp": fp, "n_true": n}
+    line = da.baseline_curve({0.5: sc(80, 40), 0.7: sc(66, 10), 0.9: sc(50, 2)})
+    assert "0.5: 0.800/0.667" in line and "0.7: 0.660/0.868" in line
+    assert "recall at precision >= 0.85: 0.660" in line and "0.64-0.73 at precision 0.85-0.94" in line
+    assert "recall at precision >= 0.85: none" in da.baseline_curve({0.5: sc(80, 40)})
+
+
 def test_detection_accuracy_gives_the_same_figures_in_two_processes_as_in_one():
     """--jobs N scores the drives in N worker processes and merges them in the suite's order."""
     import subprocess
