@@ -51,6 +51,7 @@ from onboard.vehicle import load_vehicle
 from replay.logs import drive_frames
 from replay.sim.drive import DEFAULT_MIX, DriveSpec, simulate_drive
 from replay.sim.road import ISO8608_GD0
+from replay.sim.urban import UrbanSpec
 from replay.sim.scoring import fmt, merge, score
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -62,7 +63,8 @@ log = logging.getLogger("bench.detection")
 def suite(n: int, duration: float, pothole_model: str = "envelope", noise: float = 1.0,
           seed0: int | tuple[int, ...] = 100, damping_mode: int | None = None,
           mix: dict[str, float] | None = None, road_classes: str = "ABC",
-          speeds: tuple[float, float] = (5.0, 25.0)):
+          speeds: tuple[float, float] = (5.0, 25.0), urban: UrbanSpec | None = None,
+          load_transfer: bool = False):
     """The fixed suite (seeds 100…; ``seed0`` another set, e.g. 200… to confirm an operating point
     chosen on it, or several sets of ``n`` drives each, e.g. (100, 200): 48 drives for ``n`` 24);
     ``pothole_model`` and ``noise`` (× the sensor noise) vary it away from what the detector was
@@ -71,7 +73,9 @@ def suite(n: int, duration: float, pothole_model: str = "envelope", noise: float
     relative frequency of each feature kind, default the simulator's), ``road_classes`` (drive k
     on ``road_classes[k mod n]``) and ``speeds`` (the range of each drive's speed profile, m/s) make
     suites of other mixes, e.g. as hard for the baseline as the issue says the outside producer's logs
-    are."""
+    are; ``urban`` drives them in town (stops, braking, pulling away, junction turns:
+    :mod:`replay.sim.urban`) and ``load_transfer`` lets the car's own accelerations pitch and roll
+    its body on the open road (always on in town)."""
     base = DriveSpec()
     for s0 in ((seed0,) if isinstance(seed0, int) else seed0):
         for seed in range(n):
@@ -79,7 +83,8 @@ def suite(n: int, duration: float, pothole_model: str = "envelope", noise: float
                             road_class=road_classes[seed % len(road_classes)], pothole_model=pothole_model,
                             accel_noise=base.accel_noise * noise, roll_noise=base.roll_noise * noise,
                             defl_noise=base.defl_noise * noise, damping_mode=damping_mode,
-                            mix=dict(DEFAULT_MIX if mix is None else mix))
+                            mix=dict(DEFAULT_MIX if mix is None else mix), urban=urban,
+                            load_transfer=load_transfer)
 
 
 def feature_mix(text: str) -> dict[str, float]:
@@ -325,6 +330,13 @@ def main() -> None:
                     help="the ISO 8608 classes drive k takes in turn, LETTERS[k mod n] (default ABC)")
     ap.add_argument("--speeds", type=speed_range, default=(5.0, 25.0), metavar="LO,HI",
                     help="range of the drives' speed profiles, m/s (default 5,25)")
+    ap.add_argument("--urban", action="store_true",
+                    help="drive in town: stops every 250-600 m (braking at 1.5-3.5 m/s², pulling away at "
+                         "1-2.5 m/s²), half of them followed by a right-angle turn at about 3 m/s² lateral; "
+                         "the body pitches and rolls with them (replay/sim/urban.py)")
+    ap.add_argument("--load-transfer", action="store_true",
+                    help="on the open road too, the car's own accelerations (speed changes, the route's "
+                         "bends) pitch and roll its body")
     ap.add_argument("--damping-mode", type=int, default=None, metavar="M",
                     help="drive in damping mode M (default: the vehicle file's default_mode, as in training)")
     ap.add_argument("--plot", help="write recall by kind and speed (JDP, nominal plant) to this PNG")
@@ -379,7 +391,8 @@ def main() -> None:
         traces: list[dict] = []
         label = "nominal plant" if not off else f"plant ~{off:.0%} off"
         specs = list(suite(args.drives, args.duration, args.pothole_model, args.noise, args.seed0,
-                           args.damping_mode, args.mix, args.road_classes, args.speeds))
+                           args.damping_mode, args.mix, args.road_classes, args.speeds,
+                           UrbanSpec() if args.urban else None, args.load_transfer))
         jobs = [(spec, off, car, v, pipelines, args.model, args.ceiling, args.runtime_knows_plant) for spec in specs]
         with ProcessPoolExecutor(max_workers=args.jobs) if args.jobs > 1 else nullcontext() as ex:
             results = ex.map(score_drive, jobs) if ex is not None else map(score_drive, jobs)
@@ -404,6 +417,8 @@ def main() -> None:
             mix = args.mix or DEFAULT_MIX
             sets += (f" (classes {args.road_classes} in turn; {args.speeds[0]:g}-{args.speeds[1]:g} m/s; mix "
                      f"{', '.join(f'{k}={w:g}' for k, w in mix.items())})")
+        if args.urban or args.load_transfer:
+            sets += " (in town: stops and turns, body load transfer)" if args.urban else " (body load transfer)"
         print(f"--- plant {'nominal' if not off else f'~{off:.0%} off the vehicle file'}, "
               f"{len(seeds)} drives x {args.duration:.0f} s{sets}")
         for name, s in {**totals, **dict(sorted(by_class.items()))}.items():

@@ -15,6 +15,8 @@ import numpy as np
 from onboard.vehicle import Vehicle
 from replay.sim.plant import FullCarPlant
 from replay.sim.road import Feature, Road, add_feature, envelope, iso8608_profile
+from replay.sim.urban import UrbanSpec
+from replay.sim import urban as town
 
 EARTH_R = 6_378_137.0
 
@@ -68,6 +70,17 @@ class DriveSpec:
     ranges: FeatureRanges = field(default_factory=FeatureRanges)
     pothole_model: str = "envelope"           # or "multiphase": pothole crossings by the chapter 2 model
     defl_delay_s: float = 0.0                 # deflections sampled (and their message sent) this long after the body sensors
+    #: town driving (:mod:`replay.sim.urban`): stops, braking, pulling away and right-angle turns;
+    #: None: the open road's cruise between random targets
+    urban: UrbanSpec | None = None
+    #: the body pitched and rolled by the car's own accelerations (the plant's load transfer, which
+    #: reads ``cg_height_m``); always on for a town drive
+    load_transfer: bool = False
+
+    @property
+    def loads(self) -> bool:
+        """Whether the plant takes this drive's load transfer."""
+        return self.load_transfer or self.urban is not None
 
 
 @dataclass
@@ -151,12 +164,37 @@ def route(spec: DriveSpec, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """East/north (m) of the drive's gently curving route at distances ``s``: its own random
     stream, so every simulator of the same spec (offline drive, real-time ECU) puts the road in
     the same place."""
+    grid, kappa, heading0 = _route_grid(spec, s)
+    east, north = _integrate(grid, kappa, heading0)
+    return np.interp(s, grid, east), np.interp(s, grid, north)
+
+
+def route_curvature(spec: DriveSpec, s: np.ndarray) -> np.ndarray:
+    """Signed curvature (1/m, positive turning right) of the route at distances ``s``: the car's
+    lateral acceleration there is −v²·κ (positive to the left, ISO 8855)."""
+    grid, kappa, _ = _route_grid(spec, s)
+    return np.interp(np.asarray(s, float), grid, kappa)
+
+
+def stops(spec: DriveSpec) -> list[town.Stop]:
+    """A town drive's stops and turns (none on the open road): the road's, from its own stream."""
+    if spec.urban is None:
+        return []
+    rng = np.random.default_rng([spec.seed if spec.road_seed is None else spec.road_seed, 3])
+    return town.plan(spec.urban, 0.0, road_length_m(spec, 10.0), rng)
+
+
+def _route_grid(spec: DriveSpec, s: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """The 0.5 m grid the route is laid out on as far as ``s`` reaches, its curvature there and its
+    initial heading (the road's own stream)."""
     s = np.asarray(s, float)
     grid = np.arange(0.0, max(float(s.max()), 0.0) + 2.0, 0.5)
     if spec.road_seed is not None:      # the same road for every drive: laid out as far as any drive goes
         grid = np.arange(0.0, max(float(s.max()), road_length_m(spec, 0.0)) + 2.0, 0.5)
-    east, north = _route(grid, np.random.default_rng([spec.seed if spec.road_seed is None else spec.road_seed, 1]))
-    return np.interp(s, grid, east), np.interp(s, grid, north)
+    heading0, kappa = _gentle(grid, np.random.default_rng([spec.seed if spec.road_seed is None else spec.road_seed, 1]))
+    if spec.urban is not None:
+        kappa = kappa + town.turn_curvature(stops(spec), spec.urban, grid)
+    return grid, kappa, heading0
 
 
 def road_length_m(spec: DriveSpec, start_m: float) -> float:
@@ -166,12 +204,17 @@ def road_length_m(spec: DriveSpec, start_m: float) -> float:
     return start_m + vmax * spec.duration_s + 50.0
 
 
-def _route(s: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """East/north (m) of a gently curving route as a function of distance ``s``."""
+def _gentle(s: np.ndarray, rng: np.random.Generator) -> tuple[float, np.ndarray]:
+    """Initial heading and curvature (1/m) of a gently curving route at distances ``s``."""
     heading0 = rng.uniform(0, 2 * np.pi)
     knots = np.arange(0, s[-1] + 200.0, 200.0)
     curv = rng.normal(0, 1 / 400.0, len(knots))       # 1/m
-    kappa = np.interp(s, knots, curv)
+    return heading0, np.interp(s, knots, curv)
+
+
+def _integrate(s: np.ndarray, kappa: np.ndarray, heading0: float) -> tuple[np.ndarray, np.ndarray]:
+    """East/north (m) of the route of curvature ``kappa`` at distances ``s`` (heading clockwise
+    from north)."""
     ds = np.diff(s, prepend=s[0])
     heading = heading0 + np.cumsum(kappa * ds)
     east = np.cumsum(np.sin(heading) * ds)
@@ -195,14 +238,23 @@ class RoadInputs:
     r: np.ndarray        # (n, 4) road height under FL FR RL RR (enveloped)
     rdot: np.ndarray     # (n, 4)
     road: Road
+    #: (n, 2) longitudinal and lateral acceleration (m/s², lateral positive left) where the drive
+    #: takes its load transfer (``DriveSpec.loads``), else None
+    accel_xy: np.ndarray | None = None
 
 
 def road_inputs(spec: DriveSpec, plant_vehicle: Vehicle, rng: np.random.Generator) -> RoadInputs:
     """Speed profile, road with features, tyre enveloping and the four wheel inputs for ``spec``."""
     dt = spec.sim_dt
     n = int(round(spec.duration_s / dt))
-    v = speed_profile(spec, rng, n, dt)
-    s = np.concatenate([[0.0], np.cumsum(v[:-1] * dt)]) + plant_vehicle.wheelbase_m + 5.0
+    start_m = plant_vehicle.wheelbase_m + 5.0
+    if spec.urban is None:
+        v = speed_profile(spec, rng, n, dt)
+    elif spec.speed_mps is not None:
+        raise ValueError("a town drive (urban) stops and turns: it takes a speed range, not a constant speed")
+    else:
+        v = town.speed_profile(stops(spec), spec.urban, spec.speed_range_mps, start_m, rng, n, dt)
+    s = np.concatenate([[0.0], np.cumsum(v[:-1] * dt)]) + start_m
     length = s[-1] + 50.0
     road_rng = rng
     if spec.road_seed is not None:     # the same road whatever this drive's speeds
@@ -234,7 +286,10 @@ def road_inputs(spec: DriveSpec, plant_vehicle: Vehicle, rng: np.random.Generato
     r = np.column_stack([np.interp(s, xs, envl), np.interp(s, xs, envr),
                          np.interp(s - wb, xs, envl), np.interp(s - wb, xs, envr)])
     rdot = np.gradient(r, dt, axis=0)
-    return RoadInputs(v, s, r, rdot, road)
+    accel_xy = None
+    if spec.loads:
+        accel_xy = np.column_stack([np.gradient(v, dt), -v * v * route_curvature(spec, s)])
+    return RoadInputs(v, s, r, rdot, road, accel_xy)
 
 
 def multiphase_potholes(road: Road, env: dict[str, np.ndarray], xs: np.ndarray, s: np.ndarray, v: np.ndarray,
@@ -271,7 +326,7 @@ def simulate_drive(spec: DriveSpec, plant_vehicle: Vehicle, sensors_vehicle: Veh
     R = plant_vehicle.effective_radius_m
     mode = plant_vehicle.default_mode if spec.damping_mode is None else spec.damping_mode
     plant = FullCarPlant(plant_vehicle, dt)
-    out = plant.simulate(r, rdot, mode)
+    out = plant.simulate(r, rdot, mode, ri.accel_xy)
 
     # ---- sample at the sensor period (accelerometer: mean over the period, anti-aliasing)
     step = int(round(spec.sample_period_s / dt))

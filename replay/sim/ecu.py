@@ -113,7 +113,8 @@ class SimEcu:
             now = deadline + offset
             self._commands(now)
             sl = slice(k * sub, (k + 1) * sub)
-            out = self.stepper.advance(self.inputs.r[sl], self.inputs.rdot[sl], self.mode)
+            axy = None if self.inputs.accel_xy is None else self.inputs.accel_xy[sl]
+            out = self.stepper.advance(self.inputs.r[sl], self.inputs.rdot[sl], self.mode, axy)
             speed = float(self.inputs.v[sl][-1])
             rng = self._rng
             defl = out["defl"] + rng.normal(0, 3e-4, 4)

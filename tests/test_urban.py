@@ -1,0 +1,140 @@
+"""Town driving in the simulator (replay/sim/urban.py) and the plant's load transfer
+(replay/sim/plant.py): the body pitches and rolls by what statics says, the car halts on its stop
+lines and turns through right angles, and the onboard pipeline takes none of it for an anomaly."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from onboard.config import PipelineConfig
+from onboard.replay_run import make_tracker, replay_frames
+from onboard.vehicle import load_vehicle
+from replay.logs import drive_frames
+from replay.sim.drive import DriveSpec, road_inputs, route, route_curvature, simulate_drive, stops
+from replay.sim.plant import FullCarPlant, PlantStepper
+from replay.sim.urban import UrbanSpec
+
+
+def _steady(plant: FullCarPlant, accel_xy: tuple[float, float], seconds: float = 6.0):
+    n = int(seconds / plant.dt)
+    r = np.zeros((n, 4))
+    return plant.simulate(r, r, plant.vehicle.default_mode, np.tile(accel_xy, (n, 1)))
+
+
+def test_steady_cornering_rolls_the_body_by_the_moment_its_springs_hold():
+    """A steady 3 m/s² to the left: the springs hold the roll moment m_s·h·a_y, so each corner
+    extends (left) or compresses (right) by q = m_s·h·a_y / (k_s·Σ|y_i|) (for L1 = L2, each corner's
+    arm the same), heave unchanged, and the tilted accelerometer reads −a_y·θ."""
+    v = load_vehicle()
+    plant = FullCarPlant(v, 0.001)
+    a_y = 3.0
+    out = _steady(plant, (0.0, a_y))
+    q = v.sprung_mass_kg * plant.cg_height_m * a_y / (v.spring_rate_n_per_m * 2 * (v.cg_to_left_m + v.cg_to_right_m))
+    end = out.defl[-1]
+    assert end[0] == pytest.approx(q, rel=0.02) and end[2] == pytest.approx(q, rel=0.02)     # left extends
+    assert end[1] == pytest.approx(-q, rel=0.02) and end[3] == pytest.approx(-q, rel=0.02)   # right compresses
+    # the body's roll angle: the deflections' difference plus the tyres' (in series with the springs)
+    kt = v.tire_stiffness_n_per_m
+    theta = (2 * q + 2 * q * v.spring_rate_n_per_m / kt) / (v.cg_to_left_m + v.cg_to_right_m)
+    assert out.accel_z[-1] == pytest.approx(-a_y * theta, rel=0.03)
+    assert abs(out.roll_rate[-1]) < 1e-4                            # settled
+
+
+def test_braking_dives_the_nose_and_pulling_away_squats_it():
+    """Braking at 3 m/s²: the pitch moment m_s·h·a_x compresses the front and extends the rear by
+    m_s·h·|a_x| / (2·k_s·wheelbase) each; pulling away does the opposite."""
+    v = load_vehicle()
+    plant = FullCarPlant(v, 0.001)
+    q = v.sprung_mass_kg * plant.cg_height_m * 3.0 / (2 * v.spring_rate_n_per_m * v.wheelbase_m)
+    brake = _steady(plant, (-3.0, 0.0)).defl[-1]
+    assert brake[:2] == pytest.approx([-q, -q], rel=0.02) and brake[2:] == pytest.approx([q, q], rel=0.02)
+    away = _steady(plant, (2.0, 0.0)).defl[-1]
+    assert away[:2] == pytest.approx([q * 2 / 3] * 2, rel=0.02)
+
+
+def test_no_acceleration_is_the_steady_drive_and_the_stepper_matches_the_batch_plant():
+    v = load_vehicle()
+    plant = FullCarPlant(v, 0.001)
+    rng = np.random.default_rng(3)
+    n = 2000
+    r = np.cumsum(rng.normal(0, 1e-4, (n, 4)), axis=0)
+    rdot = np.gradient(r, 0.001, axis=0)
+    plain = plant.simulate(r, rdot, 2)
+    zero = plant.simulate(r, rdot, 2, np.zeros((n, 2)))
+    assert np.allclose(plain.defl, zero.defl, atol=1e-12) and np.allclose(plain.accel_z, zero.accel_z, atol=1e-9)
+    axy = np.column_stack([np.linspace(-3, 2, n), 2.5 * np.sin(np.linspace(0, 6, n))])
+    batch = plant.simulate(r, rdot, 2, axy)
+    assert np.abs(batch.defl - plain.defl).max() > 0.005            # the manoeuvre moves the body
+    st = PlantStepper(plant, r[0])
+    for k in range(0, n - 10, 10):      # the block's end state is the batch's next step's
+        out = st.advance(r[k:k + 10], rdot[k:k + 10], 2, axy[k:k + 10])
+        assert out["defl"] == pytest.approx(batch.defl[k + 10], abs=1e-9)
+    with pytest.raises(ValueError, match="accel_xy"):
+        plant.simulate(r, rdot, 2, np.zeros((n, 3)))
+
+
+def test_a_town_drive_halts_on_its_stop_lines_and_turns_through_right_angles():
+    spec = DriveSpec(duration_s=150.0, seed=11, speed_range_mps=(8.0, 16.0), urban=UrbanSpec())
+    v = load_vehicle()
+    ri = road_inputs(spec, v, np.random.default_rng(spec.seed))
+    plan = [st for st in stops(spec) if st.s_m < ri.s[-1] - 5.0]
+    assert len(plan) >= 2 and any(st.turn for st in plan)
+    dt = spec.sim_dt
+    for st in plan:                      # stands still on the line for its dwell
+        still = (ri.v == 0.0) & (np.abs(ri.s - st.s_m) < 0.5)
+        assert still.sum() * dt == pytest.approx(st.dwell_s, abs=0.05)
+    ax, ay = ri.accel_xy.T
+    top_brake = max(st.brake_mps2 for st in plan)
+    assert ax.min() > -(top_brake + 0.3) and ax.max() < 2.5 + 1e-6
+    # through a turn the route's heading swings by 90° the turn's way, beyond the open road's gentle
+    # bend there (the same road without the town: the same stream), at about 3 m/s² or less
+    def swing(sp: DriveSpec, s0: float, s1: float) -> float:
+        e, nn = route(sp, np.array([s0, s0 + 0.5, s1 - 0.5, s1]))
+        h = math.atan2(e[3] - e[2], nn[3] - nn[2]) - math.atan2(e[1] - e[0], nn[1] - nn[0])
+        return (h + math.pi) % (2 * math.pi) - math.pi
+    open_road = DriveSpec(duration_s=spec.duration_s, seed=spec.seed, speed_range_mps=spec.speed_range_mps)
+    for st in (st for st in plan if st.turn):
+        s0, s1 = st.turn_from_m - 1.0, st.turn_from_m + st.turn_length_m(spec.urban.ramp_m) + 1.0
+        turned = swing(spec, s0, s1) - swing(open_road, s0, s1)
+        assert turned == pytest.approx(-st.turn * math.pi / 2, abs=0.01)     # heading clockwise: left is −
+        inside = (ri.s > s0) & (ri.s < s1)
+        v = ri.v[inside]
+        ay_turn = ay[inside] + v * v * route_curvature(open_road, ri.s[inside])     # the turn's own share
+        assert np.abs(ay_turn).max() == pytest.approx(spec.urban.turn_lateral_mps2, abs=0.1)
+        assert np.sign(ay_turn[np.argmax(np.abs(ay_turn))]) == st.turn    # lateral acceleration towards the turn
+
+
+def test_town_plans_are_the_roads_and_bad_plans_are_refused():
+    a = DriveSpec(seed=1, road_seed=40, urban=UrbanSpec())
+    b = DriveSpec(seed=2, road_seed=40, urban=UrbanSpec())
+    assert stops(a) == stops(b) and stops(a) != stops(DriveSpec(seed=1, urban=UrbanSpec()))
+    assert stops(DriveSpec(seed=1)) == []
+    with pytest.raises(ValueError, match="brake_mps2"):
+        UrbanSpec(brake_mps2=(3.0, 1.0))
+    with pytest.raises(ValueError, match="turn_share"):
+        UrbanSpec(turn_share=1.5)
+    with pytest.raises(ValueError, match="constant speed"):
+        simulate_drive(DriveSpec(duration_s=5.0, speed_mps=10.0, urban=UrbanSpec()), load_vehicle())
+
+
+@pytest.mark.parametrize("mode", [0, 2])
+def test_stops_and_turns_on_a_road_without_anomalies_raise_no_reports(mode):
+    """Braking, waiting, pulling away and turning at junctions pitch and roll the body by several
+    centimetres of deflection within a second or two; on a smooth road with no anomalies the
+    pipeline (JDP, learned decision) reports none of it, in the softest mode as in the default."""
+    v = load_vehicle()
+    spec = DriveSpec(duration_s=120.0, seed=21, road_class="A", features=[], damping_mode=mode,
+                     speed_range_mps=(8.0, 16.0), urban=UrbanSpec(stop_spacing_m=(150.0, 250.0), turn_share=0.6),
+                     gps_outages=0)
+    r = simulate_drive(spec, v)
+    driven = float(np.sum(r.truth_traces["speed"]) * spec.sample_period_s)
+    plan = [st for st in stops(spec) if st.s_m < driven]
+    assert len(plan) >= 3 and any(st.turn for st in plan)
+    d = r.signals["SuspDeflFL"]
+    assert d.max() - d.min() > 0.03                                 # the manoeuvres do move the body
+    assert (r.signals["VehicleSpeed"] < 0.1).sum() > 100            # and the car does stop
+    cfg = PipelineConfig()
+    res = replay_frames(drive_frames(r), v, cfg, make_tracker(v, cfg))
+    assert [x.label for x in res.reports] == []
