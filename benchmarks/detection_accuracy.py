@@ -150,8 +150,11 @@ def plant_for(v, off: float, seed: int):
 def pipeline_config(name: str, model: str = "") -> PipelineConfig:
     """``kf``, ``jdp`` (default decision), ``jdp-thresholds`` or ``jdp-learned``, and
     ``jdp-learned@P``: the learned decision at probability threshold P (another point of the
-    model's operating curve, ``detector.model_threshold``); ``model``: a learned-decision model
-    file instead of the shipped one (for the JDP's learned decision)."""
+    model's operating curve, ``detector.model_threshold``); a ``+lt`` suffix (``jdp+lt``) feeds the
+    load transfer to the estimator and observer as a known input (``estimator.load_transfer``);
+    ``model``: a learned-decision model file instead of the shipped one (for the JDP's learned
+    decision)."""
+    name, lt, _ = name.partition("+lt")
     name, _, at = name.partition("@")
     est, _, decision = name.partition("-")
     cfg = PipelineConfig().with_estimator(est)
@@ -161,6 +164,8 @@ def pipeline_config(name: str, model: str = "") -> PipelineConfig:
         cfg = dataclasses.replace(cfg, detector=dataclasses.replace(cfg.detector, model_threshold=float(at)))
     if model and est == "jdp" and decision != "thresholds":
         cfg = dataclasses.replace(cfg, detector=dataclasses.replace(cfg.detector, model=model))
+    if lt:
+        cfg = dataclasses.replace(cfg, estimator=dataclasses.replace(cfg.estimator, load_transfer=True))
     return cfg
 
 
@@ -318,7 +323,8 @@ def main() -> None:
     ap.add_argument("--off", type=float, default=0.2, help="plant off the file by about this fraction")
     ap.add_argument("--estimators", default="jdp,jdp-thresholds,kf",
                     help="pipelines to score: jdp (default decision: learned where it applies), "
-                         "jdp-thresholds (Algorithm 3.1's th1/th2 tables), jdp-learned, kf")
+                         "jdp-thresholds (Algorithm 3.1's th1/th2 tables), jdp-learned, kf; a +lt suffix "
+                         "(jdp+lt) feeds them the load transfer as a known input (estimator.load_transfer)")
     ap.add_argument("--pothole-model", choices=("envelope", "multiphase"), default="envelope",
                     help="how the simulator renders pothole crossings (training and calibration used envelope)")
     ap.add_argument("--noise", type=float, default=1.0, help="sensor noise, times the simulator's default")

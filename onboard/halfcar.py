@@ -15,6 +15,11 @@ is built for the sensor set the vehicle declares (3.2 is the thesis's set
 ``SuspDeflFR`` → x2), ``BodyAccelZ`` and ``RollRate``.  Rear deflections are not
 states of the front half-car and are not used by it.
 
+Known inputs ``u = [F, M]`` (:func:`known_inputs`): a heave force on the front half-body and a roll
+moment on it, the front axle's share of the load transfer when the car brakes, pulls away or
+turns (:mod:`onboard.estimation.load_transfer`); ``ẋ = A x + Γ w + B_u u``, ``y = … + D_u u``.
+The thesis's model has none: its car drives steadily.
+
 ``BodyAccelZ`` is measured on the front-axle centre line (contract), which lies
 ``(L1 − L2)/2`` to the left of the half-car's CG, so its row is
 ``z̈ + (L1 − L2)/2 · θ̈`` — the thesis's ``z̈`` when L1 = L2.
@@ -43,6 +48,8 @@ class HalfCarModel:
     D: np.ndarray
     outputs: tuple[str, ...]
     damping_ns_per_m: float
+    Bu: np.ndarray            # 4 × 2, the known input u = [F, M] (known_inputs)
+    Du: np.ndarray            # p × 2
 
     @property
     def n(self) -> int:
@@ -67,6 +74,22 @@ def _dynamics(v: Vehicle, cs: float) -> tuple[np.ndarray, np.ndarray]:
     dx4 = (-l1 * (ks * q1 + cs * dq1) + l2 * (ks * q2 + cs * dq2)) / ix
     M = np.vstack([dq1, dq2, dx3, dx4])
     return M[:, :4].copy(), M[:, 4:].copy()
+
+
+def known_inputs(vehicle: Vehicle, outputs: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """``(B_u, D_u)`` for ``u = [F, M]``: a heave force F (N, up) and a roll moment M (N·m, left up)
+    on the front half-body of (3.1), which add ``F/(½m_b)`` to ẋ3 and ``M/(½I_x)`` to ẋ4, and
+    reach ``BodyAccelZ`` (row ``z̈ + (L1 − L2)/2·θ̈``) directly."""
+    mb = vehicle.sprung_mass_kg / 2.0
+    ix = vehicle.roll_inertia_kgm2 / 2.0
+    Bu = np.zeros((4, 2))
+    Bu[2, 0] = 1.0 / mb
+    Bu[3, 1] = 1.0 / ix
+    Du = np.zeros((len(outputs), 2))
+    if "BodyAccelZ" in outputs:
+        off = (vehicle.cg_to_left_m - vehicle.cg_to_right_m) / 2.0
+        Du[outputs.index("BodyAccelZ")] = Bu[2] + off * Bu[3]
+    return Bu, Du
 
 
 def build_halfcar(vehicle: Vehicle, mode: int | None = None, *, damping_ns_per_m: float | None = None,
@@ -96,8 +119,9 @@ def build_halfcar(vehicle: Vehicle, mode: int | None = None, *, damping_ns_per_m
     if not rows_c:
         raise ObservabilityError(f"vehicle {vehicle.name!r} declares none of the sensors the front half-car uses "
                                  "(SuspDeflFL, SuspDeflFR, BodyAccelZ, RollRate)")
+    Bu, Du = known_inputs(vehicle, tuple(names))
     model = HalfCarModel(A=A, Gamma=G, C=np.vstack(rows_c), D=np.vstack(rows_d), outputs=tuple(names),
-                         damping_ns_per_m=cs)
+                         damping_ns_per_m=cs, Bu=Bu, Du=Du)
     if check:
         check_observable(model, vehicle.name)
     return model

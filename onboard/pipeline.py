@@ -45,12 +45,16 @@ from onboard.detection.roughness import RoughnessAccumulator, RoughnessSegment
 from onboard.detection.select import make_detector
 from onboard.detection.window import WindowDetector
 from onboard.estimation import InputObserver, make_estimator
+from onboard.estimation.load_transfer import LoadTransfer
 from onboard.positioning import GpsTrack, Odometer
 from onboard.reports import Report, make_report_id
 from onboard.signals import SignalValue, Snapshot
 from onboard.vehicle import Vehicle
 
 log = logging.getLogger(__name__)
+
+#: the wheel speeds the load transfer reads its yaw rate from (the rear wheels do not steer)
+YAW_WHEELS = ("WheelSpeedRL", "WheelSpeedRR")
 
 
 @dataclass
@@ -93,7 +97,10 @@ class OnboardPipeline:
         self.cfg = cfg
         T = cfg.runtime.period_s
         self.estimator = make_estimator(vehicle, cfg.estimator, T)
-        self.observer = InputObserver(vehicle, cfg.observer.gamma, T)
+        self.observer = InputObserver(vehicle, cfg.observer.gamma, T, known_inputs=cfg.estimator.load_transfer)
+        #: the load transfer's known input (estimator.load_transfer), else None
+        self.load = LoadTransfer(vehicle, T) if cfg.estimator.load_transfer else None
+        self._yaw_wheels = bool(self.load is not None and vehicle.sensors.wheel_speeds)
         self.detector = detector if detector is not None else make_detector(cfg.detector, vehicle, cfg.estimator.kind, T)
         self.channels: tuple[str, ...] = getattr(self.detector, "channels", ())   # the learned decision's
         self.roughness = RoughnessAccumulator(cfg.roughness.segment_m)
@@ -144,13 +151,26 @@ class OnboardPipeline:
         hit = known.within(pos.lat, pos.lon, dc.known_radius_m)
         return (dc.known_threshold, hit.cluster_id) if hit is not None else None
 
+    def _wheels(self, vals: dict) -> tuple[float | None, float | None]:
+        """The rear wheel speeds of this tick for the yaw rate, (None, None) where the car has none or
+        either is not valid (the load transfer then gives the pitch share alone)."""
+        if not self._yaw_wheels:
+            return None, None
+        rl, rr = vals.get(YAW_WHEELS[0]), vals.get(YAW_WHEELS[1])
+        if rl is None or rr is None or not rl[2] or not rr[2]:
+            return None, None
+        return rl[0], rr[0]
+
     @staticmethod
-    def wanted_signals(vehicle: Vehicle) -> list[str]:
+    def wanted_signals(vehicle: Vehicle, cfg: PipelineConfig | None = None) -> list[str]:
         """Contract signals the pipeline reads for ``vehicle``: the half-car's outputs, the speed, then
-        the car's other deflections (the learned decision's window), GPS and the damping mode."""
+        the car's other deflections (the learned decision's window), GPS and the damping mode; with
+        ``estimator.load_transfer``, the rear wheel speeds (the yaw rate) where the car has them."""
         from onboard.halfcar import build_halfcar
         outs = list(build_halfcar(vehicle).outputs)
         more = [f"SuspDefl{c}" for c in vehicle.sensors.susp_defl if f"SuspDefl{c}" not in outs]
+        if cfg is not None and cfg.estimator.load_transfer and vehicle.sensors.wheel_speeds:
+            more += list(YAW_WHEELS)
         return outs + ["VehicleSpeed"] + more + ["GpsLatitude", "GpsLongitude", "GpsFixValid", "DampingModeActual"]
 
     # ------------------------------------------------------------------
@@ -182,6 +202,8 @@ class OnboardPipeline:
                 self.estimator.reset()
                 self.observer.reset()
                 self.detector.reset()
+                if self.load is not None:
+                    self.load.reset()
                 self._warm_until = t + rt.warmup_s
             self._active = True
             self._paused_at = None
@@ -191,8 +213,11 @@ class OnboardPipeline:
             y[i] = vals[name][0]
         mode = self._mode
         # fresh arrays every tick (the estimators' steps return new ones), so the output keeps them
-        x_hat = self.estimator.step(y, mode)
-        w_hat = self.observer.step(x_hat, mode)
+        u = None
+        if self.load is not None:
+            u = self.load.step(vals["VehicleSpeed"][0], *self._wheels(vals))
+        x_hat = self.estimator.step(y, mode, u)
+        w_hat = self.observer.step(x_hat, mode, u)
         out.active = True
         out.x_hat = x_hat
         out.w_hat = w_hat

@@ -69,7 +69,7 @@ class ReplayResult:
 def make_tracker(vehicle: Vehicle, cfg: PipelineConfig, db: cantools.database.Database | None = None,
                  signal_map: SignalMap | None = None) -> SignalTracker:
     """The tracker for the project's DBC, or for a foreign DBC through a signal map."""
-    wanted = OnboardPipeline.wanted_signals(vehicle)
+    wanted = OnboardPipeline.wanted_signals(vehicle, cfg)
     if signal_map is None:
         db = db or load_dbc(DBC_PATH)
         return SignalTracker(db, wanted, stale_periods=cfg.runtime.stale_periods)

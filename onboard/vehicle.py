@@ -68,6 +68,12 @@ class Vehicle:
             return self.pitch_inertia_kgm2
         return 1.25 * self.sprung_mass_kg * self.wheelbase_m**2 / 12.0
 
+    @property
+    def cg_height(self) -> float:
+        """CG height above the ground; 0.50 m where the file gives none (the vehicle contract's
+        example): the load transfer's lever (simulator and onboard load-transfer input)."""
+        return self.cg_height_m if self.cg_height_m is not None else 0.50
+
     def damping(self, mode: int) -> float:
         """c_s of damping mode ``mode`` (``DampingModeActual``); an unknown mode is an error."""
         if not 0 <= mode < self.n_modes:

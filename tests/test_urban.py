@@ -138,3 +138,78 @@ def test_stops_and_turns_on_a_road_without_anomalies_raise_no_reports(mode):
     cfg = PipelineConfig()
     res = replay_frames(drive_frames(r), v, cfg, make_tracker(v, cfg))
     assert [x.label for x in res.reports] == []
+
+
+# ---- the load transfer as the estimator's known input (onboard/estimation/load_transfer.py)
+
+def test_load_transfer_input_from_the_speed_and_the_rear_wheel_speeds():
+    """Braking at 3 m/s² gives F = m_s·h·a_x / wheelbase on the front half-body; a left turn (the
+    right rear wheel faster) gives M = ½·m_s·h·v·ψ̇ > 0 with ψ̇ = R·(ω_RR − ω_RL)/(L1 + L2); without
+    wheel speeds the roll share is 0."""
+    from onboard.estimation.load_transfer import LoadTransfer
+    v = load_vehicle()
+    T = 0.01
+    lt = LoadTransfer(v, T)
+    R, track = v.effective_radius_m, v.cg_to_left_m + v.cg_to_right_m
+    yaw = 0.5                                                     # rad/s, turning left
+    for k in range(300):
+        speed = 15.0 - 3.0 * k * T
+        u = lt.step(speed, (speed - yaw * track / 2) / R, (speed + yaw * track / 2) / R)
+    mh = v.sprung_mass_kg * v.cg_height
+    assert u[0] == pytest.approx(mh * -3.0 / v.wheelbase_m, rel=0.01)
+    assert u[1] == pytest.approx(0.5 * mh * speed * yaw, rel=0.05)   # the filtered speed lags 0.1 s
+    assert lt.step(speed - 0.03)[1] == 0.0                        # no wheel speeds: the pitch share alone
+    lt.reset()
+    assert lt.step(10.0)[0] == 0.0                                # after a reset a_x starts at 0
+    with pytest.raises(ValueError):
+        LoadTransfer(v, 0.0)
+
+
+@pytest.mark.parametrize("kind", ["jdp", "kf"])
+def test_a_braking_dive_runs_the_road_estimate_away_unless_the_load_transfer_is_known(kind):
+    """The body dives under 3 s of 3 m/s² braking on a flat road (w = 0). The half-car (3.1) has no
+    input for it: the JDP, whose road model (3.7) makes a ramp in w cheap, explains the steady
+    deflection offset as a body accelerating against its accelerometer's bias state, and ŵ runs
+    away; the KF (process noise on the states) errs by about 0.1 m/s. Given u = [F, M], ŵ stays
+    near 0 for both."""
+    import dataclasses
+    from onboard.estimation import InputObserver, make_estimator
+    from onboard.estimation.base import EstimatorConfig
+    v = load_vehicle()
+    dt, T = 0.001, 0.01
+    plant = FullCarPlant(v, dt)
+    n = int(8.0 / dt)
+    ax = np.where((np.arange(n) * dt > 1.0) & (np.arange(n) * dt < 4.0), -3.0, 0.0)
+    ax = np.convolve(ax, np.ones(300) / 300, mode="same")        # 0.3 s to build up and to release
+    axy = np.column_stack([ax, np.zeros(n)])
+    zero = np.zeros((n, 4))
+    out = plant.simulate(zero, zero, 2, axy)
+    idx = np.arange(9, n, 10)
+    y = np.column_stack([out.defl[idx, 0], out.accel_z[idx], out.roll_rate[idx]])   # the FL, RL car's outputs
+    u_true = np.column_stack([v.sprung_mass_kg * v.cg_height * ax[idx] / v.wheelbase_m, np.zeros(len(idx))])
+    peaks = {}
+    for known in (False, True):
+        cfg = dataclasses.replace(EstimatorConfig(kind=kind), load_transfer=known)
+        est = make_estimator(v, cfg, T)
+        obs = InputObserver(v, 60.0, T, known_inputs=known)
+        w = np.array([obs.step(est.step(y[k], 2, u_true[k]), 2, u_true[k]) for k in range(len(idx))])
+        peaks[known] = float(np.abs(w).max())
+    assert np.abs(out.defl[:, 0]).max() > 0.008                   # the dive is there
+    assert peaks[True] < 0.15, peaks
+    assert peaks[False] > (1.0 if kind == "jdp" else 2 * peaks[True]), peaks
+
+
+def test_a_town_drive_is_detected_when_the_load_transfer_is_known():
+    """In town (stops, braking, turns) the JDP with the load transfer as a known input finds most
+    anomalies (estimator.load_transfer); docs/estimation.md has the figures without it."""
+    import dataclasses
+    from replay.sim.scoring import score
+    v = load_vehicle()
+    spec = DriveSpec(duration_s=120.0, seed=103, road_class="A", speed_range_mps=(5.0, 25.0), urban=UrbanSpec())
+    r = simulate_drive(spec, v)
+    base = PipelineConfig()
+    cfg = dataclasses.replace(base, estimator=dataclasses.replace(base.estimator, load_transfer=True))
+    assert "WheelSpeedRR" in make_tracker(v, cfg).conversions
+    res = replay_frames(drive_frames(r), v, cfg, make_tracker(v, cfg))
+    sc = score(r.truth_features, [x.to_dict() for x in res.reports])
+    assert sc["n_true"] >= 10 and sc["tp"] >= 0.75 * sc["n_true"] and sc["fp"] <= 1, sc

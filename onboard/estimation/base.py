@@ -42,6 +42,9 @@ class EstimatorConfig:
     bias_states: bool = True               # estimate BodyAccelZ / RollRate bias as states
     bias_walk: dict[str, float] = field(default_factory=lambda: {"BodyAccelZ": 0.5, "RollRate": 0.05})
     apply_mean_jump: bool = True           # the (Γ + FD)λμ_η term of (3.8)
+    # the load transfer of braking, pulling away and turning as a known input u = [F, M] on the
+    # front half-car (onboard/estimation/load_transfer.py), fed to the estimator and the observer
+    load_transfer: bool = False
     # standard deviation of the JDP estimate's error per state [q1, q2, ż, θ̇], measured against the
     # simulator's truth (tests/test_preview.py checks it); reported to the cloud with mode requests
     # (§5.4): the fixed-gain JDP has no error covariance of its own — Q of Theorem 3.1 bounds the
@@ -86,6 +89,8 @@ class AugmentedModel:
     C: np.ndarray
     D: np.ndarray
     bias_outputs: tuple[str, ...]
+    Bu: np.ndarray             # n_e × 2: the known input u = [F, M] (onboard.halfcar.known_inputs)
+    Du: np.ndarray             # p × 2
 
 
 def augment(model: HalfCarModel, cfg: EstimatorConfig) -> AugmentedModel:
@@ -99,7 +104,8 @@ def augment(model: HalfCarModel, cfg: EstimatorConfig) -> AugmentedModel:
     for j, name in enumerate(biased):
         Gb[n + j, j] = cfg.bias_walk.get(name, 1e-3)
         C[model.outputs.index(name), n + j] = 1.0
-    return AugmentedModel(model, A, G, Gb, C, model.D.copy(), tuple(biased))
+    Bu = np.zeros((n + nb, 2)); Bu[:n] = model.Bu
+    return AugmentedModel(model, A, G, Gb, C, model.D.copy(), tuple(biased), Bu, model.Du.copy())
 
 
 class StateEstimator(ABC):
@@ -107,7 +113,9 @@ class StateEstimator(ABC):
 
     ``step(y, mode)`` takes the measurement vector of this tick (ordered as
     :attr:`outputs`) and the damping mode in force and returns the estimate of
-    ``x = [q1, q2, ż, θ̇]``.  ``bias`` gives the current bias estimates.
+    ``x = [q1, q2, ż, θ̇]``.  ``bias`` gives the current bias estimates.  With
+    ``cfg.load_transfer`` it also takes the known input ``u = [F, M]`` of the tick
+    (:mod:`onboard.estimation.load_transfer`; None: zero).
     """
 
     def __init__(self, vehicle: Vehicle, cfg: EstimatorConfig, period_s: float) -> None:
@@ -126,9 +134,10 @@ class StateEstimator(ABC):
         """Return to the initial estimate (zero states, zero bias)."""
 
     @abstractmethod
-    def step(self, y: np.ndarray, mode: int) -> np.ndarray:
-        """Advance one period with measurement ``y`` under damping ``mode``; return x̂ (4,), an array
-        no later step changes (the pipeline keeps it in its tick output without a copy)."""
+    def step(self, y: np.ndarray, mode: int, u: np.ndarray | None = None) -> np.ndarray:
+        """Advance one period with measurement ``y`` (and known input ``u``, where the estimator
+        takes one) under damping ``mode``; return x̂ (4,), an array no later step changes (the
+        pipeline keeps it in its tick output without a copy)."""
 
     @property
     @abstractmethod

@@ -19,6 +19,10 @@ Discretisation: the closed-loop ODE ``dx̂/dt = (A + FC) x̂ − F y + c`` is
 discretised exactly for the loop period with a first-order hold on ``y``
 (:func:`onboard.estimation.discretize.foh`): ``x̂[k+1]`` uses the measurements
 of ticks k and k+1.  One gain and one discrete filter per damping mode.
+
+With ``load_transfer`` the known input ``u = [F, M]`` enters as ``ẋ = A x + Γ w + B_u u``,
+``y = C x + D w + D_u u``, so (3.8) gains ``(B_u + F D_u) u`` and the filter's input is
+``[y; 1; u]`` (first-order hold on u as on y).
 """
 from __future__ import annotations
 
@@ -66,6 +70,8 @@ class JDPEstimator(StateEstimator):
                 raise RuntimeError("JDP gain does not stabilise A + FC")
             c = (m.Gamma + F @ m.D) @ (cfg.lam * mu) if cfg.apply_mean_jump else np.zeros(m.A.shape[0])
             B = np.hstack([-F, c[:, None]])
+            if cfg.load_transfer:
+                B = np.hstack([B, m.Bu + F @ m.Du])
             self._filters.append(FohStep(*foh(Acl, B, period_s)))
             self.gains.append(F)
             self.q_bounds.append(Q[:4, :4])
@@ -78,15 +84,18 @@ class JDPEstimator(StateEstimator):
             f.reset()
         self._last: FohStep | None = None
 
-    def step(self, y: np.ndarray, mode: int) -> np.ndarray:
+    def step(self, y: np.ndarray, mode: int, u: np.ndarray | None = None) -> np.ndarray:
         f = self._filters[mode]
         if f is not self._last:
             # the start, or a mode change: this mode's filter takes over the state and the last input
             f.reset(self._x, None if self._last is None else self._last.u_prev)
             self._last = f
-        u = f.u_slot
-        u[:-1] = y
-        u[-1] = 1.0
+        slot = f.u_slot
+        p = len(y)
+        slot[:p] = y
+        slot[p] = 1.0
+        if self.cfg.load_transfer:
+            slot[p + 1:] = 0.0 if u is None else u
         self._x = f.advance()
         return self._x[:4]
 

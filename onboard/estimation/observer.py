@@ -9,6 +9,10 @@ exactly (using ``ẋ = A x + Γ w`` and ``KΓ = I``): for ``P = I`` a first-orde
 low-pass of the true input with bandwidth ``(γ + 1)/2`` rad/s.  The observer
 is fed the state estimate x̂ and discretised exactly with a first-order hold
 on x̂; ``A`` (and so ``K A``) follows the damping mode in force.
+
+With ``known_inputs`` the model is ``ẋ = A x + Γ w + B_u u`` (the load transfer,
+:mod:`onboard.estimation.load_transfer`) and the observer subtracts it:
+``ε̇ = −γ S ε + γ S K (A x + B_u u) + (γ S)² K x``, which keeps ``dŵ/dt = γ S (w − ŵ)``.
 """
 from __future__ import annotations
 
@@ -22,7 +26,8 @@ from onboard.vehicle import Vehicle
 class InputObserver:
     """Road velocity input observer (3.5) giving ŵ = [v̂₁, v̂₂]."""
 
-    def __init__(self, vehicle: Vehicle, gamma: float, period_s: float, P: np.ndarray | None = None) -> None:
+    def __init__(self, vehicle: Vehicle, gamma: float, period_s: float, P: np.ndarray | None = None,
+                 known_inputs: bool = False) -> None:
         if not gamma > 0.5:
             raise ValueError(f"observer gamma must be > 1/2 (thesis 3.5), got {gamma}")
         P = np.eye(2) if P is None else np.asarray(P, float)
@@ -34,7 +39,10 @@ class InputObserver:
             m = build_halfcar(vehicle, mode, check=False)
             K = np.linalg.solve(m.Gamma.T @ m.Gamma, m.Gamma.T)
             B = gS @ K @ m.A + gS @ gS @ K
+            if known_inputs:
+                B = np.hstack([B, gS @ K @ m.Bu])
             self._steps.append((FohStep(*foh(-gS, B, period_s)), gS @ K))
+        self.known_inputs = known_inputs
         self.reset()
 
     @property
@@ -48,8 +56,9 @@ class InputObserver:
         self._last: FohStep | None = None
         self._w = np.zeros(2)
 
-    def step(self, x_hat: np.ndarray, mode: int) -> np.ndarray:
-        """Advance one period with the state estimate of this tick; return ŵ = [v̂₁, v̂₂]."""
+    def step(self, x_hat: np.ndarray, mode: int, u: np.ndarray | None = None) -> np.ndarray:
+        """Advance one period with the state estimate of this tick (and the known input ``u``, with
+        ``known_inputs``; None: zero); return ŵ = [v̂₁, v̂₂]."""
         f, gSK = self._steps[mode]
         if f is not self._last:
             if self._last is None:
@@ -58,7 +67,11 @@ class InputObserver:
             else:     # a mode change: this mode's filter takes over ε and the last x̂
                 f.reset(self._last.state, self._last.u_prev)
             self._last = f
-        f.u_slot[:] = x_hat
+        if self.known_inputs:
+            f.u_slot[:4] = x_hat
+            f.u_slot[4:] = 0.0 if u is None else u
+        else:
+            f.u_slot[:] = x_hat
         eps = f.advance()
         self._w = -eps + gSK @ x_hat
         return self._w

@@ -341,6 +341,7 @@ def simulate_drive(spec: DriveSpec, plant_vehicle: Vehicle, sensors_vehicle: Veh
     roll_bias = spec.roll_bias_rps if spec.roll_bias_rps is not None else rng.uniform(-0.01, 0.01)
     sig: dict[str, np.ndarray] = {}
     speed = v[idx]
+    wheel_v = wheel_ground_speeds(spec, plant_vehicle, speed, s[idx])
     sig["VehicleSpeed"] = np.clip(speed + rng.normal(0, 0.02, K), 0, 80)
     sig["BodyAccelZ"] = acc + accel_bias + rng.normal(0, spec.accel_noise, K) if sens.body_accel_z else np.zeros(K)
     sig["RollRate"] = out.roll_rate[idx] + roll_bias + rng.normal(0, spec.roll_noise, K) if sens.roll_rate else np.zeros(K)
@@ -349,7 +350,7 @@ def simulate_drive(spec: DriveSpec, plant_vehicle: Vehicle, sensors_vehicle: Veh
             sig[f"SuspDefl{c}"] = np.clip(out.defl[didx, j] + rng.normal(0, spec.defl_noise, K), -0.15, 0.15)
         else:
             sig[f"SuspDefl{c}"] = np.zeros(K)
-        sig[f"WheelSpeed{c}"] = (np.clip(speed / R * (1 + rng.normal(0, 0.002, K)), 0, 300)
+        sig[f"WheelSpeed{c}"] = (np.clip(wheel_v[c] / R * (1 + rng.normal(0, 0.002, K)), 0, 300)
                                  if sens.wheel_speeds else np.zeros(K))
     sig["BodyAccelZ"] = np.clip(sig["BodyAccelZ"], -40, 40)
     sig["RollRate"] = np.clip(sig["RollRate"], -4, 4)
@@ -410,6 +411,15 @@ def simulate_drive(spec: DriveSpec, plant_vehicle: Vehicle, sensors_vehicle: Veh
     return DriveResult(t=t, signals=sig, gps_t=gps_t, gps=gps, truth_features=truth, truth_traces=traces,
                        road=road, plant_vehicle=plant_vehicle, mode=mode,
                        delays_s={"SuspensionDeflection": spec.defl_delay_s} if spec.defl_delay_s else {})
+
+
+def wheel_ground_speeds(spec: DriveSpec, vehicle: Vehicle, speed: np.ndarray, s: np.ndarray) -> dict[str, np.ndarray]:
+    """Each wheel's speed over the ground where the car yaws along its route: ``v − ψ̇·y`` with the
+    yaw rate ``ψ̇ = −v·κ`` at the car's middle (κ positive turning right) and ``y`` the wheel's
+    lateral place (L1 to the left, L2 to the right)."""
+    yaw = -speed * route_curvature(spec, np.asarray(s, float) - vehicle.wheelbase_m / 2.0)
+    left, right = speed - yaw * vehicle.cg_to_left_m, speed + yaw * vehicle.cg_to_right_m
+    return {"FL": left, "RL": left, "FR": right, "RR": right}
 
 
 def _front_heave_velocity(out, v: Vehicle, dt: float) -> np.ndarray:

@@ -19,7 +19,7 @@ from onboard.runtime.bus import CanPort
 from onboard.runtime.ratekeeper import Ratekeeper
 from onboard.vehicle import Vehicle
 from replay.logs import PHASE, FrameEncoder
-from replay.sim.drive import DriveSpec, enu_to_latlon, road_inputs, route
+from replay.sim.drive import DriveSpec, enu_to_latlon, road_inputs, route, wheel_ground_speeds
 from replay.sim.plant import FullCarPlant, PlantStepper
 
 log = logging.getLogger(__name__)
@@ -58,6 +58,7 @@ class SimEcu:
         self._rng = rng
         self.accel_bias = 0.1
         self._east, self._north = route(self.spec, self.inputs.s)
+        self._wheel_v = wheel_ground_speeds(self.spec, vehicle, self.inputs.v, self.inputs.s)
 
     def start(self) -> "SimEcu":
         self._thread = threading.Thread(target=self.run, name="sim-ecu", daemon=True)
@@ -124,7 +125,8 @@ class SimEcu:
                 "VehicleMotion": {"VehicleSpeed": float(np.clip(speed, 0, 80))},
                 "SuspensionDeflection": {f"SuspDefl{c}": float(np.clip(defl[i], -0.15, 0.15)) if c in v.sensors.susp_defl else 0.0
                                          for i, c in enumerate(("FL", "FR", "RL", "RR"))},
-                "WheelSpeeds": {f"WheelSpeed{c}": float(np.clip(speed / R, 0, 300)) for c in ("FL", "FR", "RL", "RR")},
+                "WheelSpeeds": {f"WheelSpeed{c}": float(np.clip(self._wheel_v[c][sl][-1] / R, 0, 300))
+                                for c in ("FL", "FR", "RL", "RR")},
             }
             for name, vals in values.items():
                 if name not in self.silent:

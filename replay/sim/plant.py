@@ -26,8 +26,6 @@ from onboard.estimation.discretize import zoh
 from onboard.vehicle import Vehicle
 
 G = 9.81
-#: CG height above the ground where the vehicle file gives none (the vehicle contract's example)
-DEFAULT_CG_HEIGHT_M = 0.50
 CORNERS = ("FL", "FR", "RL", "RR")
 
 
@@ -58,7 +56,7 @@ class FullCarPlant:
         self.Mb = np.diag([v.sprung_mass_kg, v.pitch_inertia, v.roll_inertia_kgm2])
         body_load = v.sprung_mass_kg * G * np.array([b, b, a, a]) / v.wheelbase_m / 2.0
         self.static_load = body_load + v.unsprung_mass_kg * G
-        self.cg_height_m = v.cg_height_m if v.cg_height_m is not None else DEFAULT_CG_HEIGHT_M
+        self.cg_height_m = v.cg_height
         self._mats = [self._build(v.damping(m)) for m in range(v.n_modes)]
         # the load-transfer moments [M_pitch, M_roll] on the body (module docstring): their input
         # matrix apart, so that a drive without them runs exactly as before
