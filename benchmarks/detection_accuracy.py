@@ -151,10 +151,16 @@ def pipeline_config(name: str, model: str = "") -> PipelineConfig:
     """``kf``, ``jdp`` (default decision), ``jdp-thresholds`` or ``jdp-learned``, and
     ``jdp-learned@P``: the learned decision at probability threshold P (another point of the
     model's operating curve, ``detector.model_threshold``); a ``+lt`` suffix (``jdp+lt``) feeds the
-    load transfer to the estimator and observer as a known input (``estimator.load_transfer``);
+    load transfer to the estimator and observer as a known input (``estimator.load_transfer``), a
+    ``+fwX`` suffix estimates the steady forces on the front corners, at random-walk intensity X
+    (``estimator.force_walk``);
     ``model``: a learned-decision model file instead of the shipped one (for the JDP's learned
     decision)."""
-    name, lt, _ = name.partition("+lt")
+    name, *extras = name.split("+")
+    lt = "lt" in extras
+    fw = [float(x[2:]) for x in extras if x.startswith("fw")]
+    if set(extras) - {"lt"} - {x for x in extras if x.startswith("fw")}:
+        raise ValueError(f"pipeline suffixes are +lt and +fwX, got {'+'.join(extras)!r}")
     name, _, at = name.partition("@")
     est, _, decision = name.partition("-")
     cfg = PipelineConfig().with_estimator(est)
@@ -166,6 +172,8 @@ def pipeline_config(name: str, model: str = "") -> PipelineConfig:
         cfg = dataclasses.replace(cfg, detector=dataclasses.replace(cfg.detector, model=model))
     if lt:
         cfg = dataclasses.replace(cfg, estimator=dataclasses.replace(cfg.estimator, load_transfer=True))
+    if fw:
+        cfg = dataclasses.replace(cfg, estimator=dataclasses.replace(cfg.estimator, force_walk=fw[-1]))
     return cfg
 
 
@@ -324,7 +332,8 @@ def main() -> None:
     ap.add_argument("--estimators", default="jdp,jdp-thresholds,kf",
                     help="pipelines to score: jdp (default decision: learned where it applies), "
                          "jdp-thresholds (Algorithm 3.1's th1/th2 tables), jdp-learned, kf; a +lt suffix "
-                         "(jdp+lt) feeds them the load transfer as a known input (estimator.load_transfer)")
+                         "(jdp+lt) feeds them the load transfer as a known input (estimator.load_transfer), +fwX "
+                         "estimates the steady forces on the front corners (estimator.force_walk = X)")
     ap.add_argument("--pothole-model", choices=("envelope", "multiphase"), default="envelope",
                     help="how the simulator renders pothole crossings (training and calibration used envelope)")
     ap.add_argument("--noise", type=float, default=1.0, help="sensor noise, times the simulator's default")

@@ -50,6 +50,8 @@ class HalfCarModel:
     damping_ns_per_m: float
     Bu: np.ndarray            # 4 × 2, the known input u = [F, M] (known_inputs)
     Du: np.ndarray            # p × 2
+    lever_left_m: float = 0.0     # L1, L2 of (3.1): the corners' roll arms
+    lever_right_m: float = 0.0
 
     @property
     def n(self) -> int:
@@ -121,7 +123,8 @@ def build_halfcar(vehicle: Vehicle, mode: int | None = None, *, damping_ns_per_m
                                  "(SuspDeflFL, SuspDeflFR, BodyAccelZ, RollRate)")
     Bu, Du = known_inputs(vehicle, tuple(names))
     model = HalfCarModel(A=A, Gamma=G, C=np.vstack(rows_c), D=np.vstack(rows_d), outputs=tuple(names),
-                         damping_ns_per_m=cs, Bu=Bu, Du=Du)
+                         damping_ns_per_m=cs, Bu=Bu, Du=Du, lever_left_m=vehicle.cg_to_left_m,
+                         lever_right_m=vehicle.cg_to_right_m)
     if check:
         check_observable(model, vehicle.name)
     return model

@@ -97,7 +97,9 @@ class OnboardPipeline:
         self.cfg = cfg
         T = cfg.runtime.period_s
         self.estimator = make_estimator(vehicle, cfg.estimator, T)
-        self.observer = InputObserver(vehicle, cfg.observer.gamma, T, known_inputs=cfg.estimator.load_transfer)
+        self._forces = bool(cfg.estimator.force_walk)
+        self.observer = InputObserver(vehicle, cfg.observer.gamma, T,
+                                      known_inputs=cfg.estimator.load_transfer or self._forces)
         #: the load transfer's known input (estimator.load_transfer), else None
         self.load = LoadTransfer(vehicle, T) if cfg.estimator.load_transfer else None
         self._yaw_wheels = bool(self.load is not None and vehicle.sensors.wheel_speeds)
@@ -217,6 +219,8 @@ class OnboardPipeline:
         if self.load is not None:
             u = self.load.step(vals["VehicleSpeed"][0], *self._wheels(vals))
         x_hat = self.estimator.step(y, mode, u)
+        if self._forces:            # what the estimator holds of a steady force, beside the known input
+            u = self.estimator.force if u is None else u + self.estimator.force
         w_hat = self.observer.step(x_hat, mode, u)
         out.active = True
         out.x_hat = x_hat

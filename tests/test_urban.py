@@ -87,7 +87,11 @@ def test_a_town_drive_halts_on_its_stop_lines_and_turns_through_right_angles():
         assert still.sum() * dt == pytest.approx(st.dwell_s, abs=0.05)
     ax, ay = ri.accel_xy.T
     top_brake = max(st.brake_mps2 for st in plan)
-    assert ax.min() > -(top_brake + 0.3) and ax.max() < 2.5 + 1e-6
+    moving = ri.v > 0.05                 # the halt itself ends the braking at once
+    assert ax[moving].min() > -(top_brake + 0.3) and ax.max() < 2.5 + 1e-6
+    both = moving[1:] & moving[:-1] & (ri.v[1:] > 0.5)
+    jerk = np.diff(ax)[both] / dt
+    assert np.abs(jerk).max() < spec.urban.jerk_mps3 + 0.5     # brakes build up, no steps
     # through a turn the route's heading swings by 90° the turn's way, beyond the open road's gentle
     # bend there (the same road without the town: the same stream), at about 3 m/s² or less
     def swing(sp: DriveSpec, s0: float, s1: float) -> float:
@@ -189,7 +193,7 @@ def test_a_braking_dive_runs_the_road_estimate_away_unless_the_load_transfer_is_
     u_true = np.column_stack([v.sprung_mass_kg * v.cg_height * ax[idx] / v.wheelbase_m, np.zeros(len(idx))])
     peaks = {}
     for known in (False, True):
-        cfg = dataclasses.replace(EstimatorConfig(kind=kind), load_transfer=known)
+        cfg = dataclasses.replace(EstimatorConfig(kind=kind), load_transfer=known, force_walk=0.0)
         est = make_estimator(v, cfg, T)
         obs = InputObserver(v, 60.0, T, known_inputs=known)
         w = np.array([obs.step(est.step(y[k], 2, u_true[k]), 2, u_true[k]) for k in range(len(idx))])
@@ -199,17 +203,82 @@ def test_a_braking_dive_runs_the_road_estimate_away_unless_the_load_transfer_is_
     assert peaks[False] > (1.0 if kind == "jdp" else 2 * peaks[True]), peaks
 
 
-def test_a_town_drive_is_detected_when_the_load_transfer_is_known():
-    """In town (stops, braking, turns) the JDP with the load transfer as a known input finds most
-    anomalies (estimator.load_transfer); docs/estimation.md has the figures without it."""
+@pytest.mark.parametrize("estimator", [{}, {"load_transfer": True, "force_walk": 0.0}],
+                         ids=["defaults (force states)", "load transfer input alone"])
+def test_a_town_drive_is_detected_by_the_default_estimator_and_by_the_load_transfer_input(estimator):
+    """In town (stops, braking, turns) the default pipeline, whose estimator holds the steady forces
+    on the front corners, finds most anomalies, and so does the thesis's estimator given the load
+    transfer as a known input; without either the same drive's anomalies are nearly all lost."""
     import dataclasses
     from replay.sim.scoring import score
     v = load_vehicle()
     spec = DriveSpec(duration_s=120.0, seed=103, road_class="A", speed_range_mps=(5.0, 25.0), urban=UrbanSpec())
     r = simulate_drive(spec, v)
     base = PipelineConfig()
-    cfg = dataclasses.replace(base, estimator=dataclasses.replace(base.estimator, load_transfer=True))
-    assert "WheelSpeedRR" in make_tracker(v, cfg).conversions
-    res = replay_frames(drive_frames(r), v, cfg, make_tracker(v, cfg))
-    sc = score(r.truth_features, [x.to_dict() for x in res.reports])
+    frames = drive_frames(r)
+
+    def run(**over):
+        cfg = dataclasses.replace(base, estimator=dataclasses.replace(base.estimator, **over))
+        res = replay_frames(frames, v, cfg, make_tracker(v, cfg))
+        return score(r.truth_features, [x.to_dict() for x in res.reports])
+    sc = run(**estimator)
     assert sc["n_true"] >= 10 and sc["tp"] >= 0.75 * sc["n_true"] and sc["fp"] <= 1, sc
+    if estimator:
+        assert "WheelSpeedRR" in make_tracker(v, dataclasses.replace(
+            base, estimator=dataclasses.replace(base.estimator, **estimator))).conversions
+    else:
+        bare = run(force_walk=0.0)
+        assert bare["tp"] <= 0.3 * sc["tp"], bare
+
+
+def _manoeuvre_outputs(v, ax_level: float, ay_level: float, seconds: float = 10.0):
+    """The FL/RL car's outputs (SuspDeflFL, BodyAccelZ, RollRate) at 100 Hz on a flat road while it
+    brakes (or turns) from 1 s on, built up over 0.3 s."""
+    dt = 0.001
+    plant = FullCarPlant(v, dt)
+    n = int(seconds / dt)
+    on = (np.arange(n) * dt > 1.0).astype(float)
+    ramp = np.convolve(on, np.ones(300) / 300, mode="same")
+    out = plant.simulate(np.zeros((n, 4)), np.zeros((n, 4)), 2, np.column_stack([ax_level * ramp, ay_level * ramp]))
+    idx = np.arange(9, n, 10)
+    return np.column_stack([out.defl[idx, 0], out.accel_z[idx], out.roll_rate[idx]])
+
+
+@pytest.mark.parametrize("kind", ["jdp", "kf"])
+@pytest.mark.parametrize("ax, ay", [(-1.2, 0.0), (0.0, 2.0)])
+def test_force_states_hold_the_road_estimate_through_steady_braking_and_cornering(kind, ax, ay):
+    """With ``estimator.force_walk`` the estimator also holds a slowly varying vertical force at each
+    front corner it measures: a steady braking or cornering load is that force, not a road rising
+    for ever, and ŵ stays within 0.15 m/s where without it the JDP's runs off by metres per second."""
+    import dataclasses
+    from onboard.estimation import InputObserver, make_estimator
+    from onboard.estimation.base import EstimatorConfig
+    v = load_vehicle()
+    y = _manoeuvre_outputs(v, ax, ay)
+    peaks = {}
+    for fw in (0.0, 2.0):
+        cfg = dataclasses.replace(EstimatorConfig(kind=kind), force_walk=fw)
+        est = make_estimator(v, cfg, 0.01)
+        obs = InputObserver(v, 60.0, 0.01, known_inputs=fw > 0)
+        w = np.array([obs.step(est.step(yk, 2), 2, est.force if fw else None) for yk in y])
+        peaks[fw] = float(np.abs(w).max())
+    assert peaks[2.0] < 0.15, peaks
+    if kind == "jdp":
+        assert peaks[0.0] > 1.0, peaks
+
+
+def test_force_states_are_one_per_measured_front_corner_and_bad_intensities_are_refused():
+    import dataclasses
+    from onboard.errors import ConfigError
+    from onboard.estimation.base import EstimatorConfig, augment
+    from onboard.halfcar import build_halfcar
+    v = load_vehicle()
+    cfg = EstimatorConfig(force_walk=2.0)
+    assert augment(build_halfcar(v), cfg).n_force == 1                       # FL only
+    front = dataclasses.replace(v, sensors=dataclasses.replace(v.sensors, susp_defl=("FL", "FR")))
+    m = augment(build_halfcar(front), cfg)
+    assert m.n_force == 2 and m.force_to_u.shape == (2, 2)
+    assert m.force_to_u[1, 0] > 0 > m.force_to_u[1, 1]                       # a left force rolls left up
+    assert augment(build_halfcar(v), EstimatorConfig(force_walk=0.0)).n_force == 0
+    with pytest.raises(ConfigError, match="force_walk"):
+        EstimatorConfig(force_walk=-1.0)

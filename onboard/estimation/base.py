@@ -45,6 +45,12 @@ class EstimatorConfig:
     # the load transfer of braking, pulling away and turning as a known input u = [F, M] on the
     # front half-car (onboard/estimation/load_transfer.py), fed to the estimator and the observer
     load_transfer: bool = False
+    # slowly varying forces on the front half-body, estimated: one vertical force at each front corner
+    # whose deflection the car measures (the forces it can see), as a random walk of this intensity
+    # in heave-acceleration units (m/s² per √s): braking, pulling away and cornering, or anything
+    # else steady the load transfer's input does not explain (docs/estimation.md, "Braking, pulling
+    # away and turning"); 0: none, the thesis's model
+    force_walk: float = 2.0
     # standard deviation of the JDP estimate's error per state [q1, q2, ż, θ̇], measured against the
     # simulator's truth (tests/test_preview.py checks it); reported to the cloud with mode requests
     # (§5.4): the fixed-gain JDP has no error covariance of its own — Q of Theorem 3.1 bounds the
@@ -66,6 +72,8 @@ class EstimatorConfig:
                 raise ConfigError(f"estimator.sigma_xi_by_output.{k}: not a measured output of the half-car")
             if not v > 0:
                 raise ConfigError(f"estimator.sigma_xi_by_output.{k}: must be > 0, got {v}")
+        if not self.force_walk >= 0:
+            raise ConfigError(f"estimator.force_walk: must be >= 0 (0: no force states), got {self.force_walk}")
         for k, v in self.bias_walk.items():
             if k not in BIASED_OUTPUTS:
                 raise ConfigError(f"estimator.bias_walk.{k}: unknown signal (one of {', '.join(BIASED_OUTPUTS)})")
@@ -80,7 +88,8 @@ def sigma_xi_diag(outputs: tuple[str, ...], cfg: "EstimatorConfig") -> "np.ndarr
 
 @dataclass(frozen=True)
 class AugmentedModel:
-    """The half-car (3.3) with bias states appended: x_e = [x; b], w_e = [w; n_b]."""
+    """The half-car (3.3) with bias states appended, and the force states where configured:
+    x_e = [x; b; f], w_e = [w; n_b; n_f]."""
 
     base: HalfCarModel
     A: np.ndarray
@@ -91,21 +100,40 @@ class AugmentedModel:
     bias_outputs: tuple[str, ...]
     Bu: np.ndarray             # n_e × 2: the known input u = [F, M] (onboard.halfcar.known_inputs)
     Du: np.ndarray             # p × 2
+    n_force: int = 0           # force states after the biases: one per measured front corner
+    #: 2 × n_force: [F, M] on the front half-body (N, N·m) per unit of each force state
+    force_to_u: np.ndarray | None = None
 
 
 def augment(model: HalfCarModel, cfg: EstimatorConfig) -> AugmentedModel:
-    """Append one random-walk bias state per biased output the model measures."""
+    """Append one random-walk bias state per biased output the model measures, then (with
+    ``cfg.force_walk``) one random-walk force state per front deflection it measures: a vertical
+    force at that corner of the front half-body (3.1), entering as the known input does (heave and
+    roll), in units of the heave acceleration it gives.  A car with one front deflection sees one
+    such force (a force at the other corner that leaves its deflection alone is not observable)."""
     biased = [o for o in model.outputs if cfg.bias_states and o in BIASED_OUTPUTS]
     n, nb = model.n, len(biased)
-    A = np.zeros((n + nb, n + nb)); A[:n, :n] = model.A
-    G = np.zeros((n + nb, 2)); G[:n] = model.Gamma
-    Gb = np.zeros((n + nb, nb))
-    C = np.zeros((model.p, n + nb)); C[:, :n] = model.C
+    corners = [c for c in ("SuspDeflFL", "SuspDeflFR") if c in model.outputs] if cfg.force_walk else []
+    nf = len(corners)
+    ne = n + nb + nf
+    A = np.zeros((ne, ne)); A[:n, :n] = model.A
+    G = np.zeros((ne, 2)); G[:n] = model.Gamma
+    Gb = np.zeros((ne, nb + nf))
+    C = np.zeros((model.p, ne)); C[:, :n] = model.C
     for j, name in enumerate(biased):
         Gb[n + j, j] = cfg.bias_walk.get(name, 1e-3)
         C[model.outputs.index(name), n + j] = 1.0
-    Bu = np.zeros((n + nb, 2)); Bu[:n] = model.Bu
-    return AugmentedModel(model, A, G, Gb, C, model.D.copy(), tuple(biased), Bu, model.Du.copy())
+    to_u = None
+    if nf:
+        half_mass = 1.0 / model.Bu[2, 0]                          # ½m_b: F per unit heave acceleration
+        arm = {"SuspDeflFL": model.lever_left_m, "SuspDeflFR": -model.lever_right_m}
+        to_u = np.array([[half_mass, half_mass * arm[c]] for c in corners]).T    # 2 × nf
+        A[:n, n + nb:] = model.Bu @ to_u
+        C[:, n + nb:] = model.Du @ to_u
+        for j in range(nf):
+            Gb[n + nb + j, nb + j] = cfg.force_walk
+    Bu = np.zeros((ne, 2)); Bu[:n] = model.Bu
+    return AugmentedModel(model, A, G, Gb, C, model.D.copy(), tuple(biased), Bu, model.Du.copy(), nf, to_u)
 
 
 class StateEstimator(ABC):
@@ -143,6 +171,20 @@ class StateEstimator(ABC):
     @abstractmethod
     def bias(self) -> dict[str, float]:
         """Current bias estimate per biased output."""
+
+    @property
+    def force(self) -> np.ndarray:
+        """The estimated force on the front half-body as ``[F, M]`` (N, N·m; zero without force
+        states): what the observer subtracts with the known input."""
+        m = self.models[0]
+        if not m.n_force:
+            return np.zeros(2)
+        i = 4 + len(m.bias_outputs)
+        return m.force_to_u @ self._state()[i:i + m.n_force]
+
+    def _state(self) -> np.ndarray:
+        """The full augmented state estimate."""
+        raise NotImplementedError
 
     @property
     @abstractmethod

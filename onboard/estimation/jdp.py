@@ -104,6 +104,9 @@ class JDPEstimator(StateEstimator):
         names = self.models[0].bias_outputs
         return {n: float(self._x[4 + i]) for i, n in enumerate(names)}
 
+    def _state(self) -> np.ndarray:
+        return self._x
+
     @property
     def covariance(self) -> np.ndarray:
         """The measured error covariance (``jdp_error_sd``), not Q of Theorem 3.1 (a bound, see config)."""

@@ -70,6 +70,9 @@ class KalmanEstimator(StateEstimator):
         self.kf.update(z)
         return self.kf.x[:4, 0].copy()
 
+    def _state(self) -> np.ndarray:
+        return self.kf.x[:, 0]
+
     @property
     def bias(self) -> dict[str, float]:
         names = self.models[0].bias_outputs

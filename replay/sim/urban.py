@@ -32,6 +32,7 @@ class UrbanSpec:
     turn_radius_m: tuple[float, float] = (10.0, 18.0)
     turn_lateral_mps2: float = 3.0                          # the speed through a turn: √(a·R)
     ramp_m: float = 3.0                                     # curvature ramps in and out over this
+    jerk_mps3: float = 5.0                                  # how fast the acceleration changes (brake build-up)
 
     def __post_init__(self) -> None:
         for name in ("stop_spacing_m", "brake_mps2", "pull_away_mps2", "dwell_s", "turn_radius_m"):
@@ -40,6 +41,8 @@ class UrbanSpec:
                 raise ValueError(f"urban {name} must be 0 < lo <= hi, got {lo}, {hi}")
         if not 0.0 <= self.turn_share <= 1.0:
             raise ValueError(f"urban turn_share must be in [0, 1], got {self.turn_share}")
+        if not self.jerk_mps3 > 0.0:
+            raise ValueError(f"urban jerk_mps3 must be > 0, got {self.jerk_mps3}")
         if self.turn_lateral_mps2 <= 0.0 or self.ramp_m < 0.0:
             raise ValueError("urban turn_lateral_mps2 must be > 0 and ramp_m >= 0")
         if self.ramp_m >= math.pi / 2 * self.turn_radius_m[0]:
@@ -99,7 +102,9 @@ def speed_profile(stops: list[Stop], spec: UrbanSpec, speed_range_mps: tuple[flo
 
     Between stops the car cruises towards random targets in ``speed_range_mps`` (held 8–20 s,
     reached at the stop's pull-away rate, or 1.2 m/s² slowing); it brakes at the next stop's rate so
-    as to halt on its line, waits there, and through a turn keeps to √(a_lat·R).
+    as to halt on its line, waits there, and through a turn keeps to √(a_lat·R).  The acceleration
+    changes at most ``jerk_mps3`` per second (brakes build up, a driver eases off the throttle);
+    only the halt itself ends the braking at once.
     """
     lo, hi = speed_range_mps
     v = np.empty(n)
@@ -108,6 +113,8 @@ def speed_profile(stops: list[Stop], spec: UrbanSpec, speed_range_mps: tuple[flo
     s = start_m
     j = 0                      # the next stop
     braking, wait = False, 0.0
+    acc = 0.0
+    jerk = spec.jerk_mps3 * dt
     last: Stop | None = None   # the stop just left (its turn may be ahead)
     for k in range(n):
         if hold <= 0:
@@ -116,20 +123,28 @@ def speed_profile(stops: list[Stop], spec: UrbanSpec, speed_range_mps: tuple[flo
         hold -= 1
         if wait > 0.0:                                   # standing at a stop line
             wait -= dt
-            cur = 0.0
-        elif j < len(stops):
+            cur, acc = 0.0, 0.0
+            v[k] = cur
+            continue
+        want = None
+        if j < len(stops):
             st = stops[j]
             d = st.s_m - s
-            if braking or d <= cur * cur / (2.0 * st.brake_mps2) + cur * dt:
+            # braking starts where the stop's rate, built up at the jerk limit, halts the car on the line
+            if braking or d <= cur * cur / (2.0 * st.brake_mps2) + cur * st.brake_mps2 / (2.0 * spec.jerk_mps3) + cur * dt:
                 braking = True
-                if d <= cur * dt or cur <= 0.002:          # on the line: stop, wait, then pull away
-                    cur, braking, wait, last, j = 0.0, False, st.dwell_s, st, j + 1
-                else:                                      # the constant rate that halts on the line
-                    cur = max(cur - cur * cur / (2.0 * d) * dt, 0.0)
-            else:
-                cur = _towards(cur, _cap(target, last, spec, s), last, dt)
-        else:
-            cur = _towards(cur, _cap(target, last, spec, s), last, dt)
+                if d <= cur * dt or cur <= 0.002:         # on the line: stop, wait, then pull away
+                    cur, acc, braking, wait, last, j = 0.0, 0.0, False, st.dwell_s, st, j + 1
+                    v[k] = cur
+                    s += cur * dt
+                    continue
+                want = -cur * cur / (2.0 * max(d, 1e-3))  # the constant rate that halts on the line
+        if want is None:
+            up = last.pull_away_mps2 if last is not None else 1.2
+            gap = _cap(target, last, spec, s) - cur
+            want = min(max(gap / 0.5, -1.2), up)          # towards the target, easing in over its last 0.5 s
+        acc += min(max(want - acc, -jerk), jerk)
+        cur = max(cur + acc * dt, 0.0)
         v[k] = cur
         s += cur * dt
     return v
@@ -141,7 +156,3 @@ def _cap(target: float, last: Stop | None, spec: UrbanSpec, s: float) -> float:
         return min(target, math.sqrt(spec.turn_lateral_mps2 * last.radius_m))
     return target
 
-
-def _towards(cur: float, target: float, last: Stop | None, dt: float) -> float:
-    up = last.pull_away_mps2 if last is not None else 1.2
-    return cur + min(max(target - cur, -1.2 * dt), up * dt)
