@@ -153,7 +153,7 @@ class OnboardPipeline:
         hit = known.within(pos.lat, pos.lon, dc.known_radius_m)
         return (dc.known_threshold, hit.cluster_id) if hit is not None else None
 
-    def _wheels(self, vals: dict) -> tuple[float | None, float | None]:
+    def _wheels(self, vals: Mapping[str, SignalValue]) -> tuple[float | None, float | None]:
         """The rear wheel speeds of this tick for the yaw rate, (None, None) where the car has none or
         either is not valid (the load transfer then gives the pitch share alone)."""
         if not self._yaw_wheels:

@@ -231,13 +231,14 @@ def test_a_town_drive_is_detected_by_the_default_estimator_and_by_the_load_trans
         assert bare["tp"] <= 0.3 * sc["tp"], bare
 
 
-def _manoeuvre_outputs(v, ax_level: float, ay_level: float, seconds: float = 10.0):
+def _manoeuvre_outputs(v, ax_level: float, ay_level: float, seconds: float = 16.0, start_s: float = 7.0):
     """The FL/RL car's outputs (SuspDeflFL, BodyAccelZ, RollRate) at 100 Hz on a flat road while it
-    brakes (or turns) from 1 s on, built up over 0.3 s."""
+    brakes (or turns) from ``start_s`` on (after the force states' start, ``force_after_s``), built
+    up over 0.3 s."""
     dt = 0.001
     plant = FullCarPlant(v, dt)
     n = int(seconds / dt)
-    on = (np.arange(n) * dt > 1.0).astype(float)
+    on = (np.arange(n) * dt > start_s).astype(float)
     ramp = np.convolve(on, np.ones(300) / 300, mode="same")
     out = plant.simulate(np.zeros((n, 4)), np.zeros((n, 4)), 2, np.column_stack([ax_level * ramp, ay_level * ramp]))
     idx = np.arange(9, n, 10)

@@ -51,6 +51,10 @@ class EstimatorConfig:
     # else steady the load transfer's input does not explain (docs/estimation.md, "Braking, pulling
     # away and turning"); 0: none, the thesis's model
     force_walk: float = 2.0
+    # after a (re)start the JDP runs without the force states this long, until its bias states have
+    # settled; the force states then start from zero (an initial accelerometer bias split between
+    # bias and force excites the slow heave-velocity mode for some 15 s)
+    force_after_s: float = 5.0
     # standard deviation of the JDP estimate's error per state [q1, q2, ż, θ̇], measured against the
     # simulator's truth (tests/test_preview.py checks it); reported to the cloud with mode requests
     # (§5.4): the fixed-gain JDP has no error covariance of its own — Q of Theorem 3.1 bounds the
@@ -72,6 +76,8 @@ class EstimatorConfig:
                 raise ConfigError(f"estimator.sigma_xi_by_output.{k}: not a measured output of the half-car")
             if not v > 0:
                 raise ConfigError(f"estimator.sigma_xi_by_output.{k}: must be > 0, got {v}")
+        if not self.force_after_s >= 0:
+            raise ConfigError(f"estimator.force_after_s: must be >= 0, got {self.force_after_s}")
         if not self.force_walk >= 0:
             raise ConfigError(f"estimator.force_walk: must be >= 0 (0: no force states), got {self.force_walk}")
         for k, v in self.bias_walk.items():

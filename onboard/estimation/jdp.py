@@ -58,37 +58,56 @@ class JDPEstimator(StateEstimator):
     """Steady-gain JDP estimator (3.8), one discrete filter per damping mode."""
 
     def __init__(self, vehicle, cfg: EstimatorConfig, period_s: float) -> None:
-        self._filters: list[FohStep] = []
         self.gains: list[np.ndarray] = []
         self.q_bounds: list[np.ndarray] = []   # Q[:4, :4] of Theorem 3.1 per mode (an error bound)
         super().__init__(vehicle, cfg, period_s)
-        mu = np.asarray(cfg.mu_eta, float)
-        for m in self.models:
-            F, Q = jdp_gain(m, cfg)
-            Acl = m.A + F @ m.C
-            if np.max(np.linalg.eigvals(Acl).real) >= 0:
-                raise RuntimeError("JDP gain does not stabilise A + FC")
-            c = (m.Gamma + F @ m.D) @ (cfg.lam * mu) if cfg.apply_mean_jump else np.zeros(m.A.shape[0])
-            B = np.hstack([-F, c[:, None]])
-            if cfg.load_transfer:
-                B = np.hstack([B, m.Bu + F @ m.Du])
-            self._filters.append(FohStep(*foh(Acl, B, period_s)))
-            self.gains.append(F)
-            self.q_bounds.append(Q[:4, :4])
+        self._filters = [self._filter(m, keep=True) for m in self.models]
+        # with force states: the same filters without them, run for force_after_s after a (re)start
+        self._plain: list[FohStep] = []
+        if self.models[0].n_force:
+            from dataclasses import replace
+            from onboard.estimation.base import augment
+            from onboard.halfcar import build_halfcar
+            plain_cfg = replace(cfg, force_walk=0.0)
+            self._plain = [self._filter(augment(build_halfcar(vehicle, mo), plain_cfg))
+                           for mo in range(vehicle.n_modes)]
+        self._hold_ticks = int(round(cfg.force_after_s / period_s)) if self._plain else 0
         self._ne = self.models[0].A.shape[0]
         self.reset()
 
+    def _filter(self, m: AugmentedModel, keep: bool = False) -> FohStep:
+        """The discrete filter (3.8) of augmented model ``m`` (``keep``: record its gain and bound)."""
+        cfg = self.cfg
+        F, Q = jdp_gain(m, cfg)
+        Acl = m.A + F @ m.C
+        if np.max(np.linalg.eigvals(Acl).real) >= 0:
+            raise RuntimeError("JDP gain does not stabilise A + FC")
+        c = (m.Gamma + F @ m.D) @ (cfg.lam * np.asarray(cfg.mu_eta, float)) if cfg.apply_mean_jump \
+            else np.zeros(m.A.shape[0])
+        B = np.hstack([-F, c[:, None]])
+        if cfg.load_transfer:
+            B = np.hstack([B, m.Bu + F @ m.Du])
+        if keep:
+            self.gains.append(F)
+            self.q_bounds.append(Q[:4, :4])
+        return FohStep(*foh(Acl, B, self.period_s))
+
     def reset(self) -> None:
         self._x = np.zeros(getattr(self, "_ne", 4 + 2))
-        for f in self._filters:
+        for f in (*getattr(self, "_filters", ()), *getattr(self, "_plain", ())):
             f.reset()
         self._last: FohStep | None = None
+        self._hold = getattr(self, "_hold_ticks", 0)
 
     def step(self, y: np.ndarray, mode: int, u: np.ndarray | None = None) -> np.ndarray:
-        f = self._filters[mode]
+        plain = self._hold > 0
+        if plain:
+            self._hold -= 1
+        f = (self._plain if plain else self._filters)[mode]
         if f is not self._last:
-            # the start, or a mode change: this mode's filter takes over the state and the last input
-            f.reset(self._x, None if self._last is None else self._last.u_prev)
+            # the start, a mode change or the force states' start: this filter takes over the state (the
+            # force states from zero) and the last input
+            f.reset(self._x[:f.n], None if self._last is None else self._last.u_prev)
             self._last = f
         slot = f.u_slot
         p = len(y)
@@ -96,7 +115,8 @@ class JDPEstimator(StateEstimator):
         slot[p] = 1.0
         if self.cfg.load_transfer:
             slot[p + 1:] = 0.0 if u is None else u
-        self._x = f.advance()
+        x = f.advance()
+        self._x = np.concatenate([x, np.zeros(self._ne - f.n)]) if plain else x
         return self._x[:4]
 
     @property

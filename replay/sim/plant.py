@@ -102,10 +102,11 @@ class FullCarPlant:
         """
         N = len(r)
         modes = np.broadcast_to(np.asarray(modes, int), (N,))
-        Mxy = np.zeros((N, 2)) if accel_xy is None else self.moments(accel_xy)
-        if Mxy.shape != (N, 2):
-            raise ValueError(f"accel_xy must be ({N}, 2), got {np.shape(accel_xy)}")
         loaded = accel_xy is not None
+        axy = np.zeros((N, 2)) if accel_xy is None else np.asarray(accel_xy, float)
+        if axy.shape != (N, 2):
+            raise ValueError(f"accel_xy must be ({N}, 2), got {axy.shape}")
+        Mxy = self.moments(axy)
         X = np.empty((N, 14))
         x = np.zeros(14)
         # start on the road: unsprung and body at their static positions over r[0]
@@ -155,7 +156,7 @@ class FullCarPlant:
         off = (v.cg_to_left_m - v.cg_to_right_m) / 2.0
         accel_z = acc[:, 0] + v.front_axle_m * acc[:, 1] + off * acc[:, 2]
         if loaded:                               # the body-fixed sensor tilts with the body
-            accel_z = accel_z - accel_xy[:, 0] * zb[:, 1] - accel_xy[:, 1] * zb[:, 2]
+            accel_z = accel_z - axy[:, 0] * zb[:, 1] - axy[:, 1] * zb[:, 2]
         tyre = kt * (r - zu) + ct * (rdot - zud) + Fcorr_all
         return PlantOutputs(defl=defl, accel_z=accel_z, roll_rate=zbd[:, 2], pitch_rate=zbd[:, 1],
                             hub_vel=zud, tyre_force=tyre)
@@ -182,7 +183,8 @@ class PlantStepper:
         A, B, Phi, Gd = p._mats[mode]
         Gu, Gf = Gd[:, :8], Gd[:, 8:]
         Gm, Bm = p._gm[mode], p.Bm
-        M = None if accel_xy is None else p.moments(accel_xy)
+        axy = None if accel_xy is None else np.asarray(accel_xy, float)
+        M = None if axy is None else p.moments(axy)
         v = p.vehicle
         kt, ct = v.tire_stiffness_n_per_m, v.tire_damping_ns_per_m
         x = self.x
@@ -193,9 +195,9 @@ class PlantStepper:
             ft = kt * (r[k] - x[3:7]) + ct * (rdot[k] - x[10:14]) + p.static_load
             fc = np.where(ft < 0.0, -ft, 0.0)
             acc_sum += A[7:10] @ x + B[7:10] @ np.concatenate([u, fc])
-            if M is not None:
+            if M is not None and axy is not None:
                 acc_sum += Bm[7:10] @ M[k]
-                tilt -= accel_xy[k, 0] * x[1] + accel_xy[k, 1] * x[2]
+                tilt -= axy[k, 0] * x[1] + axy[k, 1] * x[2]
             x = Phi @ x + Gu @ u + Gf @ fc
             if M is not None:
                 x = x + Gm @ M[k]
