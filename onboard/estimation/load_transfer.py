@@ -48,6 +48,8 @@ class LoadTransfer:
         self._v: float | None = None
         self._ax = 0.0
         self._yaw = 0.0
+        self._ax_out = 0.0
+        self._ay_out = 0.0
 
     @property
     def accel_xy(self) -> tuple[float, float]:
