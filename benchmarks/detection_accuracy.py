@@ -158,9 +158,12 @@ def pipeline_config(name: str, model: str = "") -> PipelineConfig:
     decision)."""
     name, *extras = name.split("+")
     lt = "lt" in extras
-    fw = [float(x[2:]) for x in extras if x.startswith("fw")]
     if set(extras) - {"lt"} - {x for x in extras if x.startswith("fw")}:
         raise ValueError(f"pipeline suffixes are +lt and +fwX, got {'+'.join(extras)!r}")
+    try:
+        fw = [float(x[2:]) for x in extras if x.startswith("fw")]
+    except ValueError:
+        raise ValueError(f"+fwX takes a number X (the force states' intensity), got {'+'.join(extras)!r}") from None
     name, _, at = name.partition("@")
     est, _, decision = name.partition("-")
     cfg = PipelineConfig().with_estimator(est)
@@ -387,6 +390,11 @@ def main() -> None:
                 log.warning("--seed0 %d: drives %d-%d overlap %s's training drives (seeds %d-%d)", s0,
                             s0, s0 + args.drives - 1, name, lo, hi)
     pipelines = args.estimators.split(",") + [f"jdp-learned@{p:g}" for p in args.operating_points]
+    for name in pipelines:                  # a bad name or suffix is refused here, not in a worker
+        try:
+            pipeline_config(name, args.model)
+        except (ValueError, ConfigError) as e:
+            ap.error(f"--estimators {name!r}: {e}")
     try:
         v = load_vehicle(args.vehicle)
         if args.defl:

@@ -283,3 +283,18 @@ def test_force_states_are_one_per_measured_front_corner_and_bad_intensities_are_
     assert augment(build_halfcar(v), EstimatorConfig(force_walk=0.0)).n_force == 0
     with pytest.raises(ConfigError, match="force_walk"):
         EstimatorConfig(force_walk=-1.0)
+
+
+@pytest.mark.parametrize("name, says", [("jdp+xy", "suffixes"), ("jdp+fwabc", "a number"),
+                                        ("jdp+fw-1", "force_walk"), ("foo", "estimator.kind")])
+def test_detection_accuracy_refuses_a_bad_pipeline_name_before_it_runs(name, says):
+    """``--estimators`` names with a bad +lt/+fwX suffix, a non-number or a negative intensity, or an
+    unknown estimator, are refused by the benchmark with the reason, not in a worker's traceback."""
+    import subprocess
+    import sys
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[1]
+    r = subprocess.run([sys.executable, str(root / "benchmarks" / "detection_accuracy.py"), "--drives", "1",
+                        "--ceiling", "0", "--urban", "--estimators", f"jdp,{name}"],
+                       capture_output=True, text=True, cwd=root, timeout=120)
+    assert r.returncode == 2 and says in r.stderr and "Traceback" not in r.stderr, r.stderr

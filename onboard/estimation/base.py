@@ -188,9 +188,9 @@ class StateEstimator(ABC):
         i = 4 + len(m.bias_outputs)
         return m.force_to_u @ self._state()[i:i + m.n_force]
 
+    @abstractmethod
     def _state(self) -> np.ndarray:
-        """The full augmented state estimate."""
-        raise NotImplementedError
+        """The full augmented state estimate ``[x; b; f]``."""
 
     @property
     @abstractmethod
