@@ -56,6 +56,12 @@ class PipelineConfig:
     detector: DetectorConfig = field(default_factory=DetectorConfig)
     roughness: RoughnessConfig = field(default_factory=RoughnessConfig)
 
+    def __post_init__(self) -> None:
+        if self.estimator.kind == "jdp" and self.estimator.settle_s > self.runtime.warmup_s:
+            raise ConfigError(f"estimator.settle_s ({self.estimator.settle_s} s) must not exceed runtime.warmup_s "
+                              f"({self.runtime.warmup_s} s): the JDP restarts from its settled state at the end of "
+                              f"the window, and detection would see the jump")
+
     def with_estimator(self, kind: str) -> "PipelineConfig":
         return dataclasses.replace(self, estimator=dataclasses.replace(self.estimator, kind=kind))
 

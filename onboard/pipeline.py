@@ -219,8 +219,13 @@ class OnboardPipeline:
         if self.load is not None:
             u = self.load.step(vals["VehicleSpeed"][0], *self._wheels(vals))
         x_hat = self.estimator.step(y, mode, u)
+        rerun = self.estimator.take_rerun()
+        if rerun:                   # the settling window's end: the observer goes over it again
+            self.observer.reset()
+            for xr, mr, ur, fr in rerun[:-1]:
+                self.observer.step(xr, mr, self._observer_input(ur, fr))
         if self._forces:            # what the estimator holds of a steady force, beside the known input
-            u = self.estimator.force if u is None else u + self.estimator.force
+            u = self._observer_input(u, self.estimator.force)
         w_hat = self.observer.step(x_hat, mode, u)
         out.active = True
         out.x_hat = x_hat
@@ -244,6 +249,13 @@ class OnboardPipeline:
         if self._pending:
             out.reports = self._resolve(t, final=False)
         return out
+
+    def _observer_input(self, u: np.ndarray | None, force: np.ndarray) -> np.ndarray | None:
+        """The observer's known input: the load transfer's ``u`` (if any) plus, with force states,
+        the force the estimator holds."""
+        if not self._forces:
+            return u
+        return force if u is None else u + force
 
     def _pause(self, t: float, vals: Mapping[str, SignalValue], out: TickOutput) -> TickOutput:
         """A required signal is stale or missing: detection pauses (the roughness integral restarts);

@@ -216,7 +216,9 @@ def test_requests_that_cannot_be_answered(vehicle):
 
 def test_the_error_covariance_sent_with_requests_is_what_the_jdp_achieves(vehicle):
     """The JDP's reported error sd (``jdp_error_sd``, sent in mode requests) against its actual error
-    on simulated drives: within a factor of two per state, on two road classes."""
+    on simulated drives, per state: on a class-A road at most it (and more than 0.3 of it), on class
+    C more than 0.8 of it and less than twice it. The error grows with the road's roughness; one
+    figure is conservative on smooth roads and short by less than half on rough ones."""
     cfg = PipelineConfig()
     from onboard.estimation import make_estimator
     sd_cfg = np.sqrt(np.diag(make_estimator(vehicle, cfg.estimator, 0.01).covariance))
@@ -229,4 +231,5 @@ def test_the_error_covariance_sent_with_requests_is_what_the_jdp_achieves(vehicl
         truth = np.column_stack([np.interp(t, T["t"], T[k]) for k in ("q1", "q2", "zdot_front", "thetadot")])
         sel = t > t[0] + 5.0
         sd = (X[sel] - truth[sel]).std(axis=0)
-        assert np.all(sd < 2.0 * sd_cfg) and np.all(sd > 0.4 * sd_cfg), (cls, sd, sd_cfg)
+        lo, hi = (0.3, 1.0) if cls == "A" else (0.8, 2.0)
+        assert np.all(sd <= hi * sd_cfg) and np.all(sd > lo * sd_cfg), (cls, sd, sd_cfg)

@@ -233,7 +233,7 @@ def test_a_town_drive_is_detected_by_the_default_estimator_and_by_the_load_trans
 
 def _manoeuvre_outputs(v, ax_level: float, ay_level: float, seconds: float = 16.0, start_s: float = 7.0):
     """The FL/RL car's outputs (SuspDeflFL, BodyAccelZ, RollRate) at 100 Hz on a flat road while it
-    brakes (or turns) from ``start_s`` on (after the force states' start, ``force_after_s``), built
+    brakes (or turns) from ``start_s`` on (after the estimator's settling window, ``settle_s``), built
     up over 0.3 s."""
     dt = 0.001
     plant = FullCarPlant(v, dt)

@@ -51,15 +51,18 @@ class EstimatorConfig:
     # else steady the load transfer's input does not explain (docs/estimation.md, "Braking, pulling
     # away and turning"); 0: none, the thesis's model
     force_walk: float = 2.0
-    # after a (re)start the JDP runs without the force states this long, until its bias states have
-    # settled; the force states then start from zero (an initial accelerometer bias split between
-    # bias and force excites the slow heave-velocity mode for some 15 s)
-    force_after_s: float = 5.0
+    # after a (re)start the JDP averages the measurements this long, then starts again from the
+    # steady state their means imply (biases, forces and the deflections they hold:
+    # :func:`equilibrium`) and re-runs the window from it; 0: it starts from zero (an initial
+    # accelerometer bias split between bias and force states excites the slow heave-velocity mode
+    # for some 15 s). At most ``runtime.warmup_s``: detection starts on the settled estimate.
+    settle_s: float = 2.0
     # standard deviation of the JDP estimate's error per state [q1, q2, ż, θ̇], measured against the
-    # simulator's truth (tests/test_preview.py checks it); reported to the cloud with mode requests
-    # (§5.4): the fixed-gain JDP has no error covariance of its own — Q of Theorem 3.1 bounds the
-    # error under the jump model and is ~100× larger
-    jdp_error_sd: tuple[float, float, float, float] = (0.0015, 0.0015, 0.015, 0.0045)
+    # simulator's truth: at least the error on class-A roads, at most half that on class C
+    # (tests/test_preview.py checks it); reported to the cloud with mode requests (§5.4): the
+    # fixed-gain JDP has no error covariance of its own — Q of Theorem 3.1 bounds the error under
+    # the jump model and is ~100× larger
+    jdp_error_sd: tuple[float, float, float, float] = (0.0015, 0.0015, 0.012, 0.004)
 
     def __post_init__(self) -> None:
         if self.kind not in ("jdp", "kf"):
@@ -76,8 +79,8 @@ class EstimatorConfig:
                 raise ConfigError(f"estimator.sigma_xi_by_output.{k}: not a measured output of the half-car")
             if not v > 0:
                 raise ConfigError(f"estimator.sigma_xi_by_output.{k}: must be > 0, got {v}")
-        if not self.force_after_s >= 0:
-            raise ConfigError(f"estimator.force_after_s: must be >= 0, got {self.force_after_s}")
+        if not 0 <= self.settle_s <= 10:
+            raise ConfigError(f"estimator.settle_s: must be in [0, 10] s, got {self.settle_s}")
         if not self.force_walk >= 0:
             raise ConfigError(f"estimator.force_walk: must be >= 0 (0: no force states), got {self.force_walk}")
         for k, v in self.bias_walk.items():
@@ -142,6 +145,25 @@ def augment(model: HalfCarModel, cfg: EstimatorConfig) -> AugmentedModel:
     return AugmentedModel(model, A, G, Gb, C, model.D.copy(), tuple(biased), Bu, model.Du.copy(), nf, to_u)
 
 
+def equilibrium(m: AugmentedModel, y_mean: np.ndarray, u_mean: np.ndarray | None, sd: np.ndarray) -> np.ndarray:
+    """The steady state ``[x; b; f]`` of the augmented model (3.3) that best explains the mean
+    measurements ``y_mean`` (and mean known input ``u_mean``) of a still or steadily loaded car on a
+    level road (w = 0): the body at rest, ``A x + B_u u = 0`` exactly over the half-car's rows, then
+    ``C x + D_u u ≈ y_mean`` in least squares weighted by ``1/sd`` (σ_ξ per output).  With force
+    states the system is square: the biases are the mean accelerometer and roll-rate readings, the
+    forces those that hold the mean deflections.  Without them the deflections cannot be held (the
+    springs return the body to zero) and only the biases are set."""
+    from scipy.linalg import lstsq, null_space
+    n = m.base.n
+    Ad = m.A[:n]
+    u = np.zeros(m.Bu.shape[1]) if u_mean is None else np.asarray(u_mean, float)
+    zp = lstsq(Ad, -(m.Bu[:n] @ u))[0]             # a particular solution of the half-car's rows
+    N = null_space(Ad)                              # the states the half-car leaves free at rest
+    r = (np.asarray(y_mean, float) - m.C @ zp - m.Du @ u) / sd
+    a = lstsq((m.C @ N) / sd[:, None], r)[0]
+    return zp + N @ a
+
+
 class StateEstimator(ABC):
     """A discrete-time estimator of the half-car states at a fixed period.
 
@@ -187,6 +209,13 @@ class StateEstimator(ABC):
             return np.zeros(2)
         i = 4 + len(m.bias_outputs)
         return m.force_to_u @ self._state()[i:i + m.n_force]
+
+    def take_rerun(self) -> list[tuple[np.ndarray, int, np.ndarray | None, np.ndarray]] | None:
+        """Once, on the tick a settling window ends (``settle_s``, the JDP): that window's ticks as
+        estimated again from its settled start, as ``(x̂, mode, u, force)`` per tick, the last being
+        this tick's; what follows the estimator (the observer) runs them again so that it goes on
+        from them without a jump.  None on every other tick and for estimators without one."""
+        return None
 
     @abstractmethod
     def _state(self) -> np.ndarray:

@@ -29,7 +29,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import solve_continuous_are
 
-from onboard.estimation.base import AugmentedModel, EstimatorConfig, StateEstimator, sigma_xi_diag
+from onboard.estimation.base import AugmentedModel, EstimatorConfig, StateEstimator, equilibrium, sigma_xi_diag
 from onboard.estimation.discretize import FohStep, foh
 
 
@@ -62,17 +62,9 @@ class JDPEstimator(StateEstimator):
         self.q_bounds: list[np.ndarray] = []   # Q[:4, :4] of Theorem 3.1 per mode (an error bound)
         super().__init__(vehicle, cfg, period_s)
         self._filters = [self._filter(m, keep=True) for m in self.models]
-        # with force states: the same filters without them, run for force_after_s after a (re)start
-        self._plain: list[FohStep] = []
-        if self.models[0].n_force:
-            from dataclasses import replace
-            from onboard.estimation.base import augment
-            from onboard.halfcar import build_halfcar
-            plain_cfg = replace(cfg, force_walk=0.0)
-            self._plain = [self._filter(augment(build_halfcar(vehicle, mo), plain_cfg))
-                           for mo in range(vehicle.n_modes)]
-        self._hold_ticks = int(round(cfg.force_after_s / period_s)) if self._plain else 0
         self._ne = self.models[0].A.shape[0]
+        self._settle_ticks = int(round(cfg.settle_s / period_s))
+        self._sd = sigma_xi_diag(self.outputs, cfg)
         self.reset()
 
     def _filter(self, m: AugmentedModel, keep: bool = False) -> FohStep:
@@ -94,20 +86,28 @@ class JDPEstimator(StateEstimator):
 
     def reset(self) -> None:
         self._x = np.zeros(getattr(self, "_ne", 4 + 2))
-        for f in (*getattr(self, "_filters", ()), *getattr(self, "_plain", ())):
+        for f in getattr(self, "_filters", ()):
             f.reset()
         self._last: FohStep | None = None
-        self._hold = getattr(self, "_hold_ticks", 0)
+        #: the settling window's measurements (y, mode, u), until it ends (then None)
+        self._window: list[tuple[np.ndarray, int, np.ndarray | None]] | None = \
+            [] if getattr(self, "_settle_ticks", 0) else None
+        self._rerun: list[tuple[np.ndarray, int, np.ndarray | None, np.ndarray]] | None = None
 
     def step(self, y: np.ndarray, mode: int, u: np.ndarray | None = None) -> np.ndarray:
-        plain = self._hold > 0
-        if plain:
-            self._hold -= 1
-        f = (self._plain if plain else self._filters)[mode]
+        self._rerun = None
+        win = self._window
+        if win is not None:
+            win.append((y.copy(), mode, None if u is None else np.array(u, float)))
+            if len(win) >= self._settle_ticks:
+                return self._settle(win)
+        return self._advance(y, mode, u)
+
+    def _advance(self, y: np.ndarray, mode: int, u: np.ndarray | None) -> np.ndarray:
+        f = self._filters[mode]
         if f is not self._last:
-            # the start, a mode change or the force states' start: this filter takes over the state (the
-            # force states from zero) and the last input
-            f.reset(self._x[:f.n], None if self._last is None else self._last.u_prev)
+            # the start or a mode change: this filter takes over the state and the last input
+            f.reset(self._x, None if self._last is None else self._last.u_prev)
             self._last = f
         slot = f.u_slot
         p = len(y)
@@ -115,9 +115,31 @@ class JDPEstimator(StateEstimator):
         slot[p] = 1.0
         if self.cfg.load_transfer:
             slot[p + 1:] = 0.0 if u is None else u
-        x = f.advance()
-        self._x = np.concatenate([x, np.zeros(self._ne - f.n)]) if plain else x
+        self._x = f.advance()
         return self._x[:4]
+
+    def _settle(self, win: list[tuple[np.ndarray, int, np.ndarray | None]]) -> np.ndarray:
+        """End of the settling window: start again from the steady state its mean measurements imply
+        (:func:`~onboard.estimation.base.equilibrium`) and run the window's ticks from there.  The
+        window's own estimates (from zero) only stood in for it during the warm-up."""
+        self._window = None
+        y_mean = np.mean([w[0] for w in win], axis=0)
+        u_mean = np.mean([w[2] for w in win], axis=0) if self.cfg.load_transfer and win[0][2] is not None else None
+        x0 = equilibrium(self.models[win[0][1]], y_mean, u_mean, self._sd)
+        for f in self._filters:
+            f.reset()
+        self._last = None
+        self._x = x0
+        rerun = []
+        for y, mode, u in win:
+            x = self._advance(y, mode, u)
+            rerun.append((x, mode, u, self.force))
+        self._rerun = rerun
+        return x
+
+    def take_rerun(self) -> list[tuple[np.ndarray, int, np.ndarray | None, np.ndarray]] | None:
+        rerun, self._rerun = self._rerun, None
+        return rerun
 
     @property
     def bias(self) -> dict[str, float]:
