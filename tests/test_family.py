@@ -67,7 +67,7 @@ def test_a_family_drive_is_its_own_car_on_the_same_road():
     from replay.sim.train_detector import _collect_job
     lay = WindowLayout()
     job = lambda k, fam: _collect_job((k, 7000, 40.0, 0.2, None, lay, ("envelope",), (1.0, 1.0), None, False, "ABC",
-                                       (0.0, 0.0), None, fam, (), None))
+                                       (0.0, 0.0), None, fam, (), None, 0.0))
     same, drawn = job(0, None), job(0, FamilySpread())
     assert drawn.truth_kind == same.truth_kind and len(drawn.truth_s) > 0
     assert len(drawn.s) > 5 and not (drawn.X.shape == same.X.shape and np.allclose(drawn.X, same.X))

@@ -312,13 +312,34 @@ def test_training_drives_sample_the_deflections_late_when_asked():
     assert drawn == [training_spec(k, 1000, 60.0, defl_delay_s=(0.001, 0.006)).defl_delay_s for k in range(20)]
 
 
+def test_training_drives_are_driven_in_town_in_pairs_when_asked(tmp_path):
+    """--town SHARE: that share of the recipe's drive pairs (2j, 2j + 1: the plant nominal and off)
+    drive in town with the body loaded, the same pairs every time; the rest stay on the open road.
+    A town drive collects candidates and true anomalies as an open-road one does. A share outside
+    [0, 1] is refused."""
+    from onboard.cli import main
+    from replay.sim.train_detector import _collect_job, training_spec
+    assert all(training_spec(k, 1000, 60.0).urban is None for k in range(40))
+    town = [training_spec(k, 1000, 60.0, town=0.25).urban is not None for k in range(400)]
+    assert all(town[2 * j] == town[2 * j + 1] for j in range(200))
+    assert 0.17 < np.mean(town) < 0.33
+    assert town == [training_spec(k, 1000, 60.0, town=0.25).urban is not None for k in range(400)]
+    assert all(training_spec(k, 1000, 60.0, town=1.0).loads for k in range(10))
+    lay = WindowLayout()
+    d = _collect_job((0, 7000, 60.0, 0.2, None, lay, ("envelope",), (1.0, 1.0), None, False, "ABC",
+                      (0.0, 0.0), None, None, (), None, 1.0))
+    assert len(d.truth_s) >= 3 and len(d.s) > len(d.truth_s)
+    for share in ("1.5", "-0.1", "nan"):
+        assert main(["sim", "train-detector", "--town", share, "--out", str(tmp_path / "m.npz")]) == 2
+
+
 def test_trainer_can_give_the_runtime_each_drives_true_plant():
     """--runtime-knows-plant (a diagnostic): the runtime of a plant-off drive runs on its true plant,
     so its features change and its truth does not; a nominal drive is the same either way."""
     from replay.sim.train_detector import _collect_job
     lay = WindowLayout()
     job = lambda k, knows: _collect_job((k, 7000, 40.0, 0.2, None, lay, ("envelope",), (1.0, 1.0), None, knows, "ABC",
-                                                (0.0, 0.0), None, None, (), None))
+                                                (0.0, 0.0), None, None, (), None, 0.0))
     off, off_known = job(1, False), job(1, True)           # odd drives have the plant off
     assert np.allclose(off.truth_s, off_known.truth_s) and off.truth_kind == off_known.truth_kind
     assert len(off.s) > 5 and not (off.X.shape == off_known.X.shape and np.allclose(off.X, off_known.X))

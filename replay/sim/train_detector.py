@@ -58,6 +58,7 @@ from onboard.vehicle import Vehicle, load_vehicle
 from replay.logs import drive_frames
 from replay.sim.drive import DriveSpec, simulate_drive
 from replay.sim.family import FamilySpread, draw_car
+from replay.sim.urban import UrbanSpec
 
 log = logging.getLogger(__name__)
 
@@ -118,24 +119,27 @@ def drive_mode(k: int, modes: tuple[int, ...], renderings: tuple[str, ...] = ("e
 def training_spec(k: int, seed0: int, duration_s: float, renderings: tuple[str, ...] = ("envelope",),
                   noise: tuple[float, float] = (1.0, 1.0), road_classes: str = ROAD_CLASSES,
                   defl_delay_s: tuple[float, float] = (0.0, 0.0),
-                  damping_modes: tuple[int, ...] = ()) -> DriveSpec:
+                  damping_modes: tuple[int, ...] = (), town: float = 0.0) -> DriveSpec:
     """Drive ``k``: road class ``road_classes[k % n]`` (A, B, C in turn by default; an odd number of
     them, so each meets the plant nominal and off); pothole rendering ``renderings[(k // 2) % n]`` (so
     each comes with the plant nominal and off); sensor noise scaled by a factor drawn in ``noise``;
     the deflections sampled after the body sensors by a delay drawn in ``defl_delay_s`` (seconds: a
     car whose suspension ECU samples on its own clock, ``DriveSpec.defl_delay_s``); the damping mode
-    :func:`drive_mode` gives."""
+    :func:`drive_mode` gives; with ``town`` (a share in [0, 1]), drives ``2j`` and ``2j + 1`` (the
+    same recipe with the plant nominal and off) are driven in town, stops and turns with the body
+    loaded (:class:`~replay.sim.urban.UrbanSpec`), with that probability."""
     if not road_classes or len(road_classes) % 2 == 0:
         raise ValueError(f"road classes: an odd number of them (drive k's plant is off for odd k), got {road_classes!r}")
     scale = float(np.random.default_rng(seed0 + k + 555).uniform(*noise)) if noise[1] > noise[0] else noise[0]
     lo, hi = defl_delay_s
     delay = float(np.random.default_rng(seed0 + k + 999).uniform(lo, hi)) if hi > lo else lo
     base = DriveSpec()
+    urban = UrbanSpec() if town > 0 and np.random.default_rng(seed0 + k // 2 + 4242).uniform() < town else None
     return DriveSpec(duration_s=duration_s, seed=seed0 + k, speed_range_mps=(5, 25),
                      road_class=road_classes[k % len(road_classes)],
                      pothole_model=renderings[(k // 2) % len(renderings)], accel_noise=base.accel_noise * scale,
                      roll_noise=base.roll_noise * scale, defl_noise=base.defl_noise * scale, defl_delay_s=delay,
-                     damping_mode=drive_mode(k, damping_modes, renderings, road_classes))
+                     damping_mode=drive_mode(k, damping_modes, renderings, road_classes), urban=urban)
 
 
 def collect_drive(spec: DriveSpec, plant: Vehicle, vehicle: Vehicle, cfg: PipelineConfig,
@@ -168,19 +172,19 @@ def collect_drive(spec: DriveSpec, plant: Vehicle, vehicle: Vehicle, cfg: Pipeli
 
 def _collect_job(args) -> DriveCandidates:
     k, seed0, duration, off, vehicle_path, layout, renderings, noise, bank, knows_plant, classes, delay, rear, \
-        family, modes, mode_banks = args
+        family, modes, mode_banks, town = args
     with quieter():
         return _collect(k, seed0, duration, off, vehicle_path, layout, renderings, noise, bank, knows_plant, classes,
-                        delay, rear, family, modes, mode_banks)
+                        delay, rear, family, modes, mode_banks, town)
 
 
 def _collect(k, seed0, duration, off, vehicle_path, layout, renderings, noise, bank, knows_plant, classes, delay,
-             rear, family, modes=(), mode_banks=None) -> DriveCandidates:
+             rear, family, modes=(), mode_banks=None, town=0.0) -> DriveCandidates:
     base = load_vehicle(vehicle_path)
     # family: drive k is its own car, drawn around the file; that car is its runtime's vehicle file
     car = draw_car(base, np.random.default_rng(seed0 + k + FAMILY_SEED), family) if family is not None else base
     plant = plant_off(car, off, np.random.default_rng(seed0 + k + 7777)) if (off and k % 2) else car
-    spec = training_spec(k, seed0, duration, renderings, noise, classes, delay, modes)
+    spec = training_spec(k, seed0, duration, renderings, noise, classes, delay, modes, town)
     # knows_plant: the runtime is given the drive's true plant as its vehicle file (the estimator's
     # gains, observer and c_s fit the car; the bank stays the file's), as detection_accuracy.py's
     # --runtime-knows-plant: the decision an ideal plant identification would be trained for
@@ -352,13 +356,14 @@ def collect(n: int, seed0: int, duration: float, off: float, vehicle_path: str |
             runtime_knows_plant: bool = False, start: int = 0,
             road_classes: str = ROAD_CLASSES, defl_delay_s: tuple[float, float] = (0.0, 0.0),
             rear_bank: TemplateBank | None = None, family: FamilySpread | None = None,
-            damping_modes: tuple[int, ...] = (), mode_banks: dict[int, ModeBanks] | None = None
-            ) -> list[DriveCandidates]:
+            damping_modes: tuple[int, ...] = (), mode_banks: dict[int, ModeBanks] | None = None,
+            town: float = 0.0) -> list[DriveCandidates]:
     """Candidates of drives ``start`` … ``n - 1`` of the recipe; with ``family``, each drive's car is
     drawn around the vehicle file (:func:`~replay.sim.family.draw_car`); with ``damping_modes``, each
-    drive runs in the mode :func:`drive_mode` gives, judged with that mode's banks (``mode_banks``)."""
+    drive runs in the mode :func:`drive_mode` gives, judged with that mode's banks (``mode_banks``); with
+    ``town``, that share of drive pairs is driven in town (:func:`training_spec`)."""
     args = [(k, seed0, duration, off, vehicle_path, layout, renderings, noise, bank, runtime_knows_plant,
-             road_classes, defl_delay_s, rear_bank, family, damping_modes, mode_banks)
+             road_classes, defl_delay_s, rear_bank, family, damping_modes, mode_banks, town)
             for k in range(start, n)]
     from tqdm import tqdm
     with ProcessPoolExecutor(max_workers=jobs) as ex:
@@ -421,6 +426,10 @@ def add_parser(sub) -> None:
                    help="the ISO 8608 classes drive k takes in turn, LETTERS[k mod n] (default ABC, the shipped "
                         "models'; an odd number, so each class meets both plants; e.g. C for extra rough-road "
                         "drives: benchmarks/extra_drives.py)")
+    t.add_argument("--town", type=float, default=0.0, metavar="SHARE",
+                   help="this share of the drives (pairs of the same recipe, plant nominal and off) are driven in "
+                        "town: stops every 250-600 m, braking, pulling away and right-angle turns, the body loaded "
+                        "by them (replay/sim/urban.py); 0 (the default, as the shipped models): all on the open road")
     t.add_argument("--defl-delay", default="0", metavar="MS[,HI]",
                    help="the car's deflections sampled this many ms after its body sensors (a suspension ECU "
                         "on its own clock): the drives and the bank are simulated so; LO,HI draws each drive's "
@@ -599,6 +608,8 @@ def cmd_train_detector(args: argparse.Namespace) -> int:
         raise ValueError(f"--precision: must be in [0.5, 1), got {args.precision}")
     if not (args.duration >= 30.0 and 0.0 <= args.off < 1.0 and args.jobs >= 1):
         raise ValueError("--duration must be >= 30 s, --off in [0, 1), --jobs >= 1")
+    if not (math.isfinite(args.town) and 0.0 <= args.town <= 1.0):
+        raise ValueError(f"--town: a share of the drives in [0, 1], got {args.town}")
     if not (math.isfinite(args.c0) and 0.0 < args.c0 < 10.0):
         raise ValueError(f"--c0: a fraction of th2 in (0, 10), got {args.c0}")
     from replay.sim.road import ISO8608_GD0
@@ -684,13 +695,14 @@ def cmd_train_detector(args: argparse.Namespace) -> int:
            (f"deflections late {delay_s}",) if delay_s[1] > 0 else ()) + (
            (f"rear bank {bank_digest(rear)}",) if rear is not None else ()) + (
            (f"family {family.describe()}",) if family is not None else ()) + (
+           (f"town {args.town:g}",) if args.town > 0 else ()) + (
            (f"damping modes {modes}",) + tuple(f"mode {m} banks {bank_digest(f)} {bank_digest(r)}"
                                                for m, (f, r) in sorted(mode_banks.items())) if modes else ())
     drives = collect_cached(args.cache, key, args.drives, args.seed0, args.duration, args.off, args.vehicle,
                             layout, args.jobs, renderings=renderings, noise=noise, bank=bank,
                             runtime_knows_plant=args.runtime_knows_plant, road_classes=road_classes,
                             defl_delay_s=delay_s, rear_bank=rear, family=family, damping_modes=modes,
-                            mode_banks=mode_banks or None)
+                            mode_banks=mode_banks or None, town=args.town)
     models, figures = train(drives, layout, args.precision,
                             training={"renderings": ",".join(renderings), "noise": args.noise,
                                       "seed0": str(args.seed0), "plant_off": str(args.off),
@@ -699,7 +711,8 @@ def cmd_train_detector(args: argparse.Namespace) -> int:
                             | ({"defl_delay_ms": args.defl_delay} if delay_s[1] > 0 else {})
                             | ({"runtime_knows_plant": "true"} if args.runtime_knows_plant else {})
                             | ({"family": family.describe()} if family is not None else {})
-                            | ({"damping_modes": ",".join(map(str, modes))} if modes else {}),
+                            | ({"damping_modes": ",".join(map(str, modes))} if modes else {})
+                            | ({"town": f"{args.town:g}"} if args.town > 0 else {}),
                             estimator_outputs=estimator_outputs(vehicle),
                             extra_meta=({"bank.damping_mode": str(vehicle.default_mode),
                                          "bank.modes": ",".join(map(str, sorted({vehicle.default_mode, *mode_banks}))),
