@@ -196,8 +196,15 @@ def test_a_braking_dive_runs_the_road_estimate_away_unless_the_load_transfer_is_
         cfg = dataclasses.replace(EstimatorConfig(kind=kind), load_transfer=known, force_walk=0.0)
         est = make_estimator(v, cfg, T)
         obs = InputObserver(v, 60.0, T, known_inputs=known)
-        w = np.array([obs.step(est.step(y[k], 2, u_true[k]), 2, u_true[k]) for k in range(len(idx))])
-        peaks[known] = float(np.abs(w).max())
+        w = []
+        for k in range(len(idx)):
+            x = est.step(y[k], 2, u_true[k])
+            rerun = est.take_rerun()
+            if rerun:           # the settling window's end: the observer goes over it again, as the pipeline's
+                obs.reset()
+                w = w[:len(w) - len(rerun) + 1] + [obs.step(xr, mr, ur) for xr, mr, ur, _ in rerun[:-1]]
+            w.append(obs.step(x, 2, u_true[k]))
+        peaks[known] = float(np.abs(np.array(w)).max())
     assert np.abs(out.defl[:, 0]).max() > 0.008                   # the dive is there
     assert peaks[True] < 0.15, peaks
     assert peaks[False] > (1.0 if kind == "jdp" else 2 * peaks[True]), peaks
