@@ -74,7 +74,8 @@ def build_section(cls: type, data: Any, where: str) -> Any:
     kwargs: dict[str, Any] = {}
     for key, value in data.items():
         if key not in fields:
-            raise ConfigError(f"{where}.{key}: unknown key")
+            gone = getattr(cls, "REPLACED_KEYS", {}).get(key)
+            raise ConfigError(f"{where}.{key}: unknown key" + (f" ({gone})" if gone else ""))
         default = getattr(cls(), key)
         kwargs[key] = _coerce(value, default, f"{where}.{key}")
     try:

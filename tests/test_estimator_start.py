@@ -139,3 +139,20 @@ def test_the_settling_window_is_checked_against_the_warm_up():
         PipelineConfig(runtime=RuntimeConfig(warmup_s=1.0), estimator=EstimatorConfig(settle_s=1.5))
     PipelineConfig(runtime=RuntimeConfig(warmup_s=1.0), estimator=EstimatorConfig(kind="kf", settle_s=1.5))
     PipelineConfig(runtime=RuntimeConfig(warmup_s=1.0), estimator=EstimatorConfig(settle_s=1.0))
+
+
+def test_a_config_with_the_hold_it_replaced_is_told_what_took_its_place(tmp_path):
+    """``estimator.force_after_s`` (the 5 s hold without force states, which the settled start
+    replaced) is refused, naming ``settle_s``; the settling window is read from a config file."""
+    from onboard.config import load_config
+    bad = tmp_path / "old.toml"
+    bad.write_text("[estimator]\nforce_after_s = 5.0\n")
+    with pytest.raises(ConfigError, match="force_after_s: unknown key .replaced by settle_s"):
+        load_config(bad)
+    good = tmp_path / "new.toml"
+    good.write_text("[estimator]\nsettle_s = 1.5\n")
+    assert load_config(good).estimator.settle_s == 1.5
+    late = tmp_path / "late.toml"
+    late.write_text("[estimator]\nsettle_s = 3.0\n")
+    with pytest.raises(ConfigError, match="must not exceed runtime.warmup_s"):
+        load_config(late)

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 
@@ -63,6 +64,10 @@ class EstimatorConfig:
     # fixed-gain JDP has no error covariance of its own — Q of Theorem 3.1 bounds the error under
     # the jump model and is ~100× larger
     jdp_error_sd: tuple[float, float, float, float] = (0.0015, 0.0015, 0.012, 0.004)
+
+    #: keys an earlier version read, and what took their place (named in the error a config gets)
+    REPLACED_KEYS: ClassVar[dict[str, str]] = {
+        "force_after_s": "replaced by settle_s: the JDP now starts settled, with its force states from the start"}
 
     def __post_init__(self) -> None:
         if self.kind not in ("jdp", "kf"):
