@@ -23,6 +23,12 @@ of ticks k and k+1.  One gain and one discrete filter per damping mode.
 With ``load_transfer`` the known input ``u = [F, M]`` enters as ``ẋ = A x + Γ w + B_u u``,
 ``y = C x + D w + D_u u``, so (3.8) gains ``(B_u + F D_u) u`` and the filter's input is
 ``[y; 1; u]`` (first-order hold on u as on y).
+
+The start: (3.8) from ``x̂(0) = 0`` splits an accelerometer bias between the bias and force states
+and excites the slow heave-velocity mode for some 15 s.  So for the first ``settle_s`` after each
+(re)start the filter keeps its measurements; at the window's end it starts again from the steady
+state their means imply (:func:`~onboard.estimation.base.equilibrium`) and re-runs them, handing
+the re-run ticks to :meth:`take_rerun` for the observer (docs/estimation.md, "A settled start").
 """
 from __future__ import annotations
 
@@ -125,6 +131,7 @@ class JDPEstimator(StateEstimator):
         self._window = None
         y_mean = np.mean([w[0] for w in win], axis=0)
         u_mean = np.mean([w[2] for w in win], axis=0) if self.cfg.load_transfer and win[0][2] is not None else None
+        # the statics do not depend on the damping (c_s multiplies velocities, zero at rest): any mode's model
         x0 = equilibrium(self.models[win[0][1]], y_mean, u_mean, self._sd)
         for f in self._filters:
             f.reset()
