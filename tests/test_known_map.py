@@ -146,6 +146,9 @@ def test_a_map_of_the_true_anomalies_finds_more_of_them_and_reports_nothing_else
     helped = [x.to_dict() for x in got.reports if x.known_cluster is not None]
     plain_times = {round(x.time, 3) for x in plain.reports}
     assert 0 < len(helped) <= got.pipeline.known_accepted
+    # one known anomaly helps one report: two weak candidates a few metres apart that it lowered the
+    # threshold for are one anomaly, reported once (the likelier)
+    assert len({h["known_cluster"] for h in helped}) == len(helped)
     ids = {a.cluster_id for a in known.anomalies}
     assert all(h["known_cluster"] in ids and round(h["time"], 3) not in plain_times for h in helped)
     assert all("known_cluster" not in x.to_dict() for x in plain.reports)
@@ -290,10 +293,17 @@ def map_server(tmp_path):
     import threading
     from http.server import SimpleHTTPRequestHandler, ThreadingHTTPServer
 
+    served: list[str] = []           # the paths it has answered, in order
+
     class Quiet(SimpleHTTPRequestHandler):
         def log_message(self, *a):   # noqa: ARG002
             pass
+
+        def do_GET(self):
+            super().do_GET()
+            served.append(self.path)
     srv = ThreadingHTTPServer(("127.0.0.1", 0), functools.partial(Quiet, directory=str(tmp_path)))
+    srv.served = served
     th = threading.Thread(target=srv.serve_forever, daemon=True)
     th.start()
     yield srv, f"http://127.0.0.1:{srv.server_address[1]}"
@@ -343,13 +353,21 @@ def test_the_live_runtime_refreshes_the_map_as_it_runs(map_server, tmp_path, cap
     srv, base = map_server
     url = f"{base}/clusters.geojson"
     write_map(tmp_path / "clusters.geojson", 1)
-    later = threading.Timer(0.6, write_map, (tmp_path / "clusters.geojson", 4))
+
+    def grow_after_the_first_fetch():       # not on a timer: a busy machine starts the runtime late
+        import time
+        deadline = time.monotonic() + 60.0
+        while not srv.served and time.monotonic() < deadline:
+            time.sleep(0.02)
+        time.sleep(0.1)
+        write_map(tmp_path / "clusters.geojson", 4)
+    later = threading.Thread(target=grow_after_the_first_fetch, daemon=True)
     later.start()
     ch = f"known-{uuid.uuid4().hex[:8]}"
     with caplog.at_level(logging.INFO, logger="onboard"):
         rc = main(["onboard", "run", "--interface", "virtual", "--channel", ch, "--duration", "2.0",
                    "--known-clusters", url, "--known-refresh-s", "0.3"])
-    later.join()
+    later.join(timeout=60.0)
     assert rc == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["known_map"]["fetched"] >= 2 and summary["known_map"]["applied"] >= 2

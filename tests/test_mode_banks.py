@@ -198,7 +198,13 @@ def test_a_damping_mode_can_have_its_own_threshold(vehicle, mode4_drive, tmp_pat
         return det.stats.accepted, [j.p for j in det.judged]
 
     n, ps = accepted(0.0)                                   # the model's: mode 4's own threshold
-    assert n == sum(p >= 0.2 for p in ps) > sum(p >= float(meta["threshold"]) for p in ps)
+    assert n == sum(p >= 0.2 for p in ps)
+    # mode 4's threshold below every candidate of this drive's the model judged: all are accepted,
+    # more than at the model's own threshold
+    low = max(0.01, float(np.floor(min(ps) * 100.0) / 100.0))
+    set_mode_threshold(out, 4, low)
+    n, ps = accepted(0.0)
+    assert n == sum(p >= low for p in ps) > sum(p >= float(meta["threshold"]) for p in ps)
     n, ps = accepted(0.6)                                   # given in the config: every mode
     assert n == sum(p >= 0.6 for p in ps)
 

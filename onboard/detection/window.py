@@ -517,7 +517,8 @@ class WindowDetector:
                and self._base + self._n - 1 - self._pending[0].idx >= after
                and (self.rear_bank is None or self._rear_ready(self._pending[0], s))):
             out += self._judge(self._pending.popleft())
-        if self._group and s > (max(self._group_last_s + self._nms_m, self._group_first_s + self._echo_to_m)
+        if self._group and s > (max(self._group_last_s + self._nms_m, self._group_first_s + self._echo_to_m,
+                                    self._group_first_s + self._known_hold_m())
                                 + self._lag_m + lay.peak_m):
             out += self._emit_group()
         if self.plant is not None and self._base + self._n - self._plant_next >= PLANT_BLOCK:
@@ -608,6 +609,11 @@ class WindowDetector:
         self.stats.accepted += 1
         det = det or self._detection(i, t, s, v, w, x)
         out: list[Detection] = []
+        if det.known_cluster is not None and any(g.known_cluster == det.known_cluster for _, g in self._group):
+            # the map's anomaly once more, a few metres on: one anomaly, one report (the likeliest)
+            self._group.append((p, det))
+            self._group_last_s = c.s
+            return []
         if self._group and c.s - self._group_last_s > self._nms_m:
             if c.s - self._group_first_s <= self._echo_to_m:      # the rear axle meeting the group's feature
                 self.stats.suppressed += 1
@@ -619,6 +625,14 @@ class WindowDetector:
         self._group.append((p, det))
         self._group_last_s = c.s
         return out
+
+    def _known_hold_m(self) -> float:
+        """How far past its first candidate a group that the map helped stays open: twice the map's
+        radius (``detector.known_radius_m``), so that every candidate the same known anomaly lowers the
+        threshold for joins it and only the likeliest is reported; 0 for a group the map did not help."""
+        if any(d.known_cluster is not None for _, d in self._group):
+            return 2.0 * self.cfg.known_radius_m
+        return 0.0
 
     def _emit_group(self) -> list[Detection]:
         if not self._group:
