@@ -80,6 +80,8 @@ def test_twenty_broker_restarts_during_a_stream(tmp_path, broker):
     w = _ingest(broker, store)
     reps = _reports(4000)
     p = _upload(broker, _write(tmp_path, reps), tmp_path / "outbox.db", timeout=240)
+    # the restarts begin once the stream has: a busy machine can start the uploader after 20 of them
+    assert _wait(lambda: store.count() > 0, 60), w.stats.as_dict()
     for _ in range(20):
         time.sleep(0.25)
         broker.restart()

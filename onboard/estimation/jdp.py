@@ -130,7 +130,8 @@ class JDPEstimator(StateEstimator):
         window's own estimates (from zero) only stood in for it during the warm-up."""
         self._window = None
         y_mean = np.mean([w[0] for w in win], axis=0)
-        u_mean = np.mean([w[2] for w in win], axis=0) if self.cfg.load_transfer and win[0][2] is not None else None
+        us = [w[2] for w in win if w[2] is not None]
+        u_mean = np.mean(us, axis=0) if self.cfg.load_transfer and len(us) == len(win) else None
         # the statics do not depend on the damping (c_s multiplies velocities, zero at rest): any mode's model
         x0 = equilibrium(self.models[win[0][1]], y_mean, u_mean, self._sd)
         for f in self._filters:
