@@ -91,7 +91,8 @@ def cmd_onboard_replay(args: argparse.Namespace) -> int:
                 fh.write(json.dumps(s.to_dict(cfg.runtime.vehicle_id)) + "\n")
     if args.plot:
         from onboard.plotting import plot_traces
-        p = plot_traces(args.plot, res.traces, res.reports, title=f"{path.name}: {cfg.estimator.kind.upper()} estimator")
+        p = plot_traces(args.plot, res.traces, res.reports, title=f"{path.name}: {cfg.estimator.kind.upper()} estimator",
+                        warmup_s=cfg.runtime.warmup_s)
         log.info("plot written to %s", p)
     summary = res.summary()
     summary["estimator"] = cfg.estimator.kind
@@ -154,7 +155,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
         for r in res.reports:
             fh.write(r.to_json() + "\n")
     png = plot_traces(out / "traces.png", res.traces, res.reports, sim.truth_traces,
-                      title=f"demo drive (seed {args.seed}): JDP estimator + input observer")
+                      title=f"demo drive (seed {args.seed}): JDP estimator + input observer",
+                      warmup_s=cfg.runtime.warmup_s)
     sc = score(sim.truth_features, [r.to_dict() for r in res.reports])
     print(f"drive: {args.duration:.0f} s, {sum(f['anomaly'] for f in sim.truth_features)} anomalies, "
           f"{sum(not f['anomaly'] for f in sim.truth_features)} confounders")

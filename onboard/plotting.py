@@ -7,8 +7,10 @@ import numpy as np
 
 
 def plot_traces(path: str | Path, traces: dict[str, np.ndarray], reports: list, truth: dict | None = None,
-                title: str = "") -> Path:
-    """Estimated road velocity inputs v̂₁/v̂₂ and states over time, with detections marked."""
+                title: str = "", warmup_s: float = 0.0) -> Path:
+    """Estimated road velocity inputs v̂₁/v̂₂ and states over time, with detections marked.  With
+    ``warmup_s`` (``runtime.warmup_s``) the start's warm-up is shaded: the estimator settles there
+    (``estimator.settle_s``) and detection does not run, so its traces are stand-ins."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -46,6 +48,13 @@ def plot_traces(path: str | Path, traces: dict[str, np.ndarray], reports: list, 
         ax.plot(truth["t"] - t0, truth["q2"] * 100, lw=0.5, ls="--", color="C1", alpha=0.6)
     ax.set_ylabel("states")
     ax.set_xlabel("time (s)")
+    active = np.flatnonzero(np.isfinite(w[:, 0]))
+    if warmup_s > 0 and len(active):
+        start = t[active[0]] - t0
+        for a in axes:
+            a.axvspan(start, start + warmup_s, color="0.85", alpha=0.6, lw=0, zorder=0)
+        axes[2].annotate("warm-up: the estimator settles", (start, axes[2].get_ylim()[0]), fontsize=6,
+                         va="bottom")
     ax.legend(loc="upper right", fontsize=8, ncol=4)
     fig.suptitle(title or "JDP estimator and input observer")
     fig.tight_layout()
