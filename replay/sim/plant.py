@@ -7,7 +7,10 @@ linear tyre force would fall below minus the static load a correction force
 cancels it.  Inputs are the enveloped road heights (see
 :func:`replay.sim.road.envelope`) under each wheel.  The linear part is
 discretised exactly (zero-order hold) at the simulation step; the lift-off
-correction is applied per step.
+correction is applied per step.  Where the tyres hold (nearly every step) the
+recursion is linear and time-invariant and is taken in closed form, one
+first-order recursion per eigenvalue of Φ; the steps around a lift-off are taken
+one at a time (:meth:`FullCarPlant.simulate`; ``benchmarks/plant_speed.py``).
 
 Where the car speeds up, brakes or turns (``accel_xy``: its longitudinal and lateral acceleration)
 the tyres' ground forces, acting a CG height below the body's CG, pitch and roll it: the body takes
@@ -21,6 +24,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.signal import lfilter
 
 from onboard.estimation.discretize import zoh
 from onboard.vehicle import Vehicle
@@ -64,6 +68,17 @@ class FullCarPlant:
         self.Bm[8, 0] = 1.0 / v.pitch_inertia
         self.Bm[9, 1] = 1.0 / v.roll_inertia_kgm2
         self._gm = [zoh(A, self.Bm, dt)[1] for A, _, _, _ in self._mats]
+        # Φ's eigenbasis per mode, for the closed form of the steps where the tyres hold (_linear_run)
+        self._eig = [self._eigen(Phi) for _, _, Phi, _ in self._mats]
+
+    @staticmethod
+    def _eigen(Phi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Eigenvalues, eigenvectors and their inverse of ``Φ`` (distinct for a damped car; a basis
+        too ill-conditioned to trust is refused)."""
+        lam, V = np.linalg.eig(Phi)
+        if np.linalg.cond(V) > 1e8:
+            raise ValueError("the plant's transition matrix has no well-conditioned eigenbasis")
+        return lam, V, np.linalg.inv(V)
 
     def _build(self, cs: float):
         v = self.vehicle
@@ -115,29 +130,13 @@ class FullCarPlant:
         v = self.vehicle
         kt, ct = v.tire_stiffness_n_per_m, v.tire_damping_ns_per_m
         U = np.hstack([r, rdot])
-        Fc = np.zeros(4)
-        lift = np.zeros(N, bool)
         Fcorr_all = np.zeros((N, 4))
-        cur = -1
-        for k in range(N):
-            m = modes[k]
-            if m != cur:
-                A, B, Phi, Gd = self._mats[m]
-                Gu = Gd[:, :8]
-                Gf = Gd[:, 8:]
-                Gm = self._gm[m]
-                cur = m
-            X[k] = x
-            ft = kt * (r[k] - x[3:7]) + ct * (rdot[k] - x[10:14]) + self.static_load
-            if ft.min() < 0.0:
-                Fc = np.where(ft < 0.0, -ft, 0.0)
-                lift[k] = True
-                Fcorr_all[k] = Fc
-                x = Phi @ x + Gu @ U[k] + Gf @ Fc
-            else:
-                x = Phi @ x + Gu @ U[k]
-            if loaded:
-                x = x + Gm @ Mxy[k]
+        # runs of one damping mode; within each, linear stretches in closed form and the steps
+        # around a lift-off one at a time (:meth:`_linear_run`, :meth:`_stepwise`)
+        cuts = np.flatnonzero(np.diff(modes)) + 1
+        for k0, k1 in zip(np.r_[0, cuts], np.r_[cuts, N]):
+            x = self._mode_run(int(modes[k0]), x, int(k0), int(k1), r, rdot, U, Mxy if loaded else None,
+                               X, Fcorr_all)
         # outputs
         zb = X[:, :3]
         zu = X[:, 3:7]
@@ -161,6 +160,100 @@ class FullCarPlant:
         return PlantOutputs(defl=defl, accel_z=accel_z, roll_rate=zbd[:, 2], pitch_rate=zbd[:, 1],
                             hub_vel=zud, tyre_force=tyre)
 
+    #: steps taken one at a time after a lift-off before the closed form resumes
+    STEPWISE_STEPS = 64
+    #: the longest stretch taken in closed form at once (a lift-off wastes at most the rest of one)
+    LINEAR_CHUNK = 4096
+
+    def _forced(self, m: int, U: np.ndarray, M: np.ndarray | None) -> np.ndarray:
+        """The state increments of the road and load-transfer inputs, ``Gu·u_k (+ Gm·M_k)``, per step."""
+        Gu = self._mats[m][3][:, :8]
+        W = U @ Gu.T
+        return W if M is None else W + M @ self._gm[m].T
+
+    def _tyre_force(self, Xs: np.ndarray, r: np.ndarray, rdot: np.ndarray) -> np.ndarray:
+        """Total tyre loads of the states ``Xs`` (rows) over road ``r``, ``ṙ``; negative: it would pull."""
+        v = self.vehicle
+        return (v.tire_stiffness_n_per_m * (r - Xs[:, 3:7]) + v.tire_damping_ns_per_m * (rdot - Xs[:, 10:14])
+                + self.static_load)
+
+    def _mode_run(self, m: int, x: np.ndarray, k0: int, k1: int, r: np.ndarray, rdot: np.ndarray,
+                  U: np.ndarray, M: np.ndarray | None, X: np.ndarray, Fcorr: np.ndarray) -> np.ndarray:
+        """Steps ``k0`` … ``k1 - 1`` in mode ``m`` from state ``x``: rows of ``X`` (state at each step)
+        and ``Fcorr`` (lift-off correction) filled in; the state after the last step returned.
+
+        The tyres hold (no correction) on nearly every step, and there the plant is linear and
+        time-invariant: :meth:`_linear_run` takes it in closed form, ``LINEAR_CHUNK`` steps at a time, until
+        the first step whose tyre would pull; from there :meth:`_stepwise` takes ``STEPWISE_STEPS`` steps one at a time (the
+        correction of the module docstring), then the closed form resumes.  The same sums as one step at
+        a time, in another order (rounding apart)."""
+        k = k0
+        while k < k1:
+            chunk = min(k + self.LINEAR_CHUNK, k1)
+            end, x = self._linear_run(m, x, k, chunk, r, rdot, U, M, X) if chunk - k >= 2 else (k, x)
+            if end < chunk:
+                end_step = min(end + self.STEPWISE_STEPS, k1)
+                x = self._stepwise(m, x, end, end_step, r, rdot, U, M, X, Fcorr)
+                end = end_step
+            k = end
+        return x
+
+    def _linear_run(self, m: int, x: np.ndarray, k0: int, k1: int, r: np.ndarray, rdot: np.ndarray,
+                    U: np.ndarray, M: np.ndarray | None, X: np.ndarray) -> tuple[int, np.ndarray]:
+        """The tyres-holding recursion x_{k+1} = Φ x_k + w_k from ``k0``, in the eigenbasis of Φ, where
+        it is one first-order recursion per eigenvalue (:func:`scipy.signal.lfilter`).  Fills ``X``
+        up to the first step whose tyre would pull (or ``k1``) and returns that step and its state."""
+        lam, V, Vinv = self._eig[m]
+        C = self._forced(m, U[k0:k1 - 1], None if M is None else M[k0:k1 - 1]) @ Vinv.T
+        z0 = Vinv @ x
+        Z = np.empty((k1 - k0, 14), complex)
+        Z[0] = z0
+        for i in range(14):
+            Z[1:, i] = lfilter([1.0], [1.0, -lam[i]], C[:, i], zi=[lam[i] * z0[i]])[0]
+        Xs = (Z @ V.T).real
+        pull = np.flatnonzero((self._tyre_force(Xs, r[k0:k1], rdot[k0:k1]) < 0.0).any(axis=1))
+        n = int(pull[0]) if len(pull) else k1 - k0
+        X[k0:k0 + n] = Xs[:n]
+        if n < k1 - k0:
+            return k0 + n, Xs[n].copy()
+        w = self._forced(m, U[k1 - 1:k1], None if M is None else M[k1 - 1:k1])[0]
+        return k1, self._mats[m][2] @ Xs[-1] + w
+
+    def _stepwise(self, m: int, x: np.ndarray, k0: int, k1: int, r: np.ndarray, rdot: np.ndarray,
+                  U: np.ndarray, M: np.ndarray | None, X: np.ndarray, Fcorr: np.ndarray) -> np.ndarray:
+        """Steps ``k0`` … ``k1 - 1`` one at a time, a tyre that would pull given the force that cancels it
+        (module docstring)."""
+        Phi, Gf = self._mats[m][2], self._mats[m][3][:, 8:]
+        W = self._forced(m, U[k0:k1], None if M is None else M[k0:k1])
+        v = self.vehicle
+        kt, ct = v.tire_stiffness_n_per_m, v.tire_damping_ns_per_m
+        for j, k in enumerate(range(k0, k1)):
+            X[k] = x
+            ft = kt * (r[k] - x[3:7]) + ct * (rdot[k] - x[10:14]) + self.static_load
+            if ft.min() < 0.0:
+                Fc = np.where(ft < 0.0, -ft, 0.0)
+                Fcorr[k] = Fc
+                x = Phi @ x + W[j] + Gf @ Fc
+            else:
+                x = Phi @ x + W[j]
+        return x
+
+    def simulate_stepwise(self, r: np.ndarray, rdot: np.ndarray, modes: np.ndarray | int,
+                          accel_xy: np.ndarray | None = None) -> np.ndarray:
+        """The states of :meth:`simulate` (N × 14) taken one step at a time throughout: the reference
+        the closed form is checked against (tests/test_plant_speed.py)."""
+        N = len(r)
+        modes = np.broadcast_to(np.asarray(modes, int), (N,))
+        M = None if accel_xy is None else self.moments(np.asarray(accel_xy, float))
+        X = np.empty((N, 14))
+        x = np.zeros(14)
+        x[3:7] = r[0]
+        x[0] = float(np.mean(r[0]))
+        U = np.hstack([r, rdot])
+        cuts = np.flatnonzero(np.diff(modes)) + 1
+        for k0, k1 in zip(np.r_[0, cuts], np.r_[cuts, N]):
+            x = self._stepwise(int(modes[k0]), x, int(k0), int(k1), r, rdot, U, M, X, np.zeros((N, 4)))
+        return X
 
 class PlantStepper:
     """Step a :class:`FullCarPlant` incrementally (the real-time simulated ECU).
