@@ -28,7 +28,7 @@ import dataclasses
 import logging
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
+from replay.workers import worker_pool
 from contextlib import nullcontext
 from pathlib import Path
 
@@ -154,7 +154,7 @@ def main(argv: list[str] | None = None) -> int:
                  "--duration >= 30, --known-threshold and --feedback in (0, 1)")
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     t0 = time.perf_counter()
-    with ProcessPoolExecutor(max_workers=args.jobs) if args.jobs > 1 else nullcontext() as ex:
+    with worker_pool(args.jobs) if args.jobs > 1 else nullcontext() as ex:
         def run(jobs: list[tuple], what: str) -> list:
             out = []
             for k, res in enumerate(ex.map(run_pass, jobs) if ex is not None else map(run_pass, jobs), 1):

@@ -23,7 +23,7 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
-from concurrent.futures import ProcessPoolExecutor
+from replay.workers import worker_pool
 from contextlib import nullcontext
 from pathlib import Path
 
@@ -113,7 +113,7 @@ def main(argv: list[str] | None = None) -> int:
     for off in sorted({0.0, args.off}):
         specs = list(suite(args.drives, args.duration, seed0=args.seed0))
         jobs = [(spec, off, args.vehicle) for spec in specs]
-        with ProcessPoolExecutor(max_workers=args.jobs) if args.jobs > 1 else nullcontext() as ex:
+        with worker_pool(args.jobs) if args.jobs > 1 else nullcontext() as ex:
             drives = list(ex.map(judged_drive, jobs) if ex is not None else map(judged_drive, jobs))
         n = sum(len(d[1]) for d in drives)
         plant = "nominal plant" if not off else f"plant ~{off:.0%} off"

@@ -35,7 +35,7 @@ import dataclasses
 import logging
 import sys
 from collections import Counter, defaultdict
-from concurrent.futures import ProcessPoolExecutor
+from replay.workers import worker_pool
 from contextlib import nullcontext
 from pathlib import Path
 
@@ -417,7 +417,7 @@ def main() -> None:
                            args.damping_mode, args.mix, args.road_classes, args.speeds,
                            UrbanSpec() if args.urban else None, args.load_transfer))
         jobs = [(spec, off, car, v, pipelines, args.model, args.ceiling, args.runtime_knows_plant) for spec in specs]
-        with ProcessPoolExecutor(max_workers=args.jobs) if args.jobs > 1 else nullcontext() as ex:
+        with worker_pool(args.jobs) if args.jobs > 1 else nullcontext() as ex:
             results = ex.map(score_drive, jobs) if ex is not None else map(score_drive, jobs)
             # in the suite's order, whatever the workers' speed: the same totals as one process
             for spec, (scores, base_scores, trace) in tqdm(zip(specs, results), total=len(specs),

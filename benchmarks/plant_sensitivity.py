@@ -19,7 +19,7 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
-from concurrent.futures import ProcessPoolExecutor
+from replay.workers import worker_pool
 from pathlib import Path
 
 from tqdm import tqdm
@@ -81,7 +81,7 @@ def main() -> None:
     cases = [("nominal plant", None, 1.0)] + [(f"{label} x{f:g}", key, f) for label, key in PARAMETERS
                                               for f in (1 - args.by, 1 + args.by)]
     jobs = [(s, key, f) for _, key, f in cases for s in specs]
-    with ProcessPoolExecutor(max_workers=args.jobs) as ex:
+    with worker_pool(args.jobs) as ex:
         scores = list(tqdm(ex.map(_drive, jobs), total=len(jobs), desc="drives", file=sys.stderr))
     print(f"JDP + default decision, {args.drives} drives x 120 s; the plant off the file in one parameter")
     print(f"{'plant':34s} {'recall':>7s} {'precision':>9s}  {'small potholes + joints':>24s}")

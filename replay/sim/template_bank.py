@@ -26,7 +26,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import logging
-from concurrent.futures import ProcessPoolExecutor
+from replay.workers import worker_pool
 
 import numpy as np
 
@@ -253,7 +253,7 @@ def build_bank(vehicle: Vehicle, channels: tuple[str, ...], speeds: tuple[float,
              front_post(vehicle, float(e), post, period_s) if front_only and not rear else None, features, noise_s,
              tuple(road_classes), float(defl_delay_s), float(vehicle.wheelbase_m) if rear else 0.0)
             for s, e in zip(sp, edges)]
-    with ProcessPoolExecutor(max_workers=jobs) as ex:
+    with worker_pool(jobs) as ex:
         bins = list(tqdm(ex.map(_bin_job, args), total=len(args), desc="template bank", disable=not progress))
     fams = bins[0][3]
     return TemplateBank(tuple(channels), np.array(speeds, float), np.stack([b[0] for b in bins]),

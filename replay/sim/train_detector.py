@@ -37,7 +37,7 @@ from __future__ import annotations
 import argparse
 import logging
 import math
-from concurrent.futures import ProcessPoolExecutor
+from replay.workers import worker_pool
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -366,7 +366,7 @@ def collect(n: int, seed0: int, duration: float, off: float, vehicle_path: str |
              road_classes, defl_delay_s, rear_bank, family, damping_modes, mode_banks, town)
             for k in range(start, n)]
     from tqdm import tqdm
-    with ProcessPoolExecutor(max_workers=jobs) as ex:
+    with worker_pool(jobs) as ex:
         return list(tqdm(ex.map(_collect_job, args), total=len(args), desc="training drives", disable=not progress))
 
 
