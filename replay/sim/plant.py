@@ -183,10 +183,10 @@ class FullCarPlant:
         and ``Fcorr`` (lift-off correction) filled in; the state after the last step returned.
 
         The tyres hold (no correction) on nearly every step, and there the plant is linear and
-        time-invariant: :meth:`_linear_run` takes it in closed form, ``LINEAR_CHUNK`` steps at a time, until
-        the first step whose tyre would pull; from there :meth:`_stepwise` takes ``STEPWISE_STEPS`` steps one at a time (the
-        correction of the module docstring), then the closed form resumes.  The same sums as one step at
-        a time, in another order (rounding apart)."""
+        time-invariant: :meth:`_linear_run` takes it in closed form, ``LINEAR_CHUNK`` steps at a
+        time, until the first step whose tyre would pull; from there :meth:`_stepwise` takes
+        ``STEPWISE_STEPS`` steps one at a time (the correction of the module docstring), then the
+        closed form resumes.  The same sums as one step at a time, in another order (rounding apart)."""
         k = k0
         while k < k1:
             chunk = min(k + self.LINEAR_CHUNK, k1)
@@ -250,9 +250,10 @@ class FullCarPlant:
         x[3:7] = r[0]
         x[0] = float(np.mean(r[0]))
         U = np.hstack([r, rdot])
+        Fcorr = np.zeros((N, 4))
         cuts = np.flatnonzero(np.diff(modes)) + 1
         for k0, k1 in zip(np.r_[0, cuts], np.r_[cuts, N]):
-            x = self._stepwise(int(modes[k0]), x, int(k0), int(k1), r, rdot, U, M, X, np.zeros((N, 4)))
+            x = self._stepwise(int(modes[k0]), x, int(k0), int(k1), r, rdot, U, M, X, Fcorr)
         return X
 
 class PlantStepper:
