@@ -28,7 +28,6 @@ import dataclasses
 import logging
 import sys
 import time
-from replay.workers import worker_pool
 from contextlib import nullcontext
 from pathlib import Path
 
@@ -44,6 +43,7 @@ from onboard.vehicle import load_vehicle
 from replay.logs import drive_frames
 from replay.sim.drive import DriveSpec, simulate_drive
 from replay.sim.scoring import dist_m, fmt, merge, score
+from replay.workers import worker_pool
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from detection_accuracy import plant_for  # noqa: E402

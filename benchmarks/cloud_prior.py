@@ -23,7 +23,6 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
-from replay.workers import worker_pool
 from contextlib import nullcontext
 from pathlib import Path
 
@@ -36,6 +35,7 @@ from onboard.replay_run import make_tracker, replay_frames
 from onboard.vehicle import load_vehicle
 from replay.logs import drive_frames
 from replay.sim.drive import simulate_drive
+from replay.workers import worker_pool
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from detection_accuracy import plant_for, seed_sets, suite  # noqa: E402

@@ -35,7 +35,6 @@ import dataclasses
 import logging
 import sys
 from collections import Counter, defaultdict
-from replay.workers import worker_pool
 from contextlib import nullcontext
 from pathlib import Path
 
@@ -53,6 +52,7 @@ from replay.sim.drive import DEFAULT_MIX, DriveSpec, simulate_drive
 from replay.sim.road import ISO8608_GD0
 from replay.sim.urban import UrbanSpec
 from replay.sim.scoring import fmt, merge, score
+from replay.workers import worker_pool
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from calibrate_detector import detector_trace, evaluate_detail, sample_config  # noqa: E402

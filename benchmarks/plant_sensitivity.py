@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
-from replay.workers import worker_pool
 from pathlib import Path
 
 from tqdm import tqdm
@@ -30,6 +29,7 @@ from onboard.vehicle import load_vehicle
 from replay.logs import drive_frames
 from replay.sim.drive import simulate_drive
 from replay.sim.scoring import merge, score
+from replay.workers import worker_pool
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from detection_accuracy import suite  # noqa: E402

@@ -26,7 +26,6 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import logging
-from replay.workers import worker_pool
 
 import numpy as np
 
@@ -40,6 +39,7 @@ from onboard.vehicle import Vehicle
 from replay.logs import drive_frames
 from replay.sim.drive import DriveSpec, FeatureRanges, simulate_drive
 from replay.sim.road import ISO8608_GD0, Feature
+from replay.workers import worker_pool
 
 log = logging.getLogger(__name__)
 

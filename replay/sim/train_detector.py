@@ -37,7 +37,6 @@ from __future__ import annotations
 import argparse
 import logging
 import math
-from replay.workers import worker_pool
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -59,6 +58,7 @@ from replay.logs import drive_frames
 from replay.sim.drive import DriveSpec, simulate_drive
 from replay.sim.family import FamilySpread, draw_car
 from replay.sim.urban import UrbanSpec
+from replay.workers import worker_pool
 
 log = logging.getLogger(__name__)
 
