@@ -32,6 +32,8 @@ def main() -> None:
     v = load_vehicle(None)
     plant = FullCarPlant(v, 0.001)
     total = {"closed form": 0.0, "step by step": 0.0}
+    warm = road_inputs(DriveSpec(duration_s=5, seed=0), v, np.random.default_rng(0))
+    plant.simulate(warm.r, warm.rdot, 2)          # imports and first-call costs out of the timings
     for i, seed in enumerate(seeds):
         spec = DriveSpec(duration_s=120, seed=seed, road_class="ABC"[i % 3], urban=UrbanSpec() if i % 4 == 3 else None)
         ri = road_inputs(spec, v, np.random.default_rng(seed))
