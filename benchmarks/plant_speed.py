@@ -29,6 +29,8 @@ def main() -> None:
         seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
     except ValueError:
         ap.error(f"--seeds: a comma list of integers, got {args.seeds!r}")
+    if not seeds:
+        ap.error("--seeds: at least one")
     v = load_vehicle(None)
     plant = FullCarPlant(v, 0.001)
     total = {"closed form": 0.0, "step by step": 0.0}
