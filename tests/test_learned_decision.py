@@ -350,6 +350,7 @@ def test_trainer_can_give_the_runtime_each_drives_true_plant():
 def test_trainer_refuses_bad_arguments_and_a_broken_cache(tmp_path):
     from onboard.cli import main
     assert main(["sim", "train-detector", "--drives", "3", "--out", str(tmp_path / "m.npz")]) == 2
+    assert main(["sim", "train-detector", "--checkpoint", "-1", "--out", str(tmp_path / "m.npz")]) == 2
     assert main(["sim", "train-detector", "--precision", "1.2", "--out", str(tmp_path / "m.npz")]) == 2
     assert main(["sim", "train-detector", "--renderings", "envelope,cartoon", "--out", str(tmp_path / "m.npz")]) == 2
     assert main(["sim", "train-detector", "--noise", "2,1", "--out", str(tmp_path / "m.npz")]) == 2
@@ -561,6 +562,47 @@ def test_a_candidate_cache_of_fewer_drives_is_grown_to_the_drives_a_fresh_run_co
     other = collect_cached(path, (4, "another recipe"), 1, **kw)     # refused, collected afresh
     assert [d.seed for d in other] == [4300]
     assert not (tmp_path / "c.pkl.part").exists()                  # written beside, moved into place
+
+
+def test_a_stopped_training_run_resumes_from_its_last_checkpoint(tmp_path):
+    """`train-detector --cache` writes the cache every `--checkpoint` drives while collecting.  A run
+    killed after a checkpoint leaves a whole cache of the first drives; the same command run again
+    reads it, collects only the rest and writes all the drives."""
+    import os
+    import pickle
+    import signal
+    import subprocess
+    import sys
+    import time
+    cache = tmp_path / "c.pkl"
+    cmd = [sys.executable, "-m", "onboard.cli", "sim", "train-detector", "--drives", "10", "--duration", "30",
+           "--no-templates", "--jobs", "1", "--seed0", "4400", "--cache", str(cache), "--checkpoint", "3",
+           "--out", str(tmp_path / "m.npz")]
+    first = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 120.0
+        while not cache.exists() and first.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+    finally:
+        if first.poll() is None:
+            os.killpg(first.pid, signal.SIGKILL)
+        first.wait()
+    assert first.returncode == -signal.SIGKILL, "the run finished before it could be stopped"
+    with open(cache, "rb") as f:
+        key, kept = pickle.load(f)
+    assert key[0] in (3, 6, 9) and len(kept) == key[0]
+    assert [d.seed for d in kept] == list(range(4400, 4400 + key[0]))
+    again = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0, again.stderr[-2000:]
+    assert f"candidates of the first {key[0]} of 10 drives from {cache}" in again.stderr
+    assert f"| {10 - key[0]}/{10 - key[0]} [" in again.stderr        # the progress bar: only the rest
+    with open(cache, "rb") as f:
+        key10, drives = pickle.load(f)
+    assert key10[0] == 10 and key10[1:] == key[1:]
+    assert [d.seed for d in drives] == list(range(4400, 4410))
+    for a, b in zip(drives, kept):
+        assert np.array_equal(a.X, b.X, equal_nan=True) and np.array_equal(a.s, b.s)
+    assert (tmp_path / "m.npz").exists() and not (tmp_path / "c.pkl.part").exists()
 
 
 def test_candidates_are_the_first_largest_samples_above_c0_within_peak_m():

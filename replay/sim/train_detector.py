@@ -37,6 +37,7 @@ from __future__ import annotations
 import argparse
 import logging
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -357,33 +358,66 @@ def collect(n: int, seed0: int, duration: float, off: float, vehicle_path: str |
             road_classes: str = ROAD_CLASSES, defl_delay_s: tuple[float, float] = (0.0, 0.0),
             rear_bank: TemplateBank | None = None, family: FamilySpread | None = None,
             damping_modes: tuple[int, ...] = (), mode_banks: dict[int, ModeBanks] | None = None,
-            town: float = 0.0) -> list[DriveCandidates]:
+            town: float = 0.0,
+            each: Callable[[DriveCandidates], None] | None = None) -> list[DriveCandidates]:
     """Candidates of drives ``start`` … ``n - 1`` of the recipe; with ``family``, each drive's car is
     drawn around the vehicle file (:func:`~replay.sim.family.draw_car`); with ``damping_modes``, each
     drive runs in the mode :func:`drive_mode` gives, judged with that mode's banks (``mode_banks``); with
-    ``town``, that share of drive pairs is driven in town (:func:`training_spec`)."""
+    ``town``, that share of drive pairs is driven in town (:func:`training_spec`).  ``each`` is called
+    with every drive's candidates as they come, in drive order."""
     args = [(k, seed0, duration, off, vehicle_path, layout, renderings, noise, bank, runtime_knows_plant,
              road_classes, defl_delay_s, rear_bank, family, damping_modes, mode_banks, town)
             for k in range(start, n)]
     from tqdm import tqdm
+    out: list[DriveCandidates] = []
     with worker_pool(jobs) as ex:
-        return list(tqdm(ex.map(_collect_job, args), total=len(args), desc="training drives", disable=not progress))
+        for d in tqdm(ex.map(_collect_job, args), total=len(args), desc="training drives", disable=not progress):
+            out.append(d)
+            if each is not None:
+                each(d)
+    return out
 
 
-def collect_cached(cache: str | Path | None, key: tuple, n: int, *args, **kw) -> list[DriveCandidates]:
+def checkpoint_every(n: int) -> int:
+    """How many drives a cached collection of ``n`` drives writes its cache after: a tenth of them, at
+    least 50 (at the default recipe's 1200 drives, every 120: about 2.5 min on two cores)."""
+    return max(50, n // 10)
+
+
+def collect_cached(cache: str | Path | None, key: tuple, n: int, *args, every: int | None = None,
+                   **kw) -> list[DriveCandidates]:
     """:func:`collect`'s ``n`` drives through the candidate cache ``cache`` (None: none): reused when it
-    holds ``key``'s, grown when it holds the first drives of the same recipe, written when collected."""
+    holds ``key``'s, grown when it holds the first drives of the same recipe, written when collected.
+    While collecting, the cache is also written every ``every`` drives (default
+    :func:`checkpoint_every`) as the first drives of the recipe (``key`` with their count for
+    ``key[0]``), so a run that is stopped resumes from there instead of from nothing."""
     drives = (read_cache(cache, key, grow=True) if cache else None) or []
-    if len(drives) < n:
-        drives = drives + collect(n, *args, **(kw | {"start": len(drives)}))
-        if cache:      # written beside and moved into place: an interrupted write leaves the old cache whole
-            import os
-            import pickle
-            tmp = Path(f"{cache}.part")
-            with open(tmp, "wb") as f:
-                pickle.dump((key, drives), f)
-            os.replace(tmp, cache)
+    if len(drives) >= n:
+        return drives
+    step = every if every is not None else checkpoint_every(n)
+    partial = isinstance(key[0], int) and step > 0
+
+    def each(d: DriveCandidates) -> None:
+        drives.append(d)
+        if cache and partial and len(drives) < n and len(drives) % step == 0:
+            write_cache(cache, (len(drives),) + tuple(key[1:]), drives)
+            log.info("candidates of %d of %d drives written to %s", len(drives), n, cache)
+
+    collect(n, *args, **(kw | {"start": len(drives), "each": each}))
+    if cache:
+        write_cache(cache, key, drives)
     return drives
+
+
+def write_cache(path: str | Path, key: tuple, drives: list[DriveCandidates]) -> None:
+    """Write the candidate cache: beside ``path`` and moved into place, so an interrupted write leaves
+    the cache that was there whole."""
+    import os
+    import pickle
+    tmp = Path(f"{path}.part")
+    with open(tmp, "wb") as f:
+        pickle.dump((key, drives), f)
+    os.replace(tmp, path)
 
 
 def add_parser(sub) -> None:
@@ -459,7 +493,12 @@ def add_parser(sub) -> None:
     t.add_argument("--out", required=True, help="model file (.npz)")
     t.add_argument("--cache", help="keep the collected candidates in this file and reuse them when it exists "
                                    "(same drives and layout: refit without re-simulating); a cache of the same "
-                                   "recipe on fewer drives is grown: its drives kept, the rest collected")
+                                   "recipe on fewer drives is grown: its drives kept, the rest collected. While "
+                                   "collecting, the file is written every --checkpoint drives, so a stopped run "
+                                   "started again with the same arguments resumes from there")
+    t.add_argument("--checkpoint", type=int, metavar="N",
+                   help="with --cache, write it every N drives while collecting (default: a tenth of --drives, "
+                        "at least 50; 0: only at the end)")
     t.set_defaults(func=cmd_train_detector)
 
 
@@ -602,6 +641,8 @@ def load_cache(path: str | Path) -> tuple[WindowLayout, list[DriveCandidates]]:
 
 
 def cmd_train_detector(args: argparse.Namespace) -> int:
+    if args.checkpoint is not None and args.checkpoint < 0:
+        raise ValueError(f"--checkpoint: a number of drives, 0 or more, got {args.checkpoint}")
     if args.drives < 10:
         raise ValueError(f"--drives: need at least 10 (5 folds of 2), got {args.drives}")
     if not 0.5 <= args.precision < 1.0:
@@ -702,7 +743,7 @@ def cmd_train_detector(args: argparse.Namespace) -> int:
                             layout, args.jobs, renderings=renderings, noise=noise, bank=bank,
                             runtime_knows_plant=args.runtime_knows_plant, road_classes=road_classes,
                             defl_delay_s=delay_s, rear_bank=rear, family=family, damping_modes=modes,
-                            mode_banks=mode_banks or None, town=args.town)
+                            mode_banks=mode_banks or None, town=args.town, every=args.checkpoint)
     models, figures = train(drives, layout, args.precision,
                             training={"renderings": ",".join(renderings), "noise": args.noise,
                                       "seed0": str(args.seed0), "plant_off": str(args.off),
