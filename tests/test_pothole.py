@@ -43,6 +43,25 @@ def test_small_pothole_mode_sequence_and_response():
     assert tr.fx.min() < -1000                                                     # the rear edge pushes back
 
 
+def test_the_run_up_in_closed_form_is_the_integrated_one():
+    """The flat run-up from steady rolling is taken in closed form; integrated by RK45 instead, the
+    crossing has the same samples, modes and switches: the switch times within the event finder's
+    1e-7 s, the positions within 1e-5 m, the speeds within 1e-3 m/s (RK45 places the first switch ~1e-8 s off, which the
+    impact that follows spreads), the contact forces within 0.1 N."""
+    for pot, v, xs in ((Pothole(0.0, 0.3, 0.05, 0.0), 5.0, -1.0), (Pothole(0.0, 0.8, 0.1, 0.0), 25.0, -0.5),
+                       (Pothole(0.0, 1.5, 0.12, 0.02), 12.0, -1.0), (Pothole(0.0, 0.4, 0.0, 0.03), 8.0, -0.5)):
+        a = simulate(pot, v, x_start=xs)
+        b = simulate(pot, v, x_start=xs, closed_run_up=False)
+        assert np.array_equal(a.t, b.t) and np.array_equal(a.mode, b.mode)
+        assert [s[1:] for s in a.switches] == [s[1:] for s in b.switches] and len(a.switches) >= 2
+        assert np.allclose([s[0] for s in a.switches], [s[0] for s in b.switches], rtol=0, atol=1e-7)
+        assert np.abs(a.y[:, :6] - b.y[:, :6]).max() < 1e-5 and np.abs(a.y[:, 6:11] - b.y[:, 6:11]).max() < 1e-3
+        assert np.abs(a.fz - b.fz).max() < 0.1 and np.abs(a.az - b.az).max() < 1e-3
+    flat = simulate(Pothole(0.0, 0.3, 0.05, 0.0), 10.0, x_start=-1.0, t_end=0.05)      # never reaches the edge
+    assert flat.switches == [] and np.allclose(flat.y[:, 3], flat.y[0, 3] + 10.0 * flat.t)
+    assert np.allclose(flat.y[:, [1, 2, 4]], flat.y[0, [1, 2, 4]]) and np.abs(flat.az).max() < 1e-9
+
+
 def test_large_pothole_reaches_the_bottom_and_either_edge_may_be_higher():
     assert simulate(Pothole(0.0, 1.0, 0.06, 0.0), 10.0).sequence == [1, 2, 1, 3, 1]
     assert simulate(Pothole(0.0, 1.0, 0.06, -0.03), 10.0).sequence == [1, 2, 1, 3, 1]   # rear edge lower

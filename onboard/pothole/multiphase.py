@@ -43,6 +43,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, replace
+from functools import cached_property
 
 import numpy as np
 from scipy.integrate import solve_ivp
@@ -139,7 +140,7 @@ class Road:
         for i, (a, d, L) in enumerate(zip(self.A, self.D, self.L)):
             rel = O - a
             t = rel @ d
-            if not 0.0 < t < L:
+            if not 0.0 <= t <= L:      # its ends too: a centre right over a corner still touches
                 continue
             side = d[0] * rel[1] - d[1] * rel[0]
             if side <= 0:
@@ -164,7 +165,7 @@ class Road:
         for ax, az, dx, dz, L in self._segs:
             rx, rz = X - ax, Z - az
             t = rx * dx + rz * dz
-            if not 0.0 < t < L:
+            if not 0.0 <= t <= L:      # its ends too: a centre right over a corner still touches
                 continue
             side = dx * rz - dz * rx
             if 0 < side < R and (best is None or side - R < best[2]):
@@ -186,9 +187,32 @@ class Trajectory:
     switches: list[tuple[float, int, int]]   # (t, from, to)
     params: WheelParams
     road: Road
-    fx: np.ndarray                   # longitudinal contact force
-    fz: np.ndarray                   # vertical contact force
-    az: np.ndarray                   # body vertical acceleration
+    tau: float                       # the drive torque that holds the initial speed
+
+    @cached_property
+    def _contact(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(F_x, F_z, z̈_b) at every sample, computed when first asked for (the drive simulator needs
+        only the ring's path, and these cost a quarter of the integration)."""
+        fx, fz, az = np.empty(len(self.t)), np.empty(len(self.t)), np.empty(len(self.t))
+        for i, yy in enumerate(self.y):
+            acc, fx[i], fz[i], _ = _forces(yy, self.params, self.road, self.tau)
+            az[i] = acc[1]
+        return fx, fz, az
+
+    @property
+    def fx(self) -> np.ndarray:
+        """Longitudinal contact force (N)."""
+        return self._contact[0]
+
+    @property
+    def fz(self) -> np.ndarray:
+        """Vertical contact force (N)."""
+        return self._contact[1]
+
+    @property
+    def az(self) -> np.ndarray:
+        """Body vertical acceleration (m/s²)."""
+        return self._contact[2]
 
     @property
     def sequence(self) -> list[int]:
@@ -272,10 +296,13 @@ def _terminal(direction: int) -> Callable[[Callable[..., float]], Callable[..., 
 
 def simulate(pothole: Pothole | None, v0: float, p: WheelParams | None = None, t_end: float | None = None,
              x_start: float = -1.0, sample_dt: float = 1e-4, max_step: float = 2e-4,
-             rtol: float = 1e-7, atol: float = 1e-9) -> Trajectory:
+             rtol: float = 1e-7, atol: float = 1e-9, closed_run_up: bool = True) -> Trajectory:
     """Roll at ``v0`` from ``x_start`` (m before the pothole's front edge at x = pothole.x_m) over it.
 
-    Integrates with RK45 between mode switches (terminal events), sampled every ``sample_dt``."""
+    Integrates with RK45 between mode switches (terminal events), sampled every ``sample_dt``; the
+    run-up on flat ground, which starts at the steady rolling of :func:`equilibrium`, is taken in
+    closed form (uniform motion) up to the front edge (``closed_run_up=False``: by RK45 too, the
+    reference a test holds it to)."""
     p = p or WheelParams()
     road = Road(pothole)
     y0, tau = equilibrium(p, v0)
@@ -322,15 +349,33 @@ def simulate(pothole: Pothole | None, v0: float, p: WheelParams | None = None, t
     Y: list[np.ndarray] = []
     M: list[np.ndarray] = []
     switches: list[tuple[float, int, int]] = []
+    def samples(t0: float, t1: float) -> np.ndarray:
+        ts = np.arange(math.ceil(t0 / sample_dt - 1e-9) * sample_dt, t1 + 1e-12, sample_dt)
+        ts = ts[(ts >= t0 - 1e-12) & (ts <= t1 + 1e-12)]
+        return ts[1:] if T and len(ts) and ts[0] <= T[-1][-1] + 1e-12 else ts
+
+    if state == "flat-before" and closed_run_up:
+        # Rolling on flat ground from the equilibrium is steady (the accelerations are zero to
+        # round-off): until the centre passes over w1 the state moves in closed form,
+        # y(t) = y0 + t·ẏ0, where RK45 would take (|x_start| / v0) / max_step steps to the same place.
+        rate = np.concatenate([y0[6:], np.zeros(6)])
+        t1 = (xp - y0[3]) / v0 if y0[3] < xp else math.inf
+        ts = samples(0.0, min(t1, t_end))
+        if len(ts):
+            T.append(ts); Y.append(y0 + ts[:, None] * rate); M.append(np.full(len(ts), FLAT))
+        if t1 < t_end:
+            t0, y = t1, y0 + t1 * rate
+            switches.append((t0, FLAT, FRONT_EDGE if y[4] - R + h > 0 else FLAT))
+            state = FRONT_EDGE if y[4] - R + h > 0 else "bottom"
+            t0 = t0 + 1e-12
+        else:
+            t0 = t_end
     while t0 < t_end - 1e-12:
         evs = events_by_mode[(state,)]
         sol = solve_ivp(rhs, (t0, t_end), y, method="RK45", events=evs or None, dense_output=True,
                         max_step=max_step, rtol=rtol, atol=atol)
         t1 = sol.t[-1]
-        ts = np.arange(math.ceil(t0 / sample_dt - 1e-9) * sample_dt, t1 + 1e-12, sample_dt)
-        ts = ts[(ts >= t0 - 1e-12) & (ts <= t1 + 1e-12)]
-        if T and len(ts) and ts[0] <= T[-1][-1] + 1e-12:
-            ts = ts[1:]
+        ts = samples(t0, t1)
         if len(ts):
             T.append(ts); Y.append(sol.sol(ts).T); M.append(np.full(len(ts), label[state]))
         fired = [k for k, te in enumerate(sol.t_events or []) if len(te)]
@@ -353,13 +398,9 @@ def simulate(pothole: Pothole | None, v0: float, p: WheelParams | None = None, t
     t = np.concatenate(T)
     Yall = np.vstack(Y)
     mode = np.concatenate(M)
-    fx, fz, az = np.empty(len(t)), np.empty(len(t)), np.empty(len(t))
-    for i, yy in enumerate(Yall):
-        acc, fx[i], fz[i], _ = _forces(yy, p, road, tau)
-        az[i] = acc[1]
     # collapse repeated labels (bottom → flat keeps the label 1)
     sw = [s for s in switches if s[1] != s[2]]
-    return Trajectory(t, Yall, mode, sw, p, road, fx, fz, az)
+    return Trajectory(t, Yall, mode, sw, p, road, tau)
 
 
 def energy(tr: Trajectory) -> np.ndarray:
