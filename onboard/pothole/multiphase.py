@@ -192,7 +192,7 @@ class Trajectory:
     @cached_property
     def _contact(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(F_x, F_z, z̈_b) at every sample, computed when first asked for (the drive simulator needs
-        only the ring's path, and these cost a quarter of the integration)."""
+        only the ring's path, and these cost about a tenth of the integration)."""
         fx, fz, az = np.empty(len(self.t)), np.empty(len(self.t)), np.empty(len(self.t))
         for i, yy in enumerate(self.y):
             acc, fx[i], fz[i], _ = _forces(yy, self.params, self.road, self.tau)
@@ -349,6 +349,7 @@ def simulate(pothole: Pothole | None, v0: float, p: WheelParams | None = None, t
     Y: list[np.ndarray] = []
     M: list[np.ndarray] = []
     switches: list[tuple[float, int, int]] = []
+
     def samples(t0: float, t1: float) -> np.ndarray:
         ts = np.arange(math.ceil(t0 / sample_dt - 1e-9) * sample_dt, t1 + 1e-12, sample_dt)
         ts = ts[(ts >= t0 - 1e-12) & (ts <= t1 + 1e-12)]
