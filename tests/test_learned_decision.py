@@ -350,7 +350,9 @@ def test_trainer_can_give_the_runtime_each_drives_true_plant():
 def test_trainer_refuses_bad_arguments_and_a_broken_cache(tmp_path):
     from onboard.cli import main
     assert main(["sim", "train-detector", "--drives", "3", "--out", str(tmp_path / "m.npz")]) == 2
-    assert main(["sim", "train-detector", "--checkpoint", "-1", "--out", str(tmp_path / "m.npz")]) == 2
+    assert main(["sim", "train-detector", "--checkpoint", "-1", "--cache", str(tmp_path / "c.pkl"),
+                 "--out", str(tmp_path / "m.npz")]) == 2
+    assert main(["sim", "train-detector", "--checkpoint", "5", "--out", str(tmp_path / "m.npz")]) == 2   # no --cache
     assert main(["sim", "train-detector", "--precision", "1.2", "--out", str(tmp_path / "m.npz")]) == 2
     assert main(["sim", "train-detector", "--renderings", "envelope,cartoon", "--out", str(tmp_path / "m.npz")]) == 2
     assert main(["sim", "train-detector", "--noise", "2,1", "--out", str(tmp_path / "m.npz")]) == 2

@@ -643,6 +643,8 @@ def load_cache(path: str | Path) -> tuple[WindowLayout, list[DriveCandidates]]:
 def cmd_train_detector(args: argparse.Namespace) -> int:
     if args.checkpoint is not None and args.checkpoint < 0:
         raise ValueError(f"--checkpoint: a number of drives, 0 or more, got {args.checkpoint}")
+    if args.checkpoint is not None and not args.cache:
+        raise ValueError("--checkpoint: writes the --cache file while collecting; give --cache too")
     if args.drives < 10:
         raise ValueError(f"--drives: need at least 10 (5 folds of 2), got {args.drives}")
     if not 0.5 <= args.precision < 1.0:
