@@ -106,22 +106,22 @@ def reached(passes: list[tuple]) -> list[dict]:
     return [f for f in passes[0][3] if round(f["x_m"], 6) in seen]
 
 
-def map_quality(features: list[dict], truth: list[dict]) -> tuple[int, int, float, int]:
+def map_quality(features: list[dict], truth: list[dict]) -> tuple[int, int, float, int, set[str]]:
     """(main clusters within 8 m of a true anomaly, the others, their median distance, true anomalies
-    with a cluster within 8 m)."""
+    with a cluster within 8 m, the ids of the others)."""
     anomalies = [f for f in truth if f["anomaly"] and f.get("lat") is not None]
     true_d = []
-    false = 0
+    false: set[str] = set()
     for feat in features:
         lon, lat = feat["geometry"]["coordinates"][:2]
         d = min((dist_m(a["lat"], a["lon"], lat, lon) for a in anomalies), default=np.inf)
         if d <= MATCH_M:
             true_d.append(d)
         else:
-            false += 1
+            false.add(feat["properties"]["cluster_id"])
     covered = sum(any(dist_m(a["lat"], a["lon"], f["geometry"]["coordinates"][1], f["geometry"]["coordinates"][0])
                       <= MATCH_M for f in features) for a in anomalies)
-    return len(true_d), false, float(np.median(true_d)) if true_d else float("nan"), covered
+    return len(true_d), len(false), float(np.median(true_d)) if true_d else float("nan"), covered, false
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -182,7 +182,7 @@ def main(argv: list[str] | None = None) -> int:
             service.advance_to(pass_spec(0, args.seed0, ks[-1] + 1, args.per_day, args.duration).start_time)
             geojson = {"type": "FeatureCollection", "features": service.features(kind="main")}
         truth = [f for r in range(args.roads) for f in reached([made[r, k] for k in range(args.passes)])]
-        n_true, n_false, med, covered = map_quality(geojson["features"], truth)
+        n_true, n_false, med, covered, false_ids = map_quality(geojson["features"], truth)
         n_anom = sum(f["anomaly"] for f in truth)
         log.info("%.0f s: scoring %d test passes without and with the map...", time.perf_counter() - t0,
                  args.roads * args.tests)
@@ -208,7 +208,11 @@ def main(argv: list[str] | None = None) -> int:
     print(fmt("without the map", base))
     for thr in thresholds:
         acc = sum(w[thr]["known_accepted"] for _, _, w, _ in tests)
-        print(fmt(f"map, known_threshold {thr:g}", got[thr]) + f"\n{'':28s} accepted at a cluster only: {acc}")
+        fa = got[thr].get("false_assisted", [])
+        at_false = sum(c in false_ids for c in fa)
+        print(fmt(f"map, known_threshold {thr:g}", got[thr]) + f"\n{'':28s} accepted at a cluster only: {acc}; "
+              f"of them matching nothing: {len(fa)} ({at_false} at a cluster that is no anomaly, "
+              f"{len(fa) - at_false} at a true one)")
     print(f"wall time {time.perf_counter() - t0:.0f} s")
     return 0
 

@@ -155,6 +155,29 @@ def test_a_map_of_the_true_anomalies_finds_more_of_them_and_reports_nothing_else
     assert all(validate_report(h)["known_cluster"] == h["known_cluster"] for h in helped)
 
 
+@pytest.mark.parametrize("seed", [12, 14])
+def test_an_anomaly_reported_on_its_own_is_not_reported_again_at_its_cluster(seed):
+    """One known anomaly, one report, whichever candidate comes first: a weak candidate the map would
+    accept a few metres after (or before) a report that passed on its own, at the same cluster, joins
+    it instead of being a second report. On these class-C drives the map of the true anomalies made
+    such duplicates before (false reports at a true cluster: benchmarks/cloud_map.py)."""
+    v, cfg = load_vehicle(), PipelineConfig()
+    r = simulate_drive(DriveSpec(duration_s=60.0, seed=seed, road_class="C", speed_range_mps=(15, 25)), v, v)
+    frames = drive_frames(r)
+    plain = replay_frames(frames, v, cfg, make_tracker(v, cfg))
+    truth = [f for f in r.truth_features if f["anomaly"] and f["time"] is not None]
+    known = KnownAnomalies([KnownAnomaly(f"c-{k}", f["lat"], f["lon"]) for k, f in enumerate(truth)])
+    got, pipe = with_map((v, cfg, r, frames, plain), known, known_threshold=0.05)
+    reps = [x.to_dict() for x in got.reports]
+    at = [known.within(x["lat"], x["lon"], cfg.detector.known_radius_m) for x in reps]
+    clusters = [a.cluster_id for a in at if a is not None]
+    helped = [x["known_cluster"] for x in reps if x.get("known_cluster") is not None]
+    assert helped, "the map should help some report on this drive"
+    assert all(clusters.count(c) == 1 for c in helped)
+    before, after = score(r.truth_features, [x.to_dict() for x in plain.reports]), score(r.truth_features, reps)
+    assert after["tp"] > before["tp"] and after["fp"] <= before["fp"]
+
+
 def test_a_map_elsewhere_changes_no_report(drive):
     v, cfg, r, frames, plain = drive
     truth = [f for f in r.truth_features if f["anomaly"] and f["time"] is not None]

@@ -30,7 +30,9 @@ thesis proposes "machine learning techniques to determine optimal thresholds"
    longer than the training car's, ``nms_m`` grows by the difference and an
    accepted candidate up to one wheelbase + ``ECHO_TAIL_M`` after a group's
    first is the rear axle's echo (Algorithm 3.1's echo test), and on any car the
-   rear deflections are read one wheelbase on (:attr:`WindowDetector.rear_shift_m`);
+   rear deflections are read one wheelbase on (:attr:`WindowDetector.rear_shift_m`); one
+   confirmed anomaly of the map gives one report: the candidates at its cluster join one group,
+   and one the map helped is dropped where its cluster's anomaly was reported just before;
 4. **the label** comes from a second, multi-class ensemble on the same window
    where the model file has one (trained on the true kinds of the positive
    candidates); else it is Algorithm 3.1's rule
@@ -477,6 +479,11 @@ class WindowDetector:
         self._group: list[tuple[float, Detection]] = []
         self._group_last_s = -math.inf
         self._group_first_s = -math.inf
+        # the map's clusters at the open group's candidates' onsets; and, for the reports made lately,
+        # (the odometer of the group's last candidate, the map's cluster there): one known anomaly,
+        # one report, whichever candidate came first
+        self._group_clusters: set[str] = set()
+        self._served: deque[tuple[float, str]] = deque()
         self._s_now = 0.0
         self._plant_next = 0           # absolute index of the first row the wheel-hop bands have not had
         # per channel: the absolute index of the first of its rows since held (no new frame), or None
@@ -608,8 +615,17 @@ class WindowDetector:
             det = replace(det, known_cluster=known[1])
         self.stats.accepted += 1
         det = det or self._detection(i, t, s, v, w, x)
+        cid = self._cluster_at(det)
         out: list[Detection] = []
-        if det.known_cluster is not None and any(g.known_cluster == det.known_cluster for _, g in self._group):
+        while self._served and self._served[0][0] < c.s - 2.0 * self.cfg.known_radius_m - self._nms_m:
+            self._served.popleft()
+        if det.known_cluster is not None and any(k == cid for _, k in self._served):
+            # the map's anomaly is reported already (its first candidate passed on its own, a few metres
+            # before): one anomaly, one report
+            self.stats.suppressed += 1
+            return []
+        if cid is not None and cid in self._group_clusters and (
+                det.known_cluster is not None or any(g.known_cluster is not None for _, g in self._group)):
             # the map's anomaly once more, a few metres on: one anomaly, one report (the likeliest)
             self._group.append((p, det))
             self._group_last_s = c.s
@@ -623,8 +639,18 @@ class WindowDetector:
         if not self._group:
             self._group_first_s = c.s
         self._group.append((p, det))
+        if cid is not None:
+            self._group_clusters.add(cid)
         self._group_last_s = c.s
         return out
+
+    def _cluster_at(self, det: Detection) -> str | None:
+        """The map's cluster at an accepted candidate's onset: the one that helped it, or, for a candidate
+        that passed on its own, the one there is (None without a map or away from its clusters)."""
+        if det.known_cluster is not None or self.known_threshold_at is None:
+            return det.known_cluster
+        hit = self.known_threshold_at(det.s_onset)
+        return hit[1] if hit is not None else None
 
     def _known_hold_m(self) -> float:
         """How far past its first candidate a group that the map helped stays open: twice the map's
@@ -640,7 +666,9 @@ class WindowDetector:
         p, det = max(self._group, key=lambda g: g[0])
         self.stats.suppressed += len(self._group) - 1
         self.stats.reported += 1
+        self._served.extend((self._group_last_s, k) for k in sorted(self._group_clusters))
         self._group = []
+        self._group_clusters = set()
         return [det]
 
     def _detection(self, i: int, t, s, v, w, x: np.ndarray) -> Detection:

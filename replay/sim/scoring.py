@@ -24,7 +24,8 @@ def score(truth: list[dict], reports: list[dict], match_m: float = 8.0, attribut
     ``road`` (the random roughness) in ``false_near``: what the detector mistakes, by kind.
     ``bridged``: the reports placed across a GPS outage (``position_method`` "bridge") and how
     many of them matched nothing: a report found at the right time but placed too far off counts
-    as a miss and a false report.
+    as a miss and a false report. ``false_assisted``: the ``known_cluster`` of each false report the
+    cloud's map helped make (the map's cluster that lowered its threshold).
     """
     anomalies = [f for f in truth if f["anomaly"] and f["time"] is not None]
     used = set()
@@ -50,15 +51,18 @@ def score(truth: list[dict], reports: list[dict], match_m: float = 8.0, attribut
     fp = len(reports) - len(used)
     located = [f for f in truth if f.get("lat") is not None and f.get("lon") is not None]
     false_near: Counter = Counter()
+    false_assisted: list[str] = []
     for i, r in enumerate(reports):
         if i in used:
             continue
+        if r.get("known_cluster") is not None:
+            false_assisted.append(str(r["known_cluster"]))
         near = min(((dist_m(f["lat"], f["lon"], r["lat"], r["lon"]), f["kind"]) for f in located),
                    default=(math.inf, "road"))
         false_near[near[1] if near[0] <= attribute_m else "road"] += 1
     bridged = [i for i, r in enumerate(reports) if r.get("position_method") == "bridge"]
     return {"tp": tp, "fp": fp, "n_true": len(anomalies), "correct": correct, "errs": errs, "per_class": per_class,
-            "matched": matched, "false_near": false_near,
+            "matched": matched, "false_near": false_near, "false_assisted": false_assisted,
             "bridged": [len(bridged), sum(i not in used for i in bridged)]}
 
 
@@ -72,6 +76,7 @@ def merge(a: dict, b: dict) -> dict:
             pc[k][0] += h; pc[k][1] += n
     out["per_class"] = pc
     out["false_near"] = a.get("false_near", Counter()) + b.get("false_near", Counter())
+    out["false_assisted"] = list(a.get("false_assisted", [])) + list(b.get("false_assisted", []))
     out["bridged"] = [x + y for x, y in zip(a.get("bridged", (0, 0)), b.get("bridged", (0, 0)))]
     return out
 
