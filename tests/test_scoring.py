@@ -52,3 +52,16 @@ def test_reports_placed_across_a_gps_outage_are_counted_with_those_that_match_no
     assert both["bridged"] == [3, 1]
     assert "placed across a GPS outage: 3 reports, 1 of them matching nothing" in fmt("x", both)
     assert "GPS outage" not in fmt("x", score(truth, [report(100.0)]))
+
+
+def test_false_reports_the_map_helped_make_carry_their_cluster():
+    truth = [feature("small_pothole_left", 100.0, True), feature("manhole", 200.0, False)]
+    reps = [dict(report(101.0), known_cluster="c-1"),     # found with the map's help: not false
+            dict(report(105.0), known_cluster="c-1"),     # its second report, at the same cluster
+            dict(report(200.0), known_cluster="c-9"),     # a manhole the map holds
+            report(400.0)]                                # false, without the map's help
+    sc = score(truth, reps)
+    assert (sc["tp"], sc["fp"]) == (1, 3)
+    assert sorted(sc["false_assisted"]) == ["c-1", "c-9"]
+    assert merge(sc, score(truth, [dict(report(300.0), known_cluster="c-5")]))["false_assisted"] == ["c-1", "c-9", "c-5"]
+    assert score(truth, [report(100.0)])["false_assisted"] == []
