@@ -10,7 +10,7 @@ as the baseline measured in the same run, one straight line fitted to the fixes 
 bridge shipped until the twenty-third session).  The detection benchmark matches a report within
 8 m, so a bridge error above that turns a found anomaly into a miss and a false report.
 
-Run: python benchmarks/gps_bridge.py [--drives 24] [--seed0 200]
+Run: python benchmarks/gps_bridge.py [--drives 24] [--seed0 200] [--urban]
 """
 from __future__ import annotations
 
@@ -25,6 +25,7 @@ from tqdm import tqdm
 from onboard.positioning import EARTH_R, GpsTrack
 from onboard.vehicle import load_vehicle
 from replay.sim.drive import simulate_drive
+from replay.sim.urban import UrbanSpec
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from detection_accuracy import suite  # noqa: E402
@@ -80,17 +81,21 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--drives", type=int, default=24)
     ap.add_argument("--seed0", type=int, default=200, help="first seed (default 200: the second set)")
+    ap.add_argument("--urban", action="store_true", help="drive in town: stops and right-angle turns "
+                    "(replay/sim/urban.py), as detection_accuracy.py --urban")
     args = ap.parse_args()
     if args.drives < 1:
         ap.error("--drives: at least 1")
     logging.basicConfig(level=logging.WARNING)
     v = load_vehicle()
     her, st = [], []
-    for spec in tqdm(list(suite(args.drives, 120.0, seed0=args.seed0)), desc="drives", file=sys.stderr):
+    for spec in tqdm(list(suite(args.drives, 120.0, seed0=args.seed0,
+                                                 urban=UrbanSpec() if args.urban else None)), desc="drives", file=sys.stderr):
         h, s = drive_errors(spec, v)
         her += h
         st += s
-    print(f"{args.drives} drives from seed {args.seed0}: {len(her)} road features inside a bridged GPS outage")
+    print(f"{args.drives} drives from seed {args.seed0}{' in town' if args.urban else ''}: {len(her)} road features "
+          f"inside a bridged GPS outage")
     for name, errs in (("straight line (baseline)", st), ("Hermite curve (shipped)", her)):
         e = np.asarray(errs)
         if not len(e):
