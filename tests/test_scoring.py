@@ -44,13 +44,16 @@ def test_false_reports_are_put_down_to_the_nearest_feature_or_the_road():
 def test_reports_placed_across_a_gps_outage_are_counted_with_those_that_match_nothing():
     truth = [feature("small_pothole_left", 100.0, True), feature("speed_bump", 300.0, True)]
     reps = [dict(report(101.0), position_method="bridge"),              # bridged, found
-            dict(report(312.0, "speed_bump"), position_method="bridge"),  # bridged 12 m off: a miss and a false report
+            dict(report(312.0, "speed_bump"), position_method="bridge", time=1.5),  # bridged 12 m off: a miss and a false report
             dict(report(500.0), position_method="fit")]
     sc = score(truth, reps)
     assert (sc["tp"], sc["fp"], sc["bridged"]) == (1, 2, [2, 1])
+    # the misplaced one: the bump it was, 12 m off, found 0.5 s after the front axle met it
+    assert sc["bridged_off"] == [(12.0, "speed_bump", -0.5)]
     both = merge(sc, score(truth, [dict(report(300.0, "speed_bump"), position_method="bridge")]))
     assert both["bridged"] == [3, 1]
-    assert "placed across a GPS outage: 3 reports, 1 of them matching nothing" in fmt("x", both)
+    assert "placed across a GPS outage: 3 reports, 1 of them matching nothing (nearest anomaly: speed_bump 12 m, -0.50 s)" \
+        in fmt("x", both)
     assert "GPS outage" not in fmt("x", score(truth, [report(100.0)]))
 
 

@@ -24,7 +24,8 @@ def score(truth: list[dict], reports: list[dict], match_m: float = 8.0, attribut
     ``road`` (the random roughness) in ``false_near``: what the detector mistakes, by kind.
     ``bridged``: the reports placed across a GPS outage (``position_method`` "bridge") and how
     many of them matched nothing: a report found at the right time but placed too far off counts
-    as a miss and a false report. ``false_assisted``: the ``known_cluster`` of each false report the
+    as a miss and a false report; ``bridged_off`` says, for each of those, how far the nearest true
+    anomaly lies, of what kind, and its time less the report's (s). ``false_assisted``: the ``known_cluster`` of each false report the
     cloud's map helped make (the map's cluster that lowered its threshold).
     """
     anomalies = [f for f in truth if f["anomaly"] and f["time"] is not None]
@@ -61,9 +62,17 @@ def score(truth: list[dict], reports: list[dict], match_m: float = 8.0, attribut
                    default=(math.inf, "road"))
         false_near[near[1] if near[0] <= attribute_m else "road"] += 1
     bridged = [i for i, r in enumerate(reports) if r.get("position_method") == "bridge"]
+    bridged_off = []
+    for i in bridged:
+        if i in used or not anomalies:
+            continue
+        r = reports[i]
+        d, f = min(((dist_m(f["lat"], f["lon"], r["lat"], r["lon"]), f) for f in anomalies), key=lambda x: x[0])
+        bridged_off.append((round(d, 1), f["kind"], round(float(f["time"]) - float(r["time"]), 2))
+                           if "time" in r else (round(d, 1), f["kind"], math.nan))
     return {"tp": tp, "fp": fp, "n_true": len(anomalies), "correct": correct, "errs": errs, "per_class": per_class,
             "matched": matched, "false_near": false_near, "false_assisted": false_assisted,
-            "bridged": [len(bridged), sum(i not in used for i in bridged)]}
+            "bridged": [len(bridged), sum(i not in used for i in bridged)], "bridged_off": bridged_off}
 
 
 def merge(a: dict, b: dict) -> dict:
@@ -77,6 +86,7 @@ def merge(a: dict, b: dict) -> dict:
     out["per_class"] = pc
     out["false_near"] = a.get("false_near", Counter()) + b.get("false_near", Counter())
     out["false_assisted"] = list(a.get("false_assisted", [])) + list(b.get("false_assisted", []))
+    out["bridged_off"] = list(a.get("bridged_off", [])) + list(b.get("bridged_off", []))
     out["bridged"] = [x + y for x, y in zip(a.get("bridged", (0, 0)), b.get("bridged", (0, 0)))]
     return out
 
@@ -112,6 +122,9 @@ def fmt(name: str, s: dict, width: int = 28) -> str:
     nb, nb_false = s.get("bridged", (0, 0))
     if nb:
         false += f"\n{'':{width}s} placed across a GPS outage: {nb} reports, {nb_false} of them matching nothing"
+        off = s.get("bridged_off")
+        if off:
+            false += " (nearest anomaly: " + ", ".join(f"{k} {d:g} m, {dt:+.2f} s" for d, k, dt in sorted(off)) + ")"
     return (f"{name:{width}s} recall {rec:.3f} [{rl:.2f}, {rh:.2f}]  precision {prec:.3f} [{pl:.2f}, {ph:.2f}]  "
             f"label acc {lab:.3f}{loc}  (tp {s['tp']}, fp {s['fp']}, true {s['n_true']})"
             f"\n{'':{width}s} per class: {pcs}{false}")
