@@ -13,6 +13,9 @@ at a past time is found by odometer, not by clock:
   the outage, taken at the middle of those fixes, so the bridge follows a bend
   the road takes during the outage (a chord across 250 m of a 400 m-radius
   bend misses the road by 20 m in its middle; the curve by 0.4 m);
+* across such an outage, where the car's yaw angle is known over it (the rear wheel speeds,
+  :mod:`onboard.heading`), the path that angle draws, fitted to the fixes on both sides: it
+  keeps a town's right-angle turn inside an outage (the cubic cuts the corner by metres);
 * after the last fix (outage not yet over, or longer than that), dead
   reckoning along the heading of the last fixes by the distance travelled.
 
@@ -29,6 +32,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from onboard.heading import BridgeCurve, HeadingTrack, yaw_bridge
+
 EARTH_R = 6_378_137.0
 
 
@@ -36,7 +41,7 @@ EARTH_R = 6_378_137.0
 class Position:
     lat: float
     lon: float
-    method: str          # "fit", "bridge", "dead_reckoning"
+    method: str          # "fit", "bridge", "yaw_bridge", "dead_reckoning"
     heading_deg: float | None = None   # direction of travel, clockwise from north (from the fit's slope)
 
 
@@ -81,10 +86,23 @@ class Odometer:
 class GpsTrack:
     """Valid GPS fixes keyed by odometer, with fit/bridge/dead-reckoning lookup."""
 
-    def __init__(self, fit_half_window_m: float = 15.0, max_bridge_m: float = 400.0, keep_m: float = 2000.0) -> None:
+    #: a yaw bridge whose fit is worse than this, or whose scale is off 1 by more than
+    #: ``YAW_MAX_SCALE_ERR``, disagrees with the fixes: the cubic is used instead
+    YAW_MAX_RMS_M = 5.0
+    YAW_MAX_SCALE_ERR = 0.1
+    YAW_GRID_M = 0.5
+
+    def __init__(self, fit_half_window_m: float = 15.0, max_bridge_m: float = 400.0, keep_m: float = 2000.0,
+                 heading: HeadingTrack | None = None, heading_lead_m: float = 0.0) -> None:
+        """``heading``: the car's yaw angle by odometer (None: bridges are cubic curves);
+        ``heading_lead_m``: how far on the body's heading is the front axle's direction of travel
+        (the wheelbase: the body points where the rear axle rolls)."""
         self.fit_half_window_m = fit_half_window_m
         self.max_bridge_m = max_bridge_m
         self.keep_m = keep_m
+        self.heading = heading
+        self.heading_lead_m = heading_lead_m
+        self._curves: dict[tuple[float, float, float], BridgeCurve | None] = {}
         self._origin: tuple[float, float] | None = None
         self._s: list[float] = []
         self._e: list[float] = []
@@ -159,6 +177,50 @@ class GpsTrack:
         return float(ce[0]), float(cn[0]), float(ce[1]), float(cn[1])
 
     def _bridge(self, i: int, s: float) -> Position:
+        """Across an outage: the yaw angle's path where it is known over the outage and agrees with
+        the fixes (:meth:`_yaw_curve`), else the cubic (:meth:`_cubic`)."""
+        curve = self._yaw_curve(i) if self.heading is not None else None
+        if curve is None:
+            return self._cubic(i, s)
+        e, n, d = curve.at(s)
+        lat, lon = self._to_latlon(e, n)
+        return Position(lat, lon, "yaw_bridge", (90.0 - math.degrees(d)) % 360.0)
+
+    def _yaw_curve(self, i: int) -> BridgeCurve | None:
+        """The yaw bridge over the outage between fixes ``i - 1`` and ``i`` and the fixes within
+        ``2 · fit_half_window_m`` on either side (:func:`onboard.heading.yaw_bridge`); None where the
+        yaw angle is not known over it or the fit disagrees with the fixes.  Kept once both sides'
+        fixes and the angle are all in."""
+        hd = self.heading
+        assert hd is not None
+        w2, lead = 2 * self.fit_half_window_m, self.heading_lead_m
+        lo = bisect_left(self._s, self._s[i - 1] - w2)
+        hi = bisect_right(self._s, self._s[i] + w2)
+        s0, s1 = self._s[lo], self._s[hi - 1]
+        last = hd.last_s
+        if last is None or last < s1:
+            return None
+        complete = self._s[-1] > self._s[i] + w2 and last >= s1 + lead
+        key = (self._s[i - 1], self._s[i], s1)
+        if key in self._curves:
+            return self._curves[key]
+        end = min(s1 + lead, last)       # the last metres of the lead: the angle held
+        if not hd.covers(min(s0 + lead, end), end):
+            return None
+        n = max(int(math.ceil((s1 - s0) / self.YAW_GRID_M)) + 1, 2)
+        grid = np.linspace(s0, s1, n)
+        psi = hd.angles(np.minimum(grid + lead, end))
+        curve: BridgeCurve | None = yaw_bridge(np.asarray(self._s[lo:hi]), np.asarray(self._e[lo:hi]),
+                                               np.asarray(self._n[lo:hi]), grid, psi)
+        if curve.rms_m > self.YAW_MAX_RMS_M or abs(curve.scale - 1.0) > self.YAW_MAX_SCALE_ERR:
+            curve = None
+        if complete:
+            if len(self._curves) > 16:
+                self._curves.clear()
+            self._curves[key] = curve
+        return curve
+
+    def _cubic(self, i: int, s: float) -> Position:
         """Across the outage between fixes ``i - 1`` and ``i``: the cubic Hermite curve between the
         fixes on either side.  Each side's straight-line fit (over ``2 · fit_half_window_m`` of fixes)
         gives a point and a direction at the middle of its fixes, where a line fitted to a bend has

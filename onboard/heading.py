@@ -1,0 +1,153 @@
+"""The car's yaw angle against the odometer, and a GPS outage's bridge that follows it.
+
+A car without GPS still knows how it turns: the rear wheels of an unsteered axle roll at
+``v ∓ ψ̇·L`` on the inside and outside of a turn, so the yaw rate is
+
+    ψ̇ = (ω_RR − ω_RL) · R / (L1 + L2)
+
+with R the wheels' effective radius and L1 + L2 the track (the vehicle file's ``cg_to_left_m`` and
+``cg_to_right_m``), positive turning left.  :class:`HeadingTrack` keeps its integral ψ(s) by odometer
+reading ``s`` (the front axle's, as the GPS track keys its fixes), with a break wherever the wheel
+speeds were missing (the angle turned meanwhile is unknown).
+
+Across a GPS outage the front axle's path has the direction the body had when it had gone about a
+wheelbase further: the body points where the rear axle rolls, and the rear axle passes a point of
+the path about a wheelbase after the front.  :func:`yaw_bridge` draws the path over the outage, and
+over the fixes on either side of it, from that direction, ``D(s) = ∫ exp(i·(ψ(u + lead) + b·u)) du``
+in the complex plane, and fits it to those fixes with a similarity (a shift, a rotation for the
+heading nobody measured and a scale for the odometer's error: ``z ≈ t + c·D(s)``, linear least
+squares in the complex ``t`` and ``c``).  ``b`` is the yaw angle's drift per metre, what unequal
+tyre radii give (0.3 % between the rear tyres drifts about 0.002 rad a metre); it is chosen by the
+fit, against a prior of ``bias_sd``.  A town's right-angle turn inside an outage then stays a
+right-angle turn (a cubic curve between the two sides' directions rounds it off by metres).
+
+Pure numerics: arrays in, arrays out.
+"""
+from __future__ import annotations
+
+import math
+from bisect import bisect_left, bisect_right
+from dataclasses import dataclass
+
+import numpy as np
+
+
+class HeadingTrack:
+    """Yaw angle ψ (rad, positive turning left) by odometer reading, in segments between breaks."""
+
+    def __init__(self, keep_m: float = 4000.0) -> None:
+        self.keep_m = keep_m
+        self._s: list[float] = []
+        self._psi: list[float] = []
+        self._breaks: list[float] = []      # odometer readings after which the angle is not known
+        self._angle = 0.0
+        self._broken = True                 # no sample yet: the next one starts a segment
+
+    #: a sample is kept every this many metres of odometer (the bridge's grid is 0.5 m)
+    STEP_M = 0.2
+
+    def add(self, s: float, yaw_rate: float, dt: float) -> None:
+        """The yaw rate (rad/s) over the last ``dt`` seconds, at odometer ``s`` now."""
+        if not (dt > 0 and -math.inf < s < math.inf and -math.inf < yaw_rate < math.inf and dt < math.inf):
+            self.gap()
+            return
+        S = self._s
+        if self._broken:
+            if S:
+                self._breaks.append(S[-1])
+            self._broken = False
+        else:
+            self._angle += yaw_rate * dt
+        if S and s < S[-1] + self.STEP_M:        # within a step of the last sample: the angle goes on
+            return
+        self._s.append(s)
+        self._psi.append(self._angle)
+        if self._s[-1] - self._s[0] > 2 * self.keep_m:
+            cut = bisect_left(self._s, self._s[-1] - self.keep_m)
+            del self._s[:cut], self._psi[:cut]
+            self._breaks = [b for b in self._breaks if b >= self._s[0]]
+
+    def gap(self) -> None:
+        """No yaw rate this tick: the angle turned until the next one is not known."""
+        self._broken = True
+
+    @property
+    def last_s(self) -> float | None:
+        return self._s[-1] if self._s else None
+
+    def covers(self, s0: float, s1: float) -> bool:
+        """True when ψ is known, unbroken, from ``s0`` to ``s1``."""
+        if not self._s or self._s[0] > s0 or self._s[-1] < s1:
+            return False
+        i = bisect_right(self._breaks, s0)
+        return not (i < len(self._breaks) and self._breaks[i] < s1)
+
+    def angles(self, s: np.ndarray) -> np.ndarray:
+        """ψ at odometer readings ``s`` (interpolated; held at the ends)."""
+        lo = bisect_left(self._s, float(s[0])) - 1
+        hi = bisect_right(self._s, float(s[-1])) + 1
+        lo, hi = max(lo, 0), min(hi, len(self._s))
+        return np.interp(s, self._s[lo:hi], self._psi[lo:hi])
+
+
+def rear_yaw_rate(omega_rl: float, omega_rr: float, radius_m: float, track_m: float) -> float:
+    """ψ̇ (rad/s, positive left) from the rear wheels' angular speeds: (ω_RR − ω_RL)·R / track."""
+    return (omega_rr - omega_rl) * radius_m / track_m
+
+
+@dataclass(frozen=True)
+class BridgeCurve:
+    """A bridged stretch of path: east, north (m, the GPS track's local plane) and the direction of
+    travel (rad, counter-clockwise from east) at odometer readings ``s``."""
+
+    s: np.ndarray
+    east: np.ndarray
+    north: np.ndarray
+    direction: np.ndarray
+    bias_per_m: float        # the yaw drift the fit chose
+    scale: float             # metres of path per metre of odometer
+    rms_m: float             # the fit's residual over the fixes
+
+    def at(self, s: float) -> tuple[float, float, float]:
+        """(east, north, direction) at odometer ``s``."""
+        d = np.interp(s, self.s, np.unwrap(self.direction)) if len(self.s) > 1 else float(self.direction[0])
+        return float(np.interp(s, self.s, self.east)), float(np.interp(s, self.s, self.north)), float(d)
+
+
+def yaw_bridge(fix_s: np.ndarray, fix_e: np.ndarray, fix_n: np.ndarray, grid_s: np.ndarray,
+               psi: np.ndarray, bias_sd: float = 0.002, fix_sd_m: float = 1.0,
+               n_bias: int = 41) -> BridgeCurve:
+    """The path over ``grid_s`` (odometer readings, ascending, spanning ``fix_s``) whose direction is
+    ``psi`` (the yaw angle a wheelbase on, at each of ``grid_s``) plus a drift ``b·s``, fitted to the
+    fixes ``fix_s, fix_e, fix_n`` on both sides of an outage by a similarity (module docstring).
+
+    ``b`` is taken from ``n_bias`` values over ±3·``bias_sd`` rad/m, the one with the least
+    ``Σ|residual|²/fix_sd_m² + (b/bias_sd)²``."""
+    fix_s, grid_s, psi = np.asarray(fix_s, float), np.asarray(grid_s, float), np.asarray(psi, float)
+    z = np.asarray(fix_e, float) + 1j * np.asarray(fix_n, float)
+    if len(fix_s) < 2 or len(grid_s) < 2:
+        raise ValueError("yaw_bridge needs at least two fixes and two grid points")
+    u = grid_s - grid_s[0]
+    du = np.diff(grid_s)
+    bs = np.linspace(-3 * bias_sd, 3 * bias_sd, n_bias) if bias_sd > 0 else np.zeros(1)
+    # D for every drift at once: rows are drifts, columns the grid (trapezoidal integral of exp(iθ))
+    ph = np.exp(1j * (psi[None, :] + bs[:, None] * u[None, :]))
+    D = np.concatenate([np.zeros((len(bs), 1), complex),
+                        np.cumsum(0.5 * (ph[:, 1:] + ph[:, :-1]) * du[None, :], axis=1)], axis=1)
+    Df = np.stack([np.interp(fix_s, grid_s, Dr.real) + 1j * np.interp(fix_s, grid_s, Dr.imag) for Dr in D])
+    # z ≈ t + c·D: per drift, least squares in (t, c), closed form around the means
+    dm = Df.mean(axis=1, keepdims=True)
+    zm = z.mean()
+    Dc, zc = Df - dm, z - zm
+    den = np.sum(np.abs(Dc) ** 2, axis=1)
+    c = np.sum(np.conj(Dc) * zc[None, :], axis=1) / np.where(den > 0, den, 1.0)
+    resid = zc[None, :] - c[:, None] * Dc
+    cost = np.sum(np.abs(resid) ** 2, axis=1) / fix_sd_m ** 2 + (bs / bias_sd) ** 2 if bias_sd > 0 else \
+        np.sum(np.abs(resid) ** 2, axis=1)
+    k = int(np.argmin(cost))
+    ck = c[k]
+    t = zm - ck * dm[k, 0]
+    path = t + ck * D[k]
+    direction = np.angle(ck) + psi + bs[k] * u
+    return BridgeCurve(grid_s, path.real, path.imag, direction, float(bs[k]), float(abs(ck)),
+                       float(np.sqrt(np.mean(np.abs(resid[k]) ** 2))))
