@@ -46,6 +46,7 @@ from onboard.detection.select import make_detector
 from onboard.detection.window import WindowDetector
 from onboard.estimation import InputObserver, make_estimator
 from onboard.estimation.load_transfer import LoadTransfer
+from onboard.heading import HeadingTrack, rear_yaw_rate
 from onboard.positioning import GpsTrack, Odometer
 from onboard.reports import Report, make_report_id
 from onboard.signals import SignalValue, Snapshot
@@ -107,7 +108,12 @@ class OnboardPipeline:
         self.channels: tuple[str, ...] = getattr(self.detector, "channels", ())   # the learned decision's
         self.roughness = RoughnessAccumulator(cfg.roughness.segment_m)
         self.odometer = Odometer()
-        self.gps = GpsTrack()
+        #: the yaw angle by odometer from the rear wheel speeds (runtime.yaw_bridge), else None
+        self.heading = HeadingTrack() if cfg.runtime.yaw_bridge and vehicle.sensors.wheel_speeds else None
+        self._heading_t: float | None = None
+        self._track_m = vehicle.cg_to_left_m + vehicle.cg_to_right_m
+        self._wheel_r = vehicle.effective_radius_m
+        self.gps = GpsTrack(heading=self.heading, heading_lead_m=vehicle.wheelbase_m)
         self.outputs = self.estimator.outputs
         self.required = tuple(self.outputs) + ("VehicleSpeed",) + tuple(
             c for c in self.channels if c not in self.outputs)
@@ -163,17 +169,48 @@ class OnboardPipeline:
             return None, None
         return rl[0], rr[0]
 
+    def _update_heading(self, vals: Mapping[str, SignalValue], t: float) -> None:
+        """The yaw angle on by this tick's rear wheel speeds (:mod:`onboard.heading`); a break in it
+        where either is missing or stale."""
+        hd = self.heading
+        if hd is None:
+            return
+        rl, rr = vals.get(YAW_WHEELS[0]), vals.get(YAW_WHEELS[1])
+        if rl is None or rr is None or not rl[2] or not rr[2]:
+            if self._heading_t is not None and t - self._heading_t > self.cfg.runtime.coast_s:
+                hd.gap()                 # longer than a coast: the angle turned meanwhile is not known
+                self._heading_t = None
+            return
+        last, self._heading_t = self._heading_t, t
+        if last is None:
+            hd.gap()
+            return
+        # across a short loss (up to coast_s) the yaw rate is taken as now
+        hd.add(self.odometer.now, rear_yaw_rate(rl[0], rr[0], self._wheel_r, self._track_m), t - last)
+
     @staticmethod
     def wanted_signals(vehicle: Vehicle, cfg: PipelineConfig | None = None) -> list[str]:
-        """Contract signals the pipeline reads for ``vehicle``: the half-car's outputs, the speed, then
-        the car's other deflections (the learned decision's window), GPS and the damping mode; with
-        ``estimator.load_transfer``, the rear wheel speeds (the yaw rate) where the car has them."""
+        """Contract signals the pipeline reads for ``vehicle`` under ``cfg`` (None: the defaults): the
+        half-car's outputs, the speed, then the car's other deflections (the learned decision's
+        window), GPS and the damping mode; with ``estimator.load_transfer`` or ``runtime.yaw_bridge``,
+        the rear wheel speeds (the yaw rate) where the car has them."""
         from onboard.halfcar import build_halfcar
+        cfg = cfg or PipelineConfig()
         outs = list(build_halfcar(vehicle).outputs)
         more = [f"SuspDefl{c}" for c in vehicle.sensors.susp_defl if f"SuspDefl{c}" not in outs]
-        if cfg is not None and cfg.estimator.load_transfer and vehicle.sensors.wheel_speeds:
+        if (cfg.estimator.load_transfer or cfg.runtime.yaw_bridge) and vehicle.sensors.wheel_speeds:
             more += list(YAW_WHEELS)
         return outs + ["VehicleSpeed"] + more + ["GpsLatitude", "GpsLongitude", "GpsFixValid", "DampingModeActual"]
+
+    @staticmethod
+    def auxiliary_signals(vehicle: Vehicle, cfg: PipelineConfig | None = None) -> list[str]:
+        """Of :meth:`wanted_signals`, those only the GPS bridge reads (the rear wheel speeds, where the
+        estimator does not take them): the tick phase need not avoid their frames
+        (:class:`~onboard.signals.SignalTracker`'s ``auxiliary``)."""
+        cfg = cfg or PipelineConfig()
+        if cfg.runtime.yaw_bridge and not cfg.estimator.load_transfer and vehicle.sensors.wheel_speeds:
+            return list(YAW_WHEELS)
+        return []
 
     # ------------------------------------------------------------------
     def step(self, snap: Snapshot) -> TickOutput:
@@ -186,6 +223,7 @@ class OnboardPipeline:
         sv = vals.get("VehicleSpeed")
         if sv is not None and sv[2]:
             self.odometer.update(t, max(sv[0], 0.0))
+        self._update_heading(vals, t)
         self._update_gps(vals, t)
         for n in self.required:
             sv = vals.get(n)

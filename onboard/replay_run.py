@@ -70,9 +70,10 @@ def make_tracker(vehicle: Vehicle, cfg: PipelineConfig, db: cantools.database.Da
                  signal_map: SignalMap | None = None) -> SignalTracker:
     """The tracker for the project's DBC, or for a foreign DBC through a signal map."""
     wanted = OnboardPipeline.wanted_signals(vehicle, cfg)
+    aux = OnboardPipeline.auxiliary_signals(vehicle, cfg)
     if signal_map is None:
         db = db or load_dbc(DBC_PATH)
-        return SignalTracker(db, wanted, stale_periods=cfg.runtime.stale_periods)
+        return SignalTracker(db, wanted, stale_periods=cfg.runtime.stale_periods, auxiliary=aux)
     if db is None:
         raise ValueError("a signal map needs the foreign DBC (--dbc)")
     conv = {k: v for k, v in signal_map.conversions.items() if k in wanted}
@@ -86,7 +87,7 @@ def make_tracker(vehicle: Vehicle, cfg: PipelineConfig, db: cantools.database.Da
     if missing:
         raise ValueError(f"signal map {signal_map.name!r} lacks {', '.join(missing)}, which vehicle "
                          f"{vehicle.name!r} needs")
-    return SignalTracker(db, conv, stale_periods=cfg.runtime.stale_periods)
+    return SignalTracker(db, conv, stale_periods=cfg.runtime.stale_periods, auxiliary=aux)
 
 
 def replay_frames(frames: Iterable[can.Message], vehicle: Vehicle, cfg: PipelineConfig,

@@ -126,7 +126,11 @@ class SignalTracker:
     """
 
     def __init__(self, db: cantools.database.Database, wanted: Iterable[str] | Mapping[str, Conversion],
-                 stale_periods: float = 3.0, default_cycle_s: float = 0.01) -> None:
+                 stale_periods: float = 3.0, default_cycle_s: float = 0.01, auxiliary: Iterable[str] = ()) -> None:
+        """``auxiliary``: wanted signals that only a side job reads (the yaw rate of a GPS outage's
+        bridge): a message that carries nothing else is decoded and goes stale as any other, but
+        the tick phase does not avoid its frames (:meth:`fast_ids`) and a tick that got two or none
+        of them is not counted in ``tick_aliasing``."""
         self.db = db
         self.stale_periods = stale_periods
         if isinstance(wanted, Mapping):
@@ -164,9 +168,14 @@ class SignalTracker:
                         for out, c in outs))
             for fid, (st, outs, msg) in self._by_id.items()}
         self._known_ids = {m.frame_id for m in db.messages}
+        aux = set(auxiliary)
+        #: messages carrying only auxiliary signals
+        self.auxiliary_ids = frozenset(fid for fid, (_, outs, _) in self._by_id.items()
+                                       if all(out in aux for out, _ in outs))
         # per message: its state, how old its last frame may be before it is stale, its signals' names
-        self._snap_plan = tuple((st, self.stale_periods * st.cycle_s + 1e-9, tuple(n for n, _ in outs))
-                                for st, outs, _ in self._by_id.values())
+        self._snap_plan = tuple((st, self.stale_periods * st.cycle_s + 1e-9, tuple(n for n, _ in outs),
+                                 fid in self.auxiliary_ids)
+                                for fid, (st, outs, _) in self._by_id.items())
         self._latest: dict[str, tuple[float, float]] = {}    # name -> (value, t)
         self._last_snap_t = -math.inf
         self._unknown_logged: set[int] = set()
@@ -288,7 +297,8 @@ class SignalTracker:
 
     def fast_ids(self, max_cycle_s: float) -> set[int]:
         """IDs of the tracked messages sent at least every ``max_cycle_s`` (those a tick must not alias)."""
-        return {st.frame_id for st in self.message_states if st.cycle_s <= max_cycle_s}
+        return {st.frame_id for st in self.message_states
+                if st.cycle_s <= max_cycle_s and st.frame_id not in self.auxiliary_ids}
 
     # ----------------------------------------------------------------- output
     def snapshot(self, t: float) -> Snapshot:
@@ -305,7 +315,7 @@ class SignalTracker:
         dt, self._last_snap_t = t - self._last_snap_t, t
         aliased = False
         held: list[str] | None = None
-        for st, limit, names in self._snap_plan:
+        for st, limit, names, aux in self._snap_plan:
             last = st.last_t
             if last is None:
                 for name in names:
@@ -313,7 +323,7 @@ class SignalTracker:
                 continue
             ok = t - last <= limit
             n, st.since_tick = st.since_tick, 0
-            if n != 1 and ok and abs(dt - st.cycle_s) < 0.25 * st.cycle_s:
+            if n != 1 and ok and not aux and abs(dt - st.cycle_s) < 0.25 * st.cycle_s:
                 aliased = True
                 st.aliased += 1
                 if n == 0:

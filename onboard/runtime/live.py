@@ -71,7 +71,8 @@ class OnboardRuntime:
         self.cfg = cfg
         self.port = port
         self.db = load_dbc(DBC_PATH)
-        self.tracker = SignalTracker(self.db, OnboardPipeline.wanted_signals(vehicle, cfg), cfg.runtime.stale_periods)
+        self.tracker = SignalTracker(self.db, OnboardPipeline.wanted_signals(vehicle, cfg), cfg.runtime.stale_periods,
+                                     auxiliary=OnboardPipeline.auxiliary_signals(vehicle, cfg))
         self.pipeline = OnboardPipeline(vehicle, cfg)
         self.mode_source = mode_source or FixedModeSource(vehicle.default_mode)
         self.arbiter = DampingArbiter(vehicle.n_modes, vehicle.default_mode)

@@ -415,9 +415,12 @@ def simulate_drive(spec: DriveSpec, plant_vehicle: Vehicle, sensors_vehicle: Veh
 
 def wheel_ground_speeds(spec: DriveSpec, vehicle: Vehicle, speed: np.ndarray, s: np.ndarray) -> dict[str, np.ndarray]:
     """Each wheel's speed over the ground where the car yaws along its route: ``v − ψ̇·y`` with the
-    yaw rate ``ψ̇ = −v·κ`` at the car's middle (κ positive turning right) and ``y`` the wheel's
-    lateral place (L1 to the left, L2 to the right)."""
-    yaw = -speed * route_curvature(spec, np.asarray(s, float) - vehicle.wheelbase_m / 2.0)
+    body's yaw rate ``ψ̇ = −v·κ`` (κ positive turning right) and ``y`` the wheel's lateral place (L1
+    to the left, L2 to the right).  The body points where its rear axle rolls, and the rear axle
+    passes a point of the route (the front axle's path, ``s``) a wheelbase after the front: κ is the
+    route's a wheelbase behind the front axle.  (Until the fortieth session it was taken at the
+    car's middle, half a wheelbase behind: a turn's yaw came a quarter of a second early at 6 m/s.)"""
+    yaw = -speed * route_curvature(spec, np.asarray(s, float) - vehicle.wheelbase_m)
     left, right = speed - yaw * vehicle.cg_to_left_m, speed + yaw * vehicle.cg_to_right_m
     return {"FL": left, "RL": left, "FR": right, "RR": right}
 

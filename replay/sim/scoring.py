@@ -22,7 +22,7 @@ def score(truth: list[dict], reports: list[dict], match_m: float = 8.0, attribut
     Each false report is put down to the road feature nearest to it within ``attribute_m``
     (a confounder such as ``manhole``, or an anomaly already matched: a duplicate) or to
     ``road`` (the random roughness) in ``false_near``: what the detector mistakes, by kind.
-    ``bridged``: the reports placed across a GPS outage (``position_method`` "bridge") and how
+    ``bridged``: the reports placed across a GPS outage (``position_method`` "bridge" or "yaw_bridge") and how
     many of them matched nothing: a report found at the right time but placed too far off counts
     as a miss and a false report; ``bridged_off`` says, for each of those, how far the nearest true
     anomaly lies, of what kind, and its time less the report's (s). ``false_assisted``: the ``known_cluster`` of each false report the
@@ -61,7 +61,7 @@ def score(truth: list[dict], reports: list[dict], match_m: float = 8.0, attribut
         near = min(((dist_m(f["lat"], f["lon"], r["lat"], r["lon"]), f["kind"]) for f in located),
                    default=(math.inf, "road"))
         false_near[near[1] if near[0] <= attribute_m else "road"] += 1
-    bridged = [i for i, r in enumerate(reports) if r.get("position_method") == "bridge"]
+    bridged = [i for i, r in enumerate(reports) if r.get("position_method") in ("bridge", "yaw_bridge")]
     bridged_off = []
     for i in bridged:
         if i in used or not anomalies:

@@ -1,0 +1,206 @@
+"""The yaw angle from the rear wheel speeds and the GPS outage's bridge that follows it
+(onboard/heading.py, onboard/positioning.py)."""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from onboard.config import PipelineConfig
+from onboard.heading import HeadingTrack, rear_yaw_rate, yaw_bridge
+from onboard.pipeline import OnboardPipeline
+from onboard.positioning import EARTH_R, GpsTrack
+from onboard.replay_run import make_tracker, replay_frames
+from replay.logs import drive_frames
+from replay.sim.drive import DriveSpec, simulate_drive
+from replay.sim.scoring import dist_m
+from replay.sim.urban import UrbanSpec
+
+LAT0, LON0 = 42.3, -83.2
+M_LAT = math.radians(1.0) * EARTH_R
+M_LON = M_LAT * math.cos(math.radians(LAT0))
+
+
+def corner_path(s: np.ndarray, radius: float = 12.0, start: float = 100.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """East, north and direction (rad from east) of a path north, then a left right-angle turn of
+    ``radius`` starting at ``start`` metres, then west."""
+    s = np.asarray(s, float)
+    arc = math.pi / 2 * radius
+    e, n, d = np.zeros_like(s), np.zeros_like(s), np.zeros_like(s)
+    a = s < start
+    e[a], n[a], d[a] = 0.0, s[a], math.pi / 2
+    b = (s >= start) & (s < start + arc)
+    phi = (s[b] - start) / radius
+    e[b], n[b], d[b] = -radius * (1 - np.cos(phi)), start + radius * np.sin(phi), math.pi / 2 + phi
+    c = s >= start + arc
+    e[c], n[c], d[c] = -radius - (s[c] - start - arc), start + radius, math.pi
+    return e, n, d
+
+
+def corner_track(outage: tuple[float, float], lead: float, tyre: float = 0.0, heading: bool = True,
+                 noise: float = 0.0, seed: int = 0) -> GpsTrack:
+    """A GpsTrack over the corner path with fixes every metre but in ``outage``, and (with ``heading``)
+    the yaw angle sampled every 0.1 m from the path's direction ``lead`` metres back (the body points
+    where the rear axle rolls), drifting by
+    ``tyre`` rad a metre."""
+    rng = np.random.default_rng(seed)
+    hd = HeadingTrack() if heading else None
+    if hd is not None:
+        ss = np.arange(0.0, 260.0, 0.1)
+        _, _, d = corner_path(ss - lead)
+        for k in range(1, len(ss)):      # 10 m/s: 0.01 s a step
+            rate = (d[k] - d[k - 1]) / 0.01 + tyre * 10.0
+            hd.add(float(ss[k]), float(rate), 0.01)
+    tr = GpsTrack(heading=hd, heading_lead_m=lead)
+    for s in np.arange(0.0, 250.0, 1.0):
+        if outage[0] < s < outage[1]:
+            continue
+        e, n, _ = corner_path(np.array([s]))
+        e, n = e[0] + noise * rng.normal(), n[0] + noise * rng.normal()
+        tr.add_fix(float(s), LAT0 + n / M_LAT, LON0 + e / M_LON)
+    return tr
+
+
+def err_m(p, s: float) -> float:
+    e, n, _ = corner_path(np.array([s]))
+    return float(np.hypot((p.lon - LON0) * M_LON - e[0], (p.lat - LAT0) * M_LAT - n[0]))
+
+
+def test_rear_wheels_give_the_yaw_rate_positive_turning_left():
+    # 10 m/s on a 20 m-radius left turn, 1.6 m track, R 0.34: the outer (right) wheel rolls faster
+    r, v, track, R = 20.0, 10.0, 1.6, 0.34
+    wl, wr = v * (1 - 0.8 / r) / R, v * (1 + 0.8 / r) / R
+    assert rear_yaw_rate(wl, wr, R, track) == pytest.approx(v / r)
+    assert rear_yaw_rate(wr, wl, R, track) == pytest.approx(-v / r)
+
+
+def test_heading_track_integrates_keeps_its_breaks_and_refuses_nan():
+    hd = HeadingTrack()
+    for k in range(1, 101):               # 1 m/s for 10 s at 0.1 rad/s: 1 rad over s = 0.1 … 10 m
+        hd.add(k * 0.1, 0.1, 0.1)
+    assert hd.angles(np.array([10.0]))[0] == pytest.approx(0.99, abs=0.03)
+    assert hd.covers(1.0, 9.0)
+    hd.add(10.5, float("nan"), 0.1)       # a bad sample: the angle turned is not known from here
+    for k in range(1, 51):
+        hd.add(10.5 + k * 0.1, 0.0, 0.1)
+    assert not hd.covers(5.0, 14.0)       # across the break
+    assert hd.covers(11.0, 15.0) and hd.covers(1.0, 9.0)
+    assert not hd.covers(-5.0, 3.0) and not hd.covers(11.0, 20.0)     # beyond the samples
+
+
+@pytest.mark.parametrize("tyre", [0.0, 0.002])
+def test_a_right_angle_turn_inside_an_outage_is_bridged_along_the_turn(tyre):
+    """An outage from 80 to 150 m of odometer over a 12 m-radius left turn at 100 m: the cubic
+    between the two sides' directions cuts the corner by more than 8 m; the yaw bridge keeps it, also
+    with the yaw angle drifting 0.002 rad a metre (a 0.3 % larger right rear tyre)."""
+    cubic = corner_track((80.0, 150.0), 2.87, heading=False)
+    yaw = corner_track((80.0, 150.0), 2.87, tyre=tyre)
+    worst_cubic = worst_yaw = 0.0
+    for s in np.arange(85.0, 150.0, 5.0):
+        pc, py = cubic.position(float(s)), yaw.position(float(s))
+        assert pc.method == "bridge" and py.method == "yaw_bridge"
+        worst_cubic, worst_yaw = max(worst_cubic, err_m(pc, s)), max(worst_yaw, err_m(py, s))
+    assert worst_cubic > 8.0
+    assert worst_yaw < 0.3, worst_yaw
+    p = yaw.position(130.0)                 # past the turn, heading west
+    assert abs((p.heading_deg - 270.0 + 180) % 360 - 180) < 3.0
+
+
+def test_the_yaw_bridge_with_gps_noise_beats_the_cubic():
+    errs = {"cubic": [], "yaw": []}
+    for seed in range(6):
+        cubic = corner_track((80.0, 150.0), 2.87, heading=False, noise=0.5, seed=seed)
+        yaw = corner_track((80.0, 150.0), 2.87, noise=0.5, seed=seed, tyre=0.001)
+        for s in np.arange(85.0, 150.0, 5.0):
+            errs["cubic"].append(err_m(cubic.position(float(s)), s))
+            errs["yaw"].append(err_m(yaw.position(float(s)), s))
+    assert max(errs["yaw"]) < 1.0 and max(errs["cubic"]) > 8.0
+    assert np.median(errs["yaw"]) < 0.5 * np.median(errs["cubic"])
+
+
+def test_without_the_yaw_angle_over_the_outage_the_bridge_is_the_cubic():
+    yaw = corner_track((80.0, 150.0), 2.87)
+    assert yaw.position(120.0).method == "yaw_bridge"
+    yaw.heading.gap()                       # a break after the outage does not matter
+    yaw.heading.add(300.0, 0.0, 0.01)
+    assert yaw.position(120.0).method == "yaw_bridge"
+    hd = HeadingTrack()                      # the angle broken inside the outage: not known across it
+    _, _, d = corner_path(np.arange(0.0, 260.0, 0.1) - 2.87)
+    for k in range(1, len(d)):
+        if abs(k * 0.1 - 110.0) < 0.05:
+            hd.gap()
+        hd.add(k * 0.1, (d[k] - d[k - 1]) / 0.01, 0.01)
+    tr = GpsTrack(heading=hd, heading_lead_m=2.87)
+    for s in np.arange(0.0, 250.0, 1.0):
+        if not 80.0 < s < 150.0:
+            e, n, _ = corner_path(np.array([s]))
+            tr.add_fix(float(s), LAT0 + n[0] / M_LAT, LON0 + e[0] / M_LON)
+    assert tr.position(120.0).method == "bridge"
+
+
+def test_a_yaw_angle_that_disagrees_with_the_fixes_is_not_used():
+    """A yaw angle turning right where the road turns left (wheel speeds crossed over): the fit cannot
+    place the fixes, and the bridge is the cubic."""
+    hd = HeadingTrack()
+    _, _, d = corner_path(np.arange(0.0, 260.0, 0.1) - 2.87)
+    for k in range(1, len(d)):
+        hd.add(k * 0.1, -(d[k] - d[k - 1]) / 0.01, 0.01)
+    tr = GpsTrack(heading=hd, heading_lead_m=2.87)
+    for s in np.arange(0.0, 250.0, 1.0):
+        if not 80.0 < s < 150.0:
+            e, n, _ = corner_path(np.array([s]))
+            tr.add_fix(float(s), LAT0 + n[0] / M_LAT, LON0 + e[0] / M_LON)
+    assert tr.position(120.0).method == "bridge"
+
+
+def test_yaw_bridge_fit_finds_the_drift():
+    s = np.arange(0.0, 200.0, 0.5)
+    e, n, d = corner_path(s)
+    fixes = (s < 60) | (s > 140)
+    curve = yaw_bridge(s[fixes], e[fixes], n[fixes], s, d - 0.003 * s)    # the angle drifts -0.003 rad/m
+    assert curve.bias_per_m == pytest.approx(0.003, abs=0.0005)
+    assert curve.scale == pytest.approx(1.0, abs=0.01) and curve.rms_m < 0.2
+    with pytest.raises(ValueError):
+        yaw_bridge(s[:1], e[:1], n[:1], s, d)
+
+
+def test_wheel_speeds_for_the_bridge_alone_do_not_move_the_tick_phase(vehicle):
+    """With the yaw bridge (the default) the rear wheel speeds are decoded, but as auxiliary signals:
+    their message neither chooses the tick phase nor counts in tick_aliasing, so the same reports
+    come at the same times as without them; only the positions across an outage move."""
+    cfg = PipelineConfig()
+    assert "WheelSpeedRL" in OnboardPipeline.wanted_signals(vehicle, cfg)
+    assert OnboardPipeline.auxiliary_signals(vehicle, cfg) == ["WheelSpeedRL", "WheelSpeedRR"]
+    tr = make_tracker(vehicle, cfg)
+    assert tr.auxiliary_ids == {0x120} and 0x120 not in tr.fast_ids(0.015)
+    off = dataclasses.replace(cfg, runtime=dataclasses.replace(cfg.runtime, yaw_bridge=False))
+    assert "WheelSpeedRL" not in OnboardPipeline.wanted_signals(vehicle, off)
+    lt = dataclasses.replace(cfg, estimator=dataclasses.replace(cfg.estimator, load_transfer=True))
+    assert OnboardPipeline.auxiliary_signals(vehicle, lt) == []       # the estimator reads them: not auxiliary
+    assert 0x120 in make_tracker(vehicle, lt).fast_ids(0.015)
+
+
+def test_town_drive_reports_across_an_outage_are_placed_by_the_yaw_bridge(vehicle):
+    """A town drive (stops, right-angle turns) with GPS lost for 12 s twice: the same reports at the
+    same times with the yaw bridge and without; those across an outage are placed by it, no further
+    off their anomaly than the cubic placed them, and within 4 m."""
+    spec = DriveSpec(duration_s=120, seed=115, road_class="B", gps_outages=2, urban=UrbanSpec())
+    sim = simulate_drive(spec, vehicle)
+    frames = drive_frames(sim)
+    truth = [f for f in sim.truth_features if f["anomaly"] and f["time"] is not None]
+    runs = {}
+    for yb in (True, False):
+        cfg = PipelineConfig()
+        cfg = dataclasses.replace(cfg, runtime=dataclasses.replace(cfg.runtime, yaw_bridge=yb))
+        runs[yb] = replay_frames(frames, vehicle, cfg, make_tracker(vehicle, cfg))
+    a, b = runs[True], runs[False]
+    assert [(r.time, r.label) for r in a.reports] == [(r.time, r.label) for r in b.reports]
+    assert a.signals.tick_aliasing == b.signals.tick_aliasing
+    bridged = [(x, y) for x, y in zip(a.reports, b.reports) if x.position_method == "yaw_bridge"]
+    assert bridged and all(y.position_method == "bridge" for _, y in bridged)
+    for x, y in bridged:
+        f = min(truth, key=lambda f: abs(f["time"] - x.time))
+        ex, ey = dist_m(f["lat"], f["lon"], x.lat, x.lon), dist_m(f["lat"], f["lon"], y.lat, y.lon)
+        assert ex < 4.0 and ex < ey + 0.5, (f["kind"], ex, ey)
