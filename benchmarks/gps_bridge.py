@@ -2,15 +2,24 @@
 
 The runtime places a report at the GPS track's position for the odometer reading where the front
 axle met the anomaly (``onboard/positioning.py``).  Across an outage (the simulated drives lose GPS
-0–2 times, 3–12 s each, on a gently curving route) that position is a bridge between the fixes on
-either side.  For every road feature that lies inside an outage of a set of simulated drives, this
-feeds the drive's valid fixes (against the drive's true odometer) to a ``GpsTrack`` and compares the
-position it gives with the feature's true one, for the shipped bridge (a cubic Hermite curve) and,
-as the baseline measured in the same run, one straight line fitted to the fixes on both sides (the
-bridge shipped until the twenty-third session).  The detection benchmark matches a report within
-8 m, so a bridge error above that turns a found anomaly into a miss and a false report.
+0–2 times, 3–12 s each) that position is a bridge between the fixes on either side.  For every road
+feature that lies inside an outage of a set of simulated drives, this feeds the drive's valid fixes
+(against the drive's true odometer) to a ``GpsTrack`` and compares the position it gives with the
+feature's true one, for three bridges measured in the same run:
 
-Run: python benchmarks/gps_bridge.py [--drives 24] [--seed0 200] [--urban]
+* one straight line fitted to the fixes on both sides (the bridge shipped until the twenty-third
+  session), the baseline;
+* the cubic Hermite curve between the two sides' directions (shipped until the fortieth session;
+  still the bridge of a car without rear wheel speeds);
+* the yaw bridge (``onboard/heading.py``): the path the car's yaw angle draws, from its rear wheel
+  speeds (rounded to the DBC's 0.01 rad/s), fitted to the fixes on both sides.
+
+``--tyre-mismatch X`` makes the right rear tyre's rolling radius X larger than the left's (0.003:
+0.3 %), which the wheel speeds do not know: the yaw angle drifts, what the yaw bridge's fit
+takes out.  The detection benchmark matches a report within 8 m, so a bridge error above that
+turns a found anomaly into a miss and a false report.
+
+Run: python benchmarks/gps_bridge.py [--drives 24] [--seed0 200] [--urban] [--tyre-mismatch 0.003]
 """
 from __future__ import annotations
 
@@ -22,6 +31,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from onboard.heading import HeadingTrack, rear_yaw_rate
 from onboard.positioning import EARTH_R, GpsTrack
 from onboard.vehicle import load_vehicle
 from replay.sim.drive import simulate_drive
@@ -44,37 +54,47 @@ def straight_bridge(S: np.ndarray, E: np.ndarray, N: np.ndarray, s: float, w: fl
             float(np.linalg.lstsq(A, N[lo:hi], rcond=None)[0][0]))
 
 
-def drive_errors(spec, v) -> tuple[list[float], list[float]]:
-    """(Hermite bridge, straight line) position errors, metres, of the drive's features inside outages."""
+def drive_errors(spec, v, tyre_mismatch: float = 0.0) -> dict[str, list[float]]:
+    """Position errors, metres, of the drive's features inside outages, per bridge: "straight",
+    "hermite", "yaw"."""
     r = simulate_drive(spec, v, v)
     tt = r.truth_traces
     odo = np.concatenate([[0.0], np.cumsum(0.5 * (tt["speed"][1:] + tt["speed"][:-1]) * np.diff(tt["t"]))])
     valid = r.gps["GpsFixValid"].astype(bool)
     lat, lon = r.gps["GpsLatitude"][valid], r.gps["GpsLongitude"][valid]
     S = np.interp(r.gps_t[valid], tt["t"], odo)
-    track = GpsTrack()
+    heading = HeadingTrack()
+    rl = np.round(r.signals["WheelSpeedRL"] / 0.01) * 0.01
+    rr = np.round(r.signals["WheelSpeedRR"] / (1.0 + tyre_mismatch) / 0.01) * 0.01
+    track_m = v.cg_to_left_m + v.cg_to_right_m
+    dts = np.diff(tt["t"], prepend=tt["t"][0] - 0.01)
+    for s_k, a, b, dt in zip(odo, rl, rr, dts):
+        heading.add(float(s_k), rear_yaw_rate(float(a), float(b), v.effective_radius_m, track_m), float(dt))
+    cubic, yaw = GpsTrack(), GpsTrack(heading=heading, heading_lead_m=v.wheelbase_m)
     for s, la, lo in zip(S, lat, lon):
-        track.add_fix(float(s), float(la), float(lo))
+        cubic.add_fix(float(s), float(la), float(lo))
+        yaw.add_fix(float(s), float(la), float(lo))
     lat0, lon0 = float(lat[0]), float(lon[0])                     # the track's own local plane
     m_lat = np.radians(1.0) * EARTH_R
     m_lon = m_lat * np.cos(np.radians(lat0))
     E, N = (lon - lon0) * m_lon, (lat - lat0) * m_lat
-    w = track.fit_half_window_m
-    hermite, straight = [], []
+    w = cubic.fit_half_window_m
+    out: dict[str, list[float]] = {"straight": [], "hermite": [], "yaw": []}
     for f in r.truth_features:
         if f.get("time") is None or f.get("lat") is None:
             continue
         s = float(np.interp(f["time"], tt["t"], odo))
         i = int(np.searchsorted(S, s))
-        if not 0 < i < len(S) or not 2 * w <= S[i] - S[i - 1] <= track.max_bridge_m:
+        if not 0 < i < len(S) or not 2 * w <= S[i] - S[i - 1] <= cubic.max_bridge_m:
             continue                                              # not inside a bridged outage
         te, tn = (f["lon"] - lon0) * m_lon, (f["lat"] - lat0) * m_lat
-        p = track.position(s)
-        assert p is not None and p.method == "bridge"
-        hermite.append(float(np.hypot((p.lon - lon0) * m_lon - te, (p.lat - lat0) * m_lat - tn)))
+        for name, tr, method in (("hermite", cubic, "bridge"), ("yaw", yaw, "yaw_bridge")):
+            p = tr.position(s)
+            assert p is not None and p.method == method, (name, p)
+            out[name].append(float(np.hypot((p.lon - lon0) * m_lon - te, (p.lat - lat0) * m_lat - tn)))
         e, n = straight_bridge(S, E, N, s, w)
-        straight.append(float(np.hypot(e - te, n - tn)))
-    return hermite, straight
+        out["straight"].append(float(np.hypot(e - te, n - tn)))
+    return out
 
 
 def main() -> None:
@@ -83,26 +103,33 @@ def main() -> None:
     ap.add_argument("--seed0", type=int, default=200, help="first seed (default 200: the second set)")
     ap.add_argument("--urban", action="store_true", help="drive in town: stops and right-angle turns "
                     "(replay/sim/urban.py), as detection_accuracy.py --urban")
+    ap.add_argument("--tyre-mismatch", type=float, default=0.0,
+                    help="the right rear tyre's radius this much larger than the left's (0.003: 0.3 %%)")
     args = ap.parse_args()
     if args.drives < 1:
         ap.error("--drives: at least 1")
+    if not abs(args.tyre_mismatch) < 0.05:
+        ap.error("--tyre-mismatch: |X| < 0.05")
     logging.basicConfig(level=logging.WARNING)
     v = load_vehicle()
-    her, st = [], []
+    errs: dict[str, list[float]] = {"straight": [], "hermite": [], "yaw": []}
     for spec in tqdm(list(suite(args.drives, 120.0, seed0=args.seed0,
-                                                 urban=UrbanSpec() if args.urban else None)), desc="drives", file=sys.stderr):
-        h, s = drive_errors(spec, v)
-        her += h
-        st += s
-    print(f"{args.drives} drives from seed {args.seed0}{' in town' if args.urban else ''}: {len(her)} road features "
-          f"inside a bridged GPS outage")
-    for name, errs in (("straight line (baseline)", st), ("Hermite curve (shipped)", her)):
-        e = np.asarray(errs)
+                                urban=UrbanSpec() if args.urban else None)), desc="drives", file=sys.stderr):
+        for k, e in drive_errors(spec, v, args.tyre_mismatch).items():
+            errs[k] += e
+    print(f"{args.drives} drives from seed {args.seed0}{' in town' if args.urban else ''}"
+          f"{f', right rear tyre {args.tyre_mismatch:+.1%}' if args.tyre_mismatch else ''}: "
+          f"{len(errs['yaw'])} road features inside a bridged GPS outage")
+    base = np.asarray(errs["straight"])
+    for name, key in (("straight line (baseline)", "straight"), ("Hermite curve", "hermite"),
+                      ("yaw bridge (shipped)", "yaw")):
+        e = np.asarray(errs[key])
         if not len(e):
             print(f"  {name:26s} none")
             continue
         print(f"  {name:26s} median {np.median(e):5.2f} m  90th percentile {np.percentile(e, 90):5.2f} m  "
-              f"largest {e.max():5.1f} m  more than 8 m off: {int(np.sum(e > 8))} ({np.mean(e > 8):.0%})")
+              f"largest {e.max():5.1f} m  more than 8 m off: {int(np.sum(e > 8))} ({np.mean(e > 8):.0%})  "
+              f"median / baseline's {np.median(e) / max(np.median(base), 1e-9):.2f}")
 
 
 if __name__ == "__main__":
