@@ -41,6 +41,7 @@ class HeadingTrack:
         self._psi: list[float] = []
         self._breaks: list[float] = []      # odometer readings after which the angle is not known
         self._angle = 0.0
+        self._head: tuple[float, float] | None = None   # (s, ψ) of the latest reading, kept or not
         self._broken = True                 # no sample yet: the next one starts a segment
 
     #: a sample is kept every this many metres of odometer (the bridge's grid is 0.5 m)
@@ -59,7 +60,10 @@ class HeadingTrack:
         else:
             self._angle += yaw_rate * dt
         if S and s < S[-1] + self.STEP_M:        # within a step of the last sample: the angle goes on
+            if s >= S[-1]:
+                self._head = (s, self._angle)
             return
+        self._head = None
         self._s.append(s)
         self._psi.append(self._angle)
         if self._s[-1] - self._s[0] > 2 * self.keep_m:
@@ -73,11 +77,15 @@ class HeadingTrack:
 
     @property
     def last_s(self) -> float | None:
+        """The odometer reading of the latest reading (the kept samples may end up to ``STEP_M`` before)."""
+        if self._head is not None:
+            return self._head[0]
         return self._s[-1] if self._s else None
 
     def covers(self, s0: float, s1: float) -> bool:
         """True when ψ is known, unbroken, from ``s0`` to ``s1``."""
-        if not self._s or self._s[0] > s0 or self._s[-1] < s1:
+        last = self.last_s
+        if last is None or self._s[0] > s0 or last < s1:
             return False
         i = bisect_right(self._breaks, s0)
         return not (i < len(self._breaks) and self._breaks[i] < s1)
@@ -87,7 +95,10 @@ class HeadingTrack:
         lo = bisect_left(self._s, float(s[0])) - 1
         hi = bisect_right(self._s, float(s[-1])) + 1
         lo, hi = max(lo, 0), min(hi, len(self._s))
-        return np.interp(s, self._s[lo:hi], self._psi[lo:hi])
+        xs, ys = self._s[lo:hi], self._psi[lo:hi]
+        if self._head is not None and hi == len(self._s):
+            xs, ys = xs + [self._head[0]], ys + [self._head[1]]
+        return np.interp(s, xs, ys)
 
 
 def rear_yaw_rate(omega_rl: float, omega_rr: float, radius_m: float, track_m: float) -> float:

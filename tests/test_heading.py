@@ -120,6 +120,28 @@ def test_the_yaw_bridge_with_gps_noise_beats_the_cubic():
     assert np.median(errs["yaw"]) < 0.5 * np.median(errs["cubic"])
 
 
+def test_a_report_placed_as_the_first_fix_after_the_outage_comes_is_yaw_bridged():
+    """The runtime places a report as soon as a fix after it exists: the yaw angle's latest reading
+    (not yet a kept sample, which come every 0.2 m) must count, or the bridge falls back to the cubic."""
+    hd = HeadingTrack()
+    tr = GpsTrack(heading=hd, heading_lead_m=2.87)
+    ss = np.arange(0.0, 260.0, 0.15)
+    _, _, d = corner_path(ss - 2.87)
+    next_fix = 0.0
+    for k in range(1, len(ss)):
+        hd.add(float(ss[k]), (d[k] - d[k - 1]) / 0.015, 0.015)
+        if ss[k] >= next_fix:               # a fix each metre, at the latest reading's odometer
+            next_fix += 1.0
+            if not 80.0 < ss[k] < 150.0:
+                e, n, _ = corner_path(ss[k:k + 1])
+                tr.add_fix(float(ss[k]), LAT0 + n[0] / M_LAT, LON0 + e[0] / M_LON)
+                if ss[k] >= 150.0 and hd._s[-1] < ss[k]:
+                    break                   # the first fix after the outage, past the last kept sample
+    assert hd._s[-1] < tr.last_fix_s == hd.last_s and hd.covers(10.0, tr.last_fix_s)
+    p = tr.position(120.0)
+    assert p.method == "yaw_bridge" and err_m(p, 120.0) < 1.0
+
+
 def test_without_the_yaw_angle_over_the_outage_the_bridge_is_the_cubic():
     yaw = corner_track((80.0, 150.0), 2.87)
     assert yaw.position(120.0).method == "yaw_bridge"
