@@ -19,7 +19,11 @@ heading nobody measured and a scale for the odometer's error: ``z ≈ t + c·D(s
 squares in the complex ``t`` and ``c``).  ``b`` is the yaw angle's drift per metre, what unequal
 tyre radii give (0.3 % between the rear tyres drifts about 0.002 rad a metre); it is chosen by the
 fit, against a prior of ``bias_sd``.  A town's right-angle turn inside an outage then stays a
-right-angle turn (a cubic curve between the two sides' directions rounds it off by metres).
+right-angle turn (a cubic curve between the two sides' directions cuts the corner by metres).
+
+Wheel speeds need not carry the yaw (a car, or a log, that sends one speed for all four wheels; a
+wrong track width): :class:`YawCheck` compares the yaw angle with the GPS course while there are
+fixes, and the bridge follows the angle only once a stretch of road that turned has shown it right.
 
 Pure numerics: arrays in, arrays out.
 """
@@ -127,20 +131,21 @@ class BridgeCurve:
 
 def yaw_bridge(fix_s: np.ndarray, fix_e: np.ndarray, fix_n: np.ndarray, grid_s: np.ndarray,
                psi: np.ndarray, bias_sd: float = 0.002, fix_sd_m: float = 1.0,
-               n_bias: int = 41) -> BridgeCurve:
+               n_bias: int = 41, bias_mean: float = 0.0) -> BridgeCurve:
     """The path over ``grid_s`` (odometer readings, ascending, spanning ``fix_s``) whose direction is
     ``psi`` (the yaw angle a wheelbase on, at each of ``grid_s``) plus a drift ``b·s``, fitted to the
     fixes ``fix_s, fix_e, fix_n`` on both sides of an outage by a similarity (module docstring).
 
-    ``b`` is taken from ``n_bias`` values over ±3·``bias_sd`` rad/m, the one with the least
-    ``Σ|residual|²/fix_sd_m² + (b/bias_sd)²``."""
+    ``b`` is taken from ``n_bias`` values over ``bias_mean`` ± 3·``bias_sd`` rad/m (``bias_mean``: the
+    drift :class:`YawCheck` measured, else 0), the one with the least
+    ``Σ|residual|²/fix_sd_m² + ((b − bias_mean)/bias_sd)²``."""
     fix_s, grid_s, psi = np.asarray(fix_s, float), np.asarray(grid_s, float), np.asarray(psi, float)
     z = np.asarray(fix_e, float) + 1j * np.asarray(fix_n, float)
     if len(fix_s) < 2 or len(grid_s) < 2:
         raise ValueError("yaw_bridge needs at least two fixes and two grid points")
     u = grid_s - grid_s[0]
     du = np.diff(grid_s)
-    bs = np.linspace(-3 * bias_sd, 3 * bias_sd, n_bias) if bias_sd > 0 else np.zeros(1)
+    bs = bias_mean + (np.linspace(-3 * bias_sd, 3 * bias_sd, n_bias) if bias_sd > 0 else np.zeros(1))
     # D for every drift at once: rows are drifts, columns the grid (trapezoidal integral of exp(iθ))
     ph = np.exp(1j * (psi[None, :] + bs[:, None] * u[None, :]))
     D = np.concatenate([np.zeros((len(bs), 1), complex),
@@ -153,8 +158,9 @@ def yaw_bridge(fix_s: np.ndarray, fix_e: np.ndarray, fix_n: np.ndarray, grid_s: 
     den = np.sum(np.abs(Dc) ** 2, axis=1)
     c = np.sum(np.conj(Dc) * zc[None, :], axis=1) / np.where(den > 0, den, 1.0)
     resid = zc[None, :] - c[:, None] * Dc
-    cost = np.sum(np.abs(resid) ** 2, axis=1) / fix_sd_m ** 2 + (bs / bias_sd) ** 2 if bias_sd > 0 else \
-        np.sum(np.abs(resid) ** 2, axis=1)
+    cost = np.sum(np.abs(resid) ** 2, axis=1) / fix_sd_m ** 2
+    if bias_sd > 0:
+        cost = cost + ((bs - bias_mean) / bias_sd) ** 2
     k = int(np.argmin(cost))
     ck = c[k]
     t = zm - ck * dm[k, 0]
@@ -162,3 +168,60 @@ def yaw_bridge(fix_s: np.ndarray, fix_e: np.ndarray, fix_n: np.ndarray, grid_s: 
     direction = np.angle(ck) + psi + bs[k] * u
     return BridgeCurve(grid_s, path.real, path.imag, direction, float(bs[k]), float(abs(ck)),
                        float(np.sqrt(np.mean(np.abs(resid[k]) ** 2))))
+
+
+class YawCheck:
+    """Whether the wheel speeds' yaw angle follows the car's course over the ground, judged on the
+    GPS track while it has fixes.
+
+    Every ``step_m`` of fixes without a gap, the track gives its course (the direction of a line
+    fitted to the last ``step_m`` of fixes) and the yaw angle there; over the last ``window`` such
+    pairs, ``course − ψ`` should be a constant (the heading nobody measured) plus a drift per metre
+    (unequal tyres).  A window decides where its course turned more than a steady drift would (a
+    drift explains a long steady bend as well as unequal tyres do): by an rms of at least
+    ``min_turn_rad`` about its own straight line in ``s``.  The yaw angle follows (True) where the
+    rms of ``course − ψ`` about its line is at most ``max_sd_rad`` and at most ``max_share`` of the
+    course's own; not (False: wheel speeds that carry no yaw, or a wrong one) otherwise.  The
+    verdict holds until a later such window decides otherwise.  Before any has (a straight road so
+    far), :attr:`follows` is None: nothing says the angle is right.
+    Pure numerics."""
+
+    def __init__(self, step_m: float = 20.0, window: int = 40, min_turn_rad: float = 0.1,
+                 max_sd_rad: float = 0.1, max_share: float = 0.35) -> None:
+        self.step_m, self.window = step_m, window
+        self.min_turn_rad, self.max_sd_rad, self.max_share = min_turn_rad, max_sd_rad, max_share
+        self._s: list[float] = []
+        self._course: list[float] = []
+        self._psi: list[float] = []
+        self.follows: bool | None = None
+        self.drift_per_m = 0.0          # the last deciding window's drift
+        self.sd_rad = math.nan          # and its residual
+
+    def add(self, s: float, course_rad: float, psi_rad: float) -> None:
+        """One pair at odometer ``s``: the GPS course and the yaw angle (rad, counter-clockwise)."""
+        if self._course:          # unwrap against the last pair
+            course_rad = self._course[-1] + math.remainder(course_rad - self._course[-1], 2 * math.pi)
+        self._s.append(s)
+        self._course.append(course_rad)
+        self._psi.append(psi_rad)
+        if len(self._s) > self.window:
+            del self._s[0], self._course[0], self._psi[0]
+        if len(self._s) < 5:
+            return
+        c = np.asarray(self._course)
+        S = np.asarray(self._s) - self._s[0]
+        A = np.column_stack([np.ones_like(S), S])
+        own, *_ = np.linalg.lstsq(A, c, rcond=None)
+        turned = float(np.sqrt(np.mean((c - A @ own) ** 2)))
+        if turned < self.min_turn_rad:
+            return            # a course that a drift alone explains (straight, or one steady bend): no evidence
+        d = c - np.asarray(self._psi)
+        coef, *_ = np.linalg.lstsq(A, d, rcond=None)
+        r = d - A @ coef
+        sd = float(np.sqrt(np.mean(r * r)))
+        self.sd_rad, self.drift_per_m = sd, float(coef[1])
+        self.follows = sd <= min(self.max_sd_rad, self.max_share * turned)
+
+    def reset_window(self) -> None:
+        """A break in the yaw angle: pairs before it do not compare with those after."""
+        self._s.clear(); self._course.clear(); self._psi.clear()

@@ -114,6 +114,7 @@ class OnboardPipeline:
         self._track_m = vehicle.cg_to_left_m + vehicle.cg_to_right_m
         self._wheel_r = vehicle.effective_radius_m
         self.gps = GpsTrack(heading=self.heading, heading_lead_m=vehicle.wheelbase_m)
+        self._yaw_follows: bool | None = None      # the GPS track's yaw check, as last logged
         self.outputs = self.estimator.outputs
         self.required = tuple(self.outputs) + ("VehicleSpeed",) + tuple(
             c for c in self.channels if c not in self.outputs)
@@ -364,6 +365,15 @@ class OnboardPipeline:
             return
         self._last_fix_age_key = t_fix
         self.gps.add_fix(self.odometer.at(t_fix), lat, lon)
+        chk = self.gps.yaw_check
+        if chk is not None and chk.follows is not self._yaw_follows:
+            self._yaw_follows = chk.follows
+            if chk.follows:
+                log.info("t=%.2f: the rear wheel speeds' yaw follows the GPS course (rms %.3f rad, drift %.5f "
+                         "rad/m): GPS outages are bridged along it", t, chk.sd_rad, chk.drift_per_m)
+            else:
+                log.warning("t=%.2f: the rear wheel speeds' yaw does not follow the GPS course (rms %.3f rad): "
+                            "GPS outages are bridged by a curve between the fixes", t, chk.sd_rad)
 
     def _resolve(self, t: float, final: bool) -> list[Report]:
         if not self._pending:

@@ -14,14 +14,15 @@ at a past time is found by odometer, not by clock:
   the road takes during the outage (a chord across 250 m of a 400 m-radius
   bend misses the road by 20 m in its middle; the curve by 0.4 m);
 * across such an outage, where the car's yaw angle is known over it (the rear wheel speeds,
-  :mod:`onboard.heading`), the path that angle draws, fitted to the fixes on both sides: it
+  :mod:`onboard.heading`) and has been seen to follow the GPS course through a turn
+  (:class:`~onboard.heading.YawCheck`), the path that angle draws, fitted to the fixes on both sides: it
   keeps a town's right-angle turn inside an outage (the cubic cuts the corner by metres);
 * after the last fix (outage not yet over, or longer than that), dead
   reckoning along the heading of the last fixes by the distance travelled.
 
-A query can say how long to wait for a later fix (:meth:`GpsTrack.resolvable`):
-the runtime holds a report until its position can be interpolated or the wait
-ran out.  Pure numerics; time is passed in.
+A query can say how long to wait for later fixes (:meth:`GpsTrack.resolvable`):
+the runtime holds a report until its position can be interpolated (across an
+outage: until the fixes after it reach a fit window past it) or the wait ran out.  Pure numerics; time is passed in.
 """
 from __future__ import annotations
 
@@ -32,7 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from onboard.heading import BridgeCurve, HeadingTrack, yaw_bridge
+from onboard.heading import BridgeCurve, HeadingTrack, YawCheck, yaw_bridge
 
 EARTH_R = 6_378_137.0
 
@@ -90,6 +91,9 @@ class GpsTrack:
     #: ``YAW_MAX_SCALE_ERR``, disagrees with the fixes: the cubic is used instead
     YAW_MAX_RMS_M = 5.0
     YAW_MAX_SCALE_ERR = 0.1
+    #: the same where :class:`~onboard.heading.YawCheck` has not yet seen a turn: right fits of the
+    #: simulated drives stay under 1.1 m; wheel speeds that carry no yaw fit a changing bend worse
+    YAW_UNCHECKED_RMS_M = 1.25
     YAW_GRID_M = 0.5
 
     def __init__(self, fit_half_window_m: float = 15.0, max_bridge_m: float = 400.0, keep_m: float = 2000.0,
@@ -102,6 +106,10 @@ class GpsTrack:
         self.keep_m = keep_m
         self.heading = heading
         self.heading_lead_m = heading_lead_m
+        #: whether the yaw angle follows the GPS course (None without a heading)
+        self.yaw_check = YawCheck() if heading is not None else None
+        self._check_next_s: float | None = None
+        self._check_last_s: float | None = None
         self._curves: dict[tuple[float, float, float], BridgeCurve | None] = {}
         self._origin: tuple[float, float] | None = None
         self._s: list[float] = []
@@ -120,6 +128,33 @@ class GpsTrack:
         if self._s[-1] - self._s[0] > 2 * self.keep_m:
             cut = bisect_left(self._s, self._s[-1] - self.keep_m)
             del self._s[:cut], self._e[:cut], self._n[:cut]
+        if self.yaw_check is not None:
+            self._check_yaw(s)
+
+    def _check_yaw(self, s: float) -> None:
+        """Every ``YawCheck.step_m`` of fixes without a gap: the course of the last ``step_m`` of
+        fixes and the yaw angle there (a wheelbase on, as the bridge reads it) to :attr:`yaw_check`."""
+        chk, hd = self.yaw_check, self.heading
+        assert chk is not None and hd is not None
+        if self._check_next_s is None:
+            self._check_next_s = s + chk.step_m
+            return
+        if s < self._check_next_s:
+            return
+        self._check_next_s = s + chk.step_m
+        lo = bisect_left(self._s, s - chk.step_m)
+        S = self._s[lo:]
+        if len(S) < 5 or S[0] > s - 0.8 * chk.step_m or max(b - a for a, b in zip(S, S[1:])) > 0.25 * chk.step_m:
+            return                                   # too few fixes, or a gap among them
+        mid = 0.5 * (S[0] + S[-1])
+        line = self._line(lo, len(self._s), mid)
+        at = mid + self.heading_lead_m
+        if line is None or math.hypot(line[2], line[3]) < 0.5 or not hd.covers(at, at):
+            return
+        last, self._check_last_s = self._check_last_s, at
+        if last is not None and not hd.covers(last, at):
+            chk.reset_window()                       # the angle broke between: no comparison across
+        chk.add(mid, math.atan2(line[3], line[2]), float(hd.angles(np.array([at]))[0]))
 
     @property
     def last_fix_s(self) -> float | None:
@@ -136,8 +171,17 @@ class GpsTrack:
                 lon0 + math.degrees(e / (EARTH_R * math.cos(math.radians(lat0)))))
 
     def resolvable(self, s: float) -> bool:
-        """True when a fix exists after ``s`` (so ``s`` can be interpolated, not extrapolated)."""
-        return bool(self._s) and self._s[-1] >= s
+        """True when ``s`` can be interpolated, not extrapolated: a fix exists after it and, where
+        ``s`` lies in an outage that a bridge spans, the fixes after the outage reach
+        ``2 · fit_half_window_m`` past it (the bridge's far side is a fit over them; from the first
+        fix alone it is the chord's direction, metres off on a bend)."""
+        S = self._s
+        if not S or S[-1] < s:
+            return False
+        i = bisect_left(S, s)
+        if i == 0 or S[i] - S[i - 1] < 2 * self.fit_half_window_m:
+            return True
+        return S[-1] >= S[i] + 2 * self.fit_half_window_m
 
     def position(self, s: float) -> Position | None:
         """Front-axle position at odometer ``s``; ``None`` with no fix at all."""
@@ -191,8 +235,10 @@ class GpsTrack:
         ``2 · fit_half_window_m`` on either side (:func:`onboard.heading.yaw_bridge`); None where the
         yaw angle is not known over it or the fit disagrees with the fixes.  Kept once both sides'
         fixes and the angle are all in."""
-        hd = self.heading
-        assert hd is not None
+        hd, chk = self.heading, self.yaw_check
+        assert hd is not None and chk is not None
+        if chk.follows is False:                     # shown not to follow the course
+            return None
         w2, lead = 2 * self.fit_half_window_m, self.heading_lead_m
         lo = bisect_left(self._s, self._s[i - 1] - w2)
         hi = bisect_right(self._s, self._s[i] + w2)
@@ -210,10 +256,11 @@ class GpsTrack:
         n = max(int(math.ceil((s1 - s0) / self.YAW_GRID_M)) + 1, 2)
         grid = np.linspace(s0, s1, n)
         psi = hd.angles(np.minimum(grid + lead, end))
-        curve: BridgeCurve | None = yaw_bridge(np.asarray(self._s[lo:hi]), np.asarray(self._e[lo:hi]),
-                                               np.asarray(self._n[lo:hi]), grid, psi)
-        if curve.rms_m > self.YAW_MAX_RMS_M or abs(curve.scale - 1.0) > self.YAW_MAX_SCALE_ERR:
-            curve = None
+        fit = yaw_bridge(np.asarray(self._s[lo:hi]), np.asarray(self._e[lo:hi]), np.asarray(self._n[lo:hi]),
+                         grid, psi, bias_mean=chk.drift_per_m)
+        # not yet shown either way (no turn on the way so far): only a fit as close as a right one
+        max_rms = self.YAW_MAX_RMS_M if chk.follows else self.YAW_UNCHECKED_RMS_M
+        curve = fit if fit.rms_m <= max_rms and abs(fit.scale - 1.0) <= self.YAW_MAX_SCALE_ERR else None
         if complete:
             if len(self._curves) > 16:
                 self._curves.clear()

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from onboard.config import PipelineConfig
-from onboard.heading import HeadingTrack, rear_yaw_rate, yaw_bridge
+from onboard.heading import HeadingTrack, YawCheck, rear_yaw_rate, yaw_bridge
 from onboard.pipeline import OnboardPipeline
 from onboard.positioning import EARTH_R, GpsTrack
 from onboard.replay_run import make_tracker, replay_frames
@@ -125,6 +125,7 @@ def test_a_report_placed_as_the_first_fix_after_the_outage_comes_is_yaw_bridged(
     (not yet a kept sample, which come every 0.2 m) must count, or the bridge falls back to the cubic."""
     hd = HeadingTrack()
     tr = GpsTrack(heading=hd, heading_lead_m=2.87)
+    tr.yaw_check.follows = True             # as a turn before this one would have shown
     ss = np.arange(0.0, 260.0, 0.15)
     _, _, d = corner_path(ss - 2.87)
     next_fix = 0.0
@@ -226,3 +227,92 @@ def test_town_drive_reports_across_an_outage_are_placed_by_the_yaw_bridge(vehicl
         f = min(truth, key=lambda f: abs(f["time"] - x.time))
         ex, ey = dist_m(f["lat"], f["lon"], x.lat, x.lon), dist_m(f["lat"], f["lon"], y.lat, y.lon)
         assert ex < 4.0 and ex < ey + 0.5, (f["kind"], ex, ey)
+
+
+def _zigzag(s: np.ndarray) -> np.ndarray:
+    """Course (rad) of a road of right-angle turns every 150 m, left then right."""
+    k = np.floor(s / 150.0)
+    return np.pi / 2 + np.where(k % 2 == 1, np.pi / 2, 0.0)
+
+
+@pytest.mark.parametrize("case", ["follows", "no_yaw", "straight", "drift"])
+def test_yaw_check_says_whether_the_wheels_yaw_follows_the_course(case):
+    """Pairs every 20 m: a yaw angle that follows the course (with or without a tyre's drift) is
+    shown right once the road turned; wheel speeds that carry no yaw are shown wrong; on a road
+    that never turned nothing is shown."""
+    chk = YawCheck()
+    rng = np.random.default_rng(1)
+    for s in np.arange(10.0, 1200.0, 20.0):
+        course = float(_zigzag(np.array([s]))[0]) if case != "straight" else 0.3
+        course += 0.01 * rng.normal()
+        psi = {"follows": course - 1.0, "no_yaw": 0.0, "straight": course + 2.0,
+               "drift": course - 0.003 * s}[case]
+        chk.add(float(s), course, psi)
+    assert chk.follows is {"follows": True, "no_yaw": False, "straight": None, "drift": True}[case]
+    if case == "drift":
+        assert chk.drift_per_m == pytest.approx(0.003, abs=0.0005)
+
+
+def test_wheel_speeds_without_yaw_leave_the_bridge_to_the_cubic():
+    """Wheel speeds equal left and right (a log that carries no yaw) through a turn before the outage:
+    the check shows the angle wrong, and the outage's bridge is the cubic, not a straight path."""
+    hd = HeadingTrack()
+    for k in range(1, 4200):
+        hd.add(k * 0.1, 0.0, 0.01)
+    tr = GpsTrack(heading=hd, heading_lead_m=2.87)
+    # north 100 m, a left turn, west 150 m (fixes throughout), then north-west: an outage over a bend
+    pts = [(0.0, float(s)) for s in np.arange(0.0, 100.0, 1.0)]
+    pts += [(-float(d), 100.0) for d in np.arange(0.0, 150.0, 1.0)]
+    for j, (e, n) in enumerate(pts):
+        tr.add_fix(float(j), LAT0 + n / M_LAT, LON0 + e / M_LON)
+    assert tr.yaw_check.follows is False
+    for j in range(250, 400):
+        a = (j - 250) / 200.0                # a 200 m-radius bend to the right
+        e, n = -150.0 - 200.0 * math.sin(a), 100.0 + 200.0 * (1 - math.cos(a))
+        if not 290 < j < 360:
+            tr.add_fix(float(j), LAT0 + n / M_LAT, LON0 + e / M_LON)
+    assert tr.position(320.0).method == "bridge"
+
+
+def test_before_any_turn_the_yaw_bridge_needs_a_close_fit():
+    """No turn before the outage, so the check has not decided: a yaw angle that follows the road
+    fits the fixes closely and bridges the corner; one that carries no yaw (equal wheel speeds)
+    cannot bend the path round a right angle, and the bridge is the cubic."""
+    right = corner_track((80.0, 150.0), 2.87)
+    assert right.position(120.0).method == "yaw_bridge"      # the fixes after the turn: it decided
+    for follows_yaw in (True, False):
+        hd = HeadingTrack()
+        tr = GpsTrack(heading=hd, heading_lead_m=2.87)
+        ss = np.arange(0.0, 260.0, 0.1)
+        _, _, d = corner_path(ss - 2.87)
+        placed = None
+        for k in range(1, len(ss)):
+            hd.add(float(ss[k]), (d[k] - d[k - 1]) / 0.01 if follows_yaw else 0.0, 0.01)
+            s = float(ss[k])
+            if abs(s - round(s)) < 1e-6 and not 80.0 < s < 150.0:
+                e, n, _ = corner_path(ss[k:k + 1])
+                tr.add_fix(s, LAT0 + n[0] / M_LAT, LON0 + e[0] / M_LON)
+            if placed is None and tr.resolvable(120.0):     # as the runtime places a report
+                assert tr.yaw_check.follows is None
+                placed = tr.position(120.0)
+        assert placed is not None
+        assert placed.method == ("yaw_bridge" if follows_yaw else "bridge")
+        if follows_yaw:
+            assert err_m(placed, 120.0) < 0.3
+
+
+def test_a_position_across_an_outage_waits_for_a_fit_window_of_fixes_after_it():
+    """Across an outage the far side's direction is a fit over the fixes after it: the track says
+    a position there can be given only once those reach 30 m past the outage (from the first fix
+    alone the direction is the chord's); elsewhere one fix after it is enough."""
+    tr = GpsTrack()
+    for s in np.arange(0.0, 80.0, 1.0):
+        tr.add_fix(float(s), LAT0 + s / M_LAT, LON0)
+    assert tr.resolvable(70.5) and not tr.resolvable(85.0)
+    tr.add_fix(150.0, LAT0 + 150.0 / M_LAT, LON0)
+    assert not tr.resolvable(120.0)
+    for s in np.arange(151.0, 180.0, 1.0):
+        tr.add_fix(float(s), LAT0 + s / M_LAT, LON0)
+        assert tr.resolvable(120.0) == (s >= 180.0)
+    tr.add_fix(180.0, LAT0 + 180.0 / M_LAT, LON0)
+    assert tr.resolvable(120.0) and tr.resolvable(170.5)
