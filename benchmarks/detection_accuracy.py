@@ -153,13 +153,14 @@ def pipeline_config(name: str, model: str = "") -> PipelineConfig:
     model's operating curve, ``detector.model_threshold``); a ``+lt`` suffix (``jdp+lt``) feeds the
     load transfer to the estimator and observer as a known input (``estimator.load_transfer``), a
     ``+fwX`` suffix estimates the steady forces on the front corners, at random-walk intensity X
-    (``estimator.force_walk``);
+    (``estimator.force_walk``), a ``+noyaw`` suffix bridges GPS outages by the Hermite curve
+    alone (``runtime.yaw_bridge = false``);
     ``model``: a learned-decision model file instead of the shipped one (for the JDP's learned
     decision)."""
     name, *extras = name.split("+")
     lt = "lt" in extras
-    if set(extras) - {"lt"} - {x for x in extras if x.startswith("fw")}:
-        raise ValueError(f"pipeline suffixes are +lt and +fwX, got {'+'.join(extras)!r}")
+    if set(extras) - {"lt", "noyaw"} - {x for x in extras if x.startswith("fw")}:
+        raise ValueError(f"pipeline suffixes are +lt, +noyaw and +fwX, got {'+'.join(extras)!r}")
     try:
         fw = [float(x[2:]) for x in extras if x.startswith("fw")]
     except ValueError:
@@ -175,6 +176,8 @@ def pipeline_config(name: str, model: str = "") -> PipelineConfig:
         cfg = dataclasses.replace(cfg, detector=dataclasses.replace(cfg.detector, model=model))
     if lt:
         cfg = dataclasses.replace(cfg, estimator=dataclasses.replace(cfg.estimator, load_transfer=True))
+    if "noyaw" in extras:
+        cfg = dataclasses.replace(cfg, runtime=dataclasses.replace(cfg.runtime, yaw_bridge=False))
     if fw:
         cfg = dataclasses.replace(cfg, estimator=dataclasses.replace(cfg.estimator, force_walk=fw[-1]))
     return cfg
@@ -336,7 +339,8 @@ def main() -> None:
                     help="pipelines to score: jdp (default decision: learned where it applies), "
                          "jdp-thresholds (Algorithm 3.1's th1/th2 tables), jdp-learned, kf; a +lt suffix "
                          "(jdp+lt) feeds them the load transfer as a known input (estimator.load_transfer), +fwX "
-                         "estimates the steady forces on the front corners (estimator.force_walk = X)")
+                         "estimates the steady forces on the front corners (estimator.force_walk = X), +noyaw "
+                         "bridges GPS outages by the Hermite curve alone (runtime.yaw_bridge = false)")
     ap.add_argument("--pothole-model", choices=("envelope", "multiphase"), default="envelope",
                     help="how the simulator renders pothole crossings (training and calibration used envelope)")
     ap.add_argument("--noise", type=float, default=1.0, help="sensor noise, times the simulator's default")

@@ -5,7 +5,8 @@ axle met the anomaly (``onboard/positioning.py``).  Across an outage (the simula
 0–2 times, 3–12 s each) that position is a bridge between the fixes on either side.  For every road
 feature that lies inside an outage of a set of simulated drives, this feeds the drive's valid fixes
 (against the drive's true odometer) to a ``GpsTrack`` and compares the position it gives with the
-feature's true one, for three bridges measured in the same run:
+feature's true one as soon as the track can place it (as the runtime places a report), for three
+bridges measured in the same run:
 
 * one straight line fitted to the fixes on both sides (the bridge shipped until the twenty-third
   session), the baseline;
@@ -16,10 +17,13 @@ feature's true one, for three bridges measured in the same run:
 
 ``--tyre-mismatch X`` makes the right rear tyre's rolling radius X larger than the left's (0.003:
 0.3 %), which the wheel speeds do not know: the yaw angle drifts, what the yaw bridge's fit
-takes out.  The detection benchmark matches a report within 8 m, so a bridge error above that
+takes out.  ``--wheels-without-yaw`` sends the left rear wheel's speed for the right (a log whose
+wheel speeds carry no yaw): the runtime's check finds the angle does not follow the GPS course and
+bridges by the Hermite curve.  The detection benchmark matches a report within 8 m, so a bridge error above that
 turns a found anomaly into a miss and a false report.
 
 Run: python benchmarks/gps_bridge.py [--drives 24] [--seed0 200] [--urban] [--tyre-mismatch 0.003]
+     [--wheels-without-yaw]
 """
 from __future__ import annotations
 
@@ -54,32 +58,33 @@ def straight_bridge(S: np.ndarray, E: np.ndarray, N: np.ndarray, s: float, w: fl
             float(np.linalg.lstsq(A, N[lo:hi], rcond=None)[0][0]))
 
 
-def drive_errors(spec, v, tyre_mismatch: float = 0.0) -> dict[str, list[float]]:
+def drive_errors(spec, v, tyre_mismatch: float = 0.0, no_yaw: bool = False) -> dict[str, list[float]]:
     """Position errors, metres, of the drive's features inside outages, per bridge: "straight",
-    "hermite", "yaw"."""
+    "hermite", "yaw" (the shipped bridge: the cubic where the yaw angle is not shown to follow the
+    course; "yaw_fallback" counts those, one 1.0 each).  As the runtime does, each feature is placed
+    as soon as the track can interpolate it (``GpsTrack.resolvable``: the fixes after the outage
+    reach a fit window past it), from the fixes and the yaw angle up to then (the straight baseline
+    takes the fixes on both sides whenever they come).  ``no_yaw``: the right rear wheel's
+    speed is the left's (wheel speeds that carry no yaw)."""
     r = simulate_drive(spec, v, v)
     tt = r.truth_traces
     odo = np.concatenate([[0.0], np.cumsum(0.5 * (tt["speed"][1:] + tt["speed"][:-1]) * np.diff(tt["t"]))])
     valid = r.gps["GpsFixValid"].astype(bool)
     lat, lon = r.gps["GpsLatitude"][valid], r.gps["GpsLongitude"][valid]
-    S = np.interp(r.gps_t[valid], tt["t"], odo)
+    T = r.gps_t[valid]
+    S = np.interp(T, tt["t"], odo)
     heading = HeadingTrack()
     rl = np.round(r.signals["WheelSpeedRL"] / 0.01) * 0.01
-    rr = np.round(r.signals["WheelSpeedRR"] / (1.0 + tyre_mismatch) / 0.01) * 0.01
-    track_m = v.cg_to_left_m + v.cg_to_right_m
+    rr = rl.copy() if no_yaw else np.round(r.signals["WheelSpeedRR"] / (1.0 + tyre_mismatch) / 0.01) * 0.01
+    yaw_rate = rear_yaw_rate(rl, rr, v.effective_radius_m, v.cg_to_left_m + v.cg_to_right_m)
     dts = np.diff(tt["t"], prepend=tt["t"][0] - 0.01)
-    for s_k, a, b, dt in zip(odo, rl, rr, dts):
-        heading.add(float(s_k), rear_yaw_rate(float(a), float(b), v.effective_radius_m, track_m), float(dt))
     cubic, yaw = GpsTrack(), GpsTrack(heading=heading, heading_lead_m=v.wheelbase_m)
-    for s, la, lo in zip(S, lat, lon):
-        cubic.add_fix(float(s), float(la), float(lo))
-        yaw.add_fix(float(s), float(la), float(lo))
     lat0, lon0 = float(lat[0]), float(lon[0])                     # the track's own local plane
     m_lat = np.radians(1.0) * EARTH_R
     m_lon = m_lat * np.cos(np.radians(lat0))
     E, N = (lon - lon0) * m_lon, (lat - lat0) * m_lat
     w = cubic.fit_half_window_m
-    out: dict[str, list[float]] = {"straight": [], "hermite": [], "yaw": []}
+    due: list[tuple[float, float, float]] = []                     # (s, east, north) not yet placed
     for f in r.truth_features:
         if f.get("time") is None or f.get("lat") is None:
             continue
@@ -87,13 +92,26 @@ def drive_errors(spec, v, tyre_mismatch: float = 0.0) -> dict[str, list[float]]:
         i = int(np.searchsorted(S, s))
         if not 0 < i < len(S) or not 2 * w <= S[i] - S[i - 1] <= cubic.max_bridge_m:
             continue                                              # not inside a bridged outage
-        te, tn = (f["lon"] - lon0) * m_lon, (f["lat"] - lat0) * m_lat
-        for name, tr, method in (("hermite", cubic, "bridge"), ("yaw", yaw, "yaw_bridge")):
-            p = tr.position(s)
-            assert p is not None and p.method == method, (name, p)
-            out[name].append(float(np.hypot((p.lon - lon0) * m_lon - te, (p.lat - lat0) * m_lat - tn)))
-        e, n = straight_bridge(S, E, N, s, w)
-        out["straight"].append(float(np.hypot(e - te, n - tn)))
+        due.append((s, (f["lon"] - lon0) * m_lon, (f["lat"] - lat0) * m_lat))
+    out: dict[str, list[float]] = {"straight": [], "hermite": [], "yaw": [], "yaw_fallback": []}
+    k = 0
+    for j, (t_fix, s_fix, la, lo) in enumerate(zip(T, S, lat, lon)):
+        while k < len(odo) and tt["t"][k] <= t_fix:               # the yaw angle up to this fix
+            heading.add(float(odo[k]), float(yaw_rate[k]), float(dts[k]))
+            k += 1
+        cubic.add_fix(float(s_fix), float(la), float(lo))
+        yaw.add_fix(float(s_fix), float(la), float(lo))
+        ready = [d for d in due if yaw.resolvable(d[0]) or j == len(T) - 1]
+        due = [d for d in due if d not in ready]
+        for s, te, tn in ready:
+            for name, tr in (("hermite", cubic), ("yaw", yaw)):
+                p = tr.position(s)
+                assert p is not None and p.method in ("bridge", "yaw_bridge"), (name, p)
+                out[name].append(float(np.hypot((p.lon - lon0) * m_lon - te, (p.lat - lat0) * m_lat - tn)))
+            if p.method == "bridge":
+                out["yaw_fallback"].append(1.0)
+            e, n = straight_bridge(S, E, N, s, w)
+            out["straight"].append(float(np.hypot(e - te, n - tn)))
     return out
 
 
@@ -105,6 +123,8 @@ def main() -> None:
                     "(replay/sim/urban.py), as detection_accuracy.py --urban")
     ap.add_argument("--tyre-mismatch", type=float, default=0.0,
                     help="the right rear tyre's radius this much larger than the left's (0.003: 0.3 %%)")
+    ap.add_argument("--wheels-without-yaw", action="store_true",
+                    help="the right rear wheel speed is the left's: wheel speeds that carry no yaw")
     args = ap.parse_args()
     if args.drives < 1:
         ap.error("--drives: at least 1")
@@ -112,13 +132,14 @@ def main() -> None:
         ap.error("--tyre-mismatch: |X| < 0.05")
     logging.basicConfig(level=logging.WARNING)
     v = load_vehicle()
-    errs: dict[str, list[float]] = {"straight": [], "hermite": [], "yaw": []}
+    errs: dict[str, list[float]] = {"straight": [], "hermite": [], "yaw": [], "yaw_fallback": []}
     for spec in tqdm(list(suite(args.drives, 120.0, seed0=args.seed0,
                                 urban=UrbanSpec() if args.urban else None)), desc="drives", file=sys.stderr):
-        for k, e in drive_errors(spec, v, args.tyre_mismatch).items():
+        for k, e in drive_errors(spec, v, args.tyre_mismatch, args.wheels_without_yaw).items():
             errs[k] += e
     print(f"{args.drives} drives from seed {args.seed0}{' in town' if args.urban else ''}"
-          f"{f', right rear tyre {args.tyre_mismatch:+.1%}' if args.tyre_mismatch else ''}: "
+          f"{f', right rear tyre {args.tyre_mismatch:+.1%}' if args.tyre_mismatch else ''}"
+          f"{', wheel speeds without yaw' if args.wheels_without_yaw else ''}: "
           f"{len(errs['yaw'])} road features inside a bridged GPS outage")
     base = np.asarray(errs["straight"])
     for name, key in (("straight line (baseline)", "straight"), ("Hermite curve", "hermite"),
@@ -130,6 +151,8 @@ def main() -> None:
         print(f"  {name:26s} median {np.median(e):5.2f} m  90th percentile {np.percentile(e, 90):5.2f} m  "
               f"largest {e.max():5.1f} m  more than 8 m off: {int(np.sum(e > 8))} ({np.mean(e > 8):.0%})  "
               f"median / baseline's {np.median(e) / max(np.median(base), 1e-9):.2f}")
+    print(f"  the shipped bridge placed {len(errs['yaw_fallback'])} of {len(errs['yaw'])} by the Hermite curve "
+          f"(the yaw angle not shown to follow the GPS course, or its fit disagreeing with the fixes)")
 
 
 if __name__ == "__main__":
