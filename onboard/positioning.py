@@ -14,9 +14,10 @@ at a past time is found by odometer, not by clock:
   the road takes during the outage (a chord across 250 m of a 400 m-radius
   bend misses the road by 20 m in its middle; the curve by 0.4 m);
 * across such an outage, where the car's yaw angle is known over it (the rear wheel speeds,
-  :mod:`onboard.heading`) and has been seen to follow the GPS course through a turn
-  (:class:`~onboard.heading.YawCheck`), the path that angle draws, fitted to the fixes on both sides: it
-  keeps a town's right-angle turn inside an outage (the cubic cuts the corner by metres);
+  :mod:`onboard.heading`), the path that angle draws, fitted to the fixes on both sides: it
+  keeps a town's right-angle turn inside an outage (the cubic cuts the corner by metres).  Not
+  where :class:`~onboard.heading.YawCheck` has seen the angle fail to follow the GPS course
+  through a turn, and before it has seen any turn only where the fit is as close as a right one;
 * after the last fix (outage not yet over, or longer than that), dead
   reckoning along the heading of the last fixes by the distance travelled.
 
@@ -110,7 +111,7 @@ class GpsTrack:
         self.yaw_check = YawCheck() if heading is not None else None
         self._check_next_s: float | None = None
         self._check_last_s: float | None = None
-        self._curves: dict[tuple[float, float, float], BridgeCurve | None] = {}
+        self._curves: dict[tuple[float, float, float, bool | None], BridgeCurve | None] = {}
         self._origin: tuple[float, float] | None = None
         self._s: list[float] = []
         self._e: list[float] = []
@@ -247,7 +248,7 @@ class GpsTrack:
         if last is None or last < s1:
             return None
         complete = self._s[-1] > self._s[i] + w2 and last >= s1 + lead
-        key = (self._s[i - 1], self._s[i], s1)
+        key = (self._s[i - 1], self._s[i], s1, chk.follows)
         if key in self._curves:
             return self._curves[key]
         end = min(s1 + lead, last)       # the last metres of the lead: the angle held
