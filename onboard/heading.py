@@ -23,7 +23,9 @@ right-angle turn (a cubic curve between the two sides' directions cuts the corne
 
 Wheel speeds need not carry the yaw (a car, or a log, that sends one speed for all four wheels; a
 wrong track width): :class:`YawCheck` compares the yaw angle with the GPS course while there are
-fixes, and the bridge follows the angle only once a stretch of road that turned has shown it right.
+fixes: where a stretch of road that turned has shown it wrong, the bridge does not follow it (and
+before any turn has shown it either way, the GPS track takes its path only where it fits the fixes
+as closely as a right one does).
 
 Pure numerics: arrays in, arrays out.
 """
@@ -95,7 +97,7 @@ class HeadingTrack:
         return not (i < len(self._breaks) and self._breaks[i] < s1)
 
     def angles(self, s: np.ndarray) -> np.ndarray:
-        """ψ at odometer readings ``s`` (interpolated; held at the ends)."""
+        """ψ at odometer readings ``s`` (ascending; interpolated, held at the ends)."""
         lo = bisect_left(self._s, float(s[0])) - 1
         hi = bisect_right(self._s, float(s[-1])) + 1
         lo, hi = max(lo, 0), min(hi, len(self._s))
