@@ -63,6 +63,15 @@ def corner_track(outage: tuple[float, float], lead: float, tyre: float = 0.0, he
     return tr
 
 
+def corner_fixes(tr: GpsTrack, outage: tuple[float, float] = (80.0, 150.0)) -> GpsTrack:
+    """``tr`` with noise-free fixes of the corner path every metre to 250 m, but inside ``outage``."""
+    for s in np.arange(0.0, 250.0, 1.0):
+        if not outage[0] < s < outage[1]:
+            e, n, _ = corner_path(np.array([s]))
+            tr.add_fix(float(s), LAT0 + n[0] / M_LAT, LON0 + e[0] / M_LON)
+    return tr
+
+
 def err_m(p, s: float) -> float:
     e, n, _ = corner_path(np.array([s]))
     return float(np.hypot((p.lon - LON0) * M_LON - e[0], (p.lat - LAT0) * M_LAT - n[0]))
@@ -155,12 +164,7 @@ def test_without_the_yaw_angle_over_the_outage_the_bridge_is_the_cubic():
         if abs(k * 0.1 - 110.0) < 0.05:
             hd.gap()
         hd.add(k * 0.1, (d[k] - d[k - 1]) / 0.01, 0.01)
-    tr = GpsTrack(heading=hd, heading_lead_m=2.87)
-    for s in np.arange(0.0, 250.0, 1.0):
-        if not 80.0 < s < 150.0:
-            e, n, _ = corner_path(np.array([s]))
-            tr.add_fix(float(s), LAT0 + n[0] / M_LAT, LON0 + e[0] / M_LON)
-    assert tr.position(120.0).method == "bridge"
+    assert corner_fixes(GpsTrack(heading=hd, heading_lead_m=2.87)).position(120.0).method == "bridge"
 
 
 def test_a_yaw_angle_that_disagrees_with_the_fixes_is_not_used():
@@ -170,12 +174,7 @@ def test_a_yaw_angle_that_disagrees_with_the_fixes_is_not_used():
     _, _, d = corner_path(np.arange(0.0, 260.0, 0.1) - 2.87)
     for k in range(1, len(d)):
         hd.add(k * 0.1, -(d[k] - d[k - 1]) / 0.01, 0.01)
-    tr = GpsTrack(heading=hd, heading_lead_m=2.87)
-    for s in np.arange(0.0, 250.0, 1.0):
-        if not 80.0 < s < 150.0:
-            e, n, _ = corner_path(np.array([s]))
-            tr.add_fix(float(s), LAT0 + n[0] / M_LAT, LON0 + e[0] / M_LON)
-    assert tr.position(120.0).method == "bridge"
+    assert corner_fixes(GpsTrack(heading=hd, heading_lead_m=2.87)).position(120.0).method == "bridge"
 
 
 def test_yaw_bridge_fit_finds_the_drift():
