@@ -183,15 +183,23 @@ class YawCheck:
     drift explains a long steady bend as well as unequal tyres do): by an rms of at least
     ``min_turn_rad`` about its own straight line in ``s``.  The yaw angle follows (True) where the
     rms of ``course − ψ`` about its line is at most ``max_sd_rad`` and at most ``max_share`` of the
-    course's own; not (False: wheel speeds that carry no yaw, or a wrong one) otherwise.  The
-    verdict holds until a later such window decides otherwise.  Before any has (a straight road so
-    far), :attr:`follows` is None: nothing says the angle is right.
+    course's own; not (False: wheel speeds that carry no yaw, or a wrong one) where it is more than
+    ``max_sd_rad`` or at least ``wrong_share`` of the course's own (an angle that carries no yaw
+    leaves all of it: a share of 1).  In between, the window does not decide: the GPS course of
+    20 m of fixes is itself ±0.04 rad (metre-level GPS error), so on a road that turned little
+    more than ``min_turn_rad`` a right angle's share is about 0.35 too, and a single threshold
+    flipped the verdict back and forth on healthy wheel speeds.  The verdict holds until a later
+    deciding window decides otherwise.  Before any has (a straight road so far), :attr:`follows`
+    is None: nothing says the angle is right.
     Pure numerics."""
 
     def __init__(self, step_m: float = 20.0, window: int = 40, min_turn_rad: float = 0.1,
-                 max_sd_rad: float = 0.1, max_share: float = 0.35) -> None:
+                 max_sd_rad: float = 0.1, max_share: float = 0.35, wrong_share: float = 0.7) -> None:
+        if not 0 < max_share < wrong_share:
+            raise ValueError(f"YawCheck: need 0 < max_share < wrong_share, got {max_share}, {wrong_share}")
         self.step_m, self.window = step_m, window
         self.min_turn_rad, self.max_sd_rad, self.max_share = min_turn_rad, max_sd_rad, max_share
+        self.wrong_share = wrong_share
         self._s: list[float] = []
         self._course: list[float] = []
         self._psi: list[float] = []
@@ -221,8 +229,14 @@ class YawCheck:
         coef, *_ = np.linalg.lstsq(A, d, rcond=None)
         r = d - A @ coef
         sd = float(np.sqrt(np.mean(r * r)))
+        if sd <= min(self.max_sd_rad, self.max_share * turned):
+            verdict = True
+        elif sd > self.max_sd_rad or sd >= self.wrong_share * turned:
+            verdict = False
+        else:
+            return            # between the two: GPS course noise as much as a wrong angle
         self.sd_rad, self.drift_per_m = sd, float(coef[1])
-        self.follows = sd <= min(self.max_sd_rad, self.max_share * turned)
+        self.follows = verdict
 
     def reset_window(self) -> None:
         """A break in the yaw angle: pairs before it do not compare with those after."""

@@ -252,6 +252,43 @@ def test_yaw_check_says_whether_the_wheels_yaw_follows_the_course(case):
         assert chk.drift_per_m == pytest.approx(0.003, abs=0.0005)
 
 
+@pytest.mark.parametrize("yaw", [True, False])
+def test_gps_course_noise_on_gentle_bends_does_not_flip_the_verdict(yaw):
+    """A road of gentle bends (the course about 0.11 rad rms about a window's line, just above
+    ``min_turn_rad``) and the GPS course ±0.04 rad, what 20 m of metre-level fixes give: a yaw angle
+    that follows the road is never shown wrong (a right angle's share of the course's rms is about
+    0.35 there, where one threshold flipped the verdict); one that carries no yaw is."""
+    chk = YawCheck()
+    rng = np.random.default_rng(3)
+    verdicts = []
+    for s in np.arange(10.0, 4000.0, 20.0):
+        true = 0.3 + 0.15 * math.sin(2 * math.pi * s / 400.0)
+        chk.add(float(s), true + 0.04 * rng.normal(), true - 1.0 if yaw else 0.0)
+        verdicts.append(chk.follows)
+    if yaw:
+        assert False not in verdicts and verdicts[-1] is True
+    else:
+        assert verdicts[-1] is False and True not in verdicts
+
+
+def test_a_healthy_car_on_the_open_road_is_never_told_its_yaw_is_wrong(vehicle, caplog):
+    """An open-road drive of the second set (seed 202, gentle bends): the rear wheel speeds' yaw is
+    right, and the runtime never logs that it does not follow the GPS course (before the check
+    had a band where it does not decide, it said so three times on this drive)."""
+    sim = simulate_drive(DriveSpec(duration_s=120, seed=202, road_class="C"), vehicle)
+    cfg = PipelineConfig()
+    pipe = OnboardPipeline(vehicle, cfg)
+    with caplog.at_level("INFO", logger="onboard.pipeline"):
+        replay_frames(drive_frames(sim), vehicle, cfg, make_tracker(vehicle, cfg), pipeline=pipe)
+    assert not [r for r in caplog.records if "does not follow" in r.getMessage()]
+    assert pipe.gps.yaw_check.follows is True
+
+
+def test_yaw_check_refuses_thresholds_out_of_order():
+    with pytest.raises(ValueError, match="max_share < wrong_share"):
+        YawCheck(max_share=0.5, wrong_share=0.4)
+
+
 def test_wheel_speeds_without_yaw_leave_the_bridge_to_the_cubic():
     """Wheel speeds equal left and right (a log that carries no yaw) through a turn before the outage:
     the check shows the angle wrong, and the outage's bridge is the cubic, not a straight path."""
