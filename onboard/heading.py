@@ -209,8 +209,12 @@ class YawCheck:
 
     def add(self, s: float, course_rad: float, psi_rad: float) -> None:
         """One pair at odometer ``s``: the GPS course and the yaw angle (rad, counter-clockwise)."""
-        if self._course:          # unwrap against the last pair
-            course_rad = self._course[-1] + math.remainder(course_rad - self._course[-1], 2 * math.pi)
+        if self._course:
+            # unwrap against the last pair turned by the yaw angle since: across a GPS outage the road
+            # may turn by more than half a turn between two pairs (a town's corners), which the course
+            # alone cannot tell from turning the other way (an angle without yaw: against the last pair)
+            expect = self._course[-1] + (psi_rad - self._psi[-1])
+            course_rad = expect + math.remainder(course_rad - expect, 2 * math.pi)
         self._s.append(s)
         self._course.append(course_rad)
         self._psi.append(psi_rad)

@@ -284,6 +284,22 @@ def test_a_healthy_car_on_the_open_road_is_never_told_its_yaw_is_wrong(vehicle, 
     assert pipe.gps.yaw_check.follows is True
 
 
+def test_a_road_that_turned_more_than_half_a_turn_inside_an_outage_keeps_the_verdict():
+    """The road turns left by three quarters of a turn between two pairs (three corners inside a GPS
+    outage): the course alone reads that as a quarter turn right.  Unwrapped against the yaw angle's
+    turn, ``course − ψ`` stays on its line and the angle still follows; unwrapped against the last
+    pair alone it jumped by 2π and the check said the angle was wrong."""
+    chk = YawCheck()
+    rng = np.random.default_rng(2)
+    for s in np.arange(10.0, 1000.0, 20.0):
+        true = float(_zigzag(np.array([s]))[0]) + (1.5 * math.pi if s > 500.0 else 0.0)
+        if 460.0 < s < 520.0:
+            continue                                     # the outage: no pairs
+        chk.add(float(s), math.remainder(true + 0.01 * rng.normal(), 2 * math.pi), true - 1.0)
+        assert chk.follows is not False, s
+    assert chk.follows is True
+
+
 def test_yaw_check_refuses_thresholds_out_of_order():
     with pytest.raises(ValueError, match="max_share < wrong_share"):
         YawCheck(max_share=0.5, wrong_share=0.4)
