@@ -124,6 +124,8 @@ class OnboardPipeline:
         self._missed = 0                           # ticks paused since then
         self._warm_until = -math.inf
         self._pending: list[Detection] = []
+        #: closed roughness segments (and when) waiting for a fix after their end, as reports do
+        self._pending_segs: list[tuple[RoughnessSegment, float]] = []
         self._last_fix_age_key: float | None = None
         self._mode = vehicle.default_mode
         if isinstance(self.detector, WindowDetector):
@@ -282,9 +284,9 @@ class OnboardPipeline:
                 self._pending.extend(dets)
                 if self.known is not None:
                     st.known_accepted = getattr(self.detector.stats, "known_accepted", 0)
-            segs = self.roughness.step(t, s, v, w1, w2)
-            if segs:
-                out.segments = [self._locate(g) for g in segs]
+            self._pending_segs.extend((g, t) for g in self.roughness.step(t, s, v, w1, w2))
+        if self._pending_segs:
+            out.segments = self._release_segments(t, final=False)
         if self._pending:
             out.reports = self._resolve(t, final=False)
         return out
@@ -315,6 +317,8 @@ class OnboardPipeline:
         self._missed += 1
         self._active = False
         st.paused_ticks += 1
+        if self._pending_segs:
+            out.segments = self._release_segments(t, final=False)
         out.reports = self._resolve(t, final=False)
         return out
 
@@ -325,9 +329,22 @@ class OnboardPipeline:
         self.stats.detections += len(dets)
         self.stats.known_accepted = getattr(self.detector.stats, "known_accepted", 0)
         self._pending.extend(dets)
-        out.segments = [self._locate(g) for g in self.roughness.flush()]
+        self._pending_segs.extend((g, t) for g in self.roughness.flush())
+        out.segments = self._release_segments(t, final=True)
         out.reports = self._resolve(t, final=True)
         return out
+
+    def _release_segments(self, t: float, final: bool) -> list[RoughnessSegment]:
+        """The closed segments, in order, whose end a GPS fix after it can place (its end is the next
+        one's start: both placed by the same fit, not the end by dead reckoning past the last fix), or
+        that waited ``runtime.gps_wait_s`` (or all, at the end of data)."""
+        k = 0
+        for seg, t_closed in self._pending_segs:
+            if not (final or self.gps.resolvable(seg.s_end_m) or t - t_closed >= self.cfg.runtime.gps_wait_s):
+                break
+            k += 1
+        done, self._pending_segs = self._pending_segs[:k], self._pending_segs[k:]
+        return [self._locate(g) for g, _ in done]
 
     def _locate(self, seg: RoughnessSegment) -> RoughnessSegment:
         """Attach the GPS positions of a segment's ends and its heading (for the cloud's road preview)."""

@@ -77,6 +77,23 @@ def test_preview_follows_the_crowds_road_round_a_corner():
     assert not back.slope.any()
 
 
+def test_preview_walks_on_past_a_bend_where_one_segment_ends_exactly_where_the_next_starts():
+    """One car's segments, each end exactly the next one's start, the road bending 20° at each join:
+    the walk takes its line from the segment going on, not from the mean with the one ending there
+    (which turned it 10° off the road, 17 m off within a segment, and lost the road)."""
+    pts, heading = [np.zeros(2)], math.radians(80.0)
+    for k in range(4):
+        pts.append(pts[-1] + 100.0 * np.array([math.sin(heading), math.cos(heading)]))
+        heading -= math.radians(20.0)
+    slope = 0.004 * np.sin(2 * np.pi * np.arange(400) / 15.0)
+    segs = [_segment("veh-1", k, pts[k], pts[k + 1], slope[100 * k:100 * (k + 1)]) for k in range(4)]
+    idx = PreviewIndex(segs)
+    la, lo = _ll(*pts[1])
+    pv = idx.query(la, lo, 60.0, 250.0)
+    assert pv.coverage > 0.95
+    assert np.corrcoef(pv.slope[10:240], slope[110:340])[0, 1] > 0.9
+
+
 def test_potholes_ahead_with_hit_probabilities():
     rng = np.random.default_rng(6)
     _, segs = _l_road(rng, gps=0.2)
@@ -104,8 +121,10 @@ def test_potholes_ahead_with_hit_probabilities():
 
 
 def test_uploaded_segments_carry_the_road_and_its_roughness(vehicle):
-    """Through the onboard pipeline: the slope of each segment follows the simulated road, the noise
-    intensity doubles with each ISO 8608 class, and the cloud's preview from them follows the road."""
+    """Through the onboard pipeline: each segment ends where the next starts (its end placed once a GPS
+    fix after it is in, not dead-reckoned past the last one), its slope follows the simulated road,
+    the noise intensity doubles with each ISO 8608 class, and the cloud's preview from them follows
+    the road."""
     b0 = {}
     for cls in "AC":
         sim = simulate_drive(DriveSpec(duration_s=45, speed_mps=15.0, road_class=cls, seed=3, features=[],
@@ -114,6 +133,9 @@ def test_uploaded_segments_carry_the_road_and_its_roughness(vehicle):
         res = replay_frames(drive_frames(sim), vehicle, cfg, make_tracker(vehicle, cfg))
         segs = [s.to_dict("veh-9") for s in res.segments]
         assert len(segs) >= 5 and all(validate_segment(s) for s in segs)
+        for s0, s1 in zip(segs, segs[1:]):      # an end waits for a fix after it: where the next starts
+            assert math.hypot((s0["lat_end"] - s1["lat"]) * EARTH_R * math.pi / 180,
+                              (s0["lon_end"] - s1["lon"]) * EARTH_R * math.pi / 180 * math.cos(math.radians(LAT0))) < 0.5
         b0[cls] = np.median([s["noise_b0"] for s in segs])
         road = sim.road
         z = 0.5 * (road.left + road.right)

@@ -240,7 +240,10 @@ class PreviewIndex:
             if len(idx):
                 u, lt, ok = self._match(idx, P[None, :], H)
                 if ok.any():
-                    members = np.flatnonzero(ok[:, 0])
+                    # the crowd's line from the segments that go on from here: one that ends here (the
+                    # stretch before, whose end is this one's start) would turn the line its own way
+                    ahead = ok[:, 0] & (u[:, 0] < self.L[idx] - 0.5 * step)
+                    members = np.flatnonzero(ahead if ahead.any() else ok[:, 0])
                     j = int(idx[members[np.argmin(np.abs(lt[members, 0]))]])
                 else:
                     j = self._turn(idx, P, H)
