@@ -64,7 +64,8 @@ def suite(n: int, duration: float, pothole_model: str = "envelope", noise: float
           seed0: int | tuple[int, ...] = 100, damping_mode: int | None = None,
           mix: dict[str, float] | None = None, road_classes: str = "ABC",
           speeds: tuple[float, float] = (5.0, 25.0), urban: UrbanSpec | None = None,
-          load_transfer: bool = False):
+          load_transfer: bool = False, gps_outages: int | None = None,
+          gps_outage_s: tuple[float, float] = DriveSpec.gps_outage_s):
     """The fixed suite (seeds 100…; ``seed0`` another set, e.g. 200… to confirm an operating point
     chosen on it, or several sets of ``n`` drives each, e.g. (100, 200): 48 drives for ``n`` 24);
     ``pothole_model`` and ``noise`` (× the sensor noise) vary it away from what the detector was
@@ -75,7 +76,9 @@ def suite(n: int, duration: float, pothole_model: str = "envelope", noise: float
     suites of other mixes, e.g. as hard for the baseline as the issue says the outside producer's logs
     are; ``urban`` drives them in town (stops, braking, pulling away, junction turns:
     :mod:`replay.sim.urban`) and ``load_transfer`` lets the car's own accelerations pitch and roll
-    its body on the open road (always on in town)."""
+    its body on the open road (always on in town); ``gps_outages`` (None: 0–2 at random) and
+    ``gps_outage_s`` (each one's length, drawn in this range) lose GPS for longer than the
+    suite's 3–12 s."""
     base = DriveSpec()
     for s0 in ((seed0,) if isinstance(seed0, int) else seed0):
         for seed in range(n):
@@ -84,7 +87,7 @@ def suite(n: int, duration: float, pothole_model: str = "envelope", noise: float
                             accel_noise=base.accel_noise * noise, roll_noise=base.roll_noise * noise,
                             defl_noise=base.defl_noise * noise, damping_mode=damping_mode,
                             mix=dict(DEFAULT_MIX if mix is None else mix), urban=urban,
-                            load_transfer=load_transfer)
+                            load_transfer=load_transfer, gps_outages=gps_outages, gps_outage_s=tuple(gps_outage_s))
 
 
 def feature_mix(text: str) -> dict[str, float]:
@@ -116,6 +119,16 @@ def speed_range(text: str) -> tuple[float, float]:
         raise argparse.ArgumentTypeError(f"LO,HI in m/s, got {text!r}") from None
     if not 1.0 <= lo < hi <= 40.0:
         raise argparse.ArgumentTypeError(f"1 <= LO < HI <= 40 m/s, got {text!r}")
+    return lo, hi
+
+
+def outage_seconds(text: str) -> tuple[float, float]:
+    try:
+        lo, hi = (float(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"LO,HI seconds, got {text!r}") from None
+    if not 0 < lo <= hi:
+        raise argparse.ArgumentTypeError(f"need 0 < LO <= HI, got {text!r}")
     return lo, hi
 
 
@@ -359,6 +372,11 @@ def main() -> None:
     ap.add_argument("--load-transfer", action="store_true",
                     help="on the open road too, the car's own accelerations (speed changes, the route's "
                          "bends) pitch and roll its body")
+    ap.add_argument("--gps-outages", type=int, default=None, metavar="N",
+                    help="GPS outages per drive (default: 0-2 at random, as the suite)")
+    ap.add_argument("--gps-outage-s", type=outage_seconds, default=DriveSpec.gps_outage_s, metavar="LO,HI",
+                    help="each GPS outage lasts between LO and HI seconds (default 3,12, the suite's; "
+                         "longer than runtime.gps_wait_s, a report inside one is dead-reckoned)")
     ap.add_argument("--damping-mode", type=int, default=None, metavar="M",
                     help="drive in damping mode M (default: the vehicle file's default_mode, as in training)")
     ap.add_argument("--plot", help="write recall by kind and speed (JDP, nominal plant) to this PNG")
@@ -384,6 +402,8 @@ def main() -> None:
     args = ap.parse_args()
     if args.jobs < 1:
         ap.error(f"--jobs: at least 1, got {args.jobs}")
+    if args.gps_outages is not None and args.gps_outages < 0:
+        ap.error(f"--gps-outages: 0 or more, got {args.gps_outages}")
     logging.basicConfig(level=logging.WARNING)
     seeds = [s0 + k for s0 in args.seed0 for k in range(args.drives)]
     if len(set(seeds)) < len(seeds):
@@ -419,7 +439,8 @@ def main() -> None:
         label = "nominal plant" if not off else f"plant ~{off:.0%} off"
         specs = list(suite(args.drives, args.duration, args.pothole_model, args.noise, args.seed0,
                            args.damping_mode, args.mix, args.road_classes, args.speeds,
-                           UrbanSpec() if args.urban else None, args.load_transfer))
+                           UrbanSpec() if args.urban else None, args.load_transfer, args.gps_outages,
+                           args.gps_outage_s))
         jobs = [(spec, off, car, v, pipelines, args.model, args.ceiling, args.runtime_knows_plant) for spec in specs]
         with worker_pool(args.jobs) if args.jobs > 1 else nullcontext() as ex:
             results = ex.map(score_drive, jobs) if ex is not None else map(score_drive, jobs)

@@ -15,6 +15,9 @@ bridges measured in the same run:
 * the yaw bridge (``onboard/heading.py``): the path the car's yaw angle draws, from its rear wheel
   speeds (rounded to the DBC's 0.01 rad/s), fitted to the fixes on both sides.
 
+``--outage LO,HI`` gives each drive one outage of that many seconds instead (30,60: a tunnel, an urban
+canyon): past 400 m (``GpsTrack.max_bridge_m``) the Hermite curve is not drawn and that track
+dead-reckons along the last fixes, while the yaw bridge spans up to 2 km (``max_yaw_bridge_m``).
 ``--tyre-mismatch X`` makes the right rear tyre's rolling radius X larger than the left's (0.003:
 0.3 %), which the wheel speeds do not know: the yaw angle drifts, what the yaw bridge's fit
 takes out.  ``--wheels-without-yaw`` sends the left rear wheel's speed for the right (a log whose
@@ -22,8 +25,8 @@ wheel speeds carry no yaw): the runtime's check finds the angle does not follow 
 bridges by the Hermite curve.  The detection benchmark matches a report within 8 m, so a bridge error above that
 turns a found anomaly into a miss and a false report.
 
-Run: python benchmarks/gps_bridge.py [--drives 24] [--seed0 200] [--urban] [--tyre-mismatch 0.003]
-     [--wheels-without-yaw]
+Run: python benchmarks/gps_bridge.py [--drives 24] [--seed0 200] [--urban] [--outage 30,60]
+     [--tyre-mismatch 0.003] [--wheels-without-yaw]
 """
 from __future__ import annotations
 
@@ -42,6 +45,7 @@ from replay.sim.drive import simulate_drive
 from replay.sim.urban import UrbanSpec
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from dead_reckoning import outage_range  # noqa: E402
 from detection_accuracy import suite  # noqa: E402
 
 
@@ -90,7 +94,7 @@ def drive_errors(spec, v, tyre_mismatch: float = 0.0, no_yaw: bool = False) -> d
             continue
         s = float(np.interp(f["time"], tt["t"], odo))
         i = int(np.searchsorted(S, s))
-        if not 0 < i < len(S) or not 2 * w <= S[i] - S[i - 1] <= cubic.max_bridge_m:
+        if not 0 < i < len(S) or not 2 * w <= S[i] - S[i - 1] <= yaw.max_yaw_bridge_m:
             continue                                              # not inside a bridged outage
         due.append((s, (f["lon"] - lon0) * m_lon, (f["lat"] - lat0) * m_lat))
     out: dict[str, list[float]] = {"straight": [], "hermite": [], "yaw": [], "yaw_fallback": []}
@@ -106,9 +110,10 @@ def drive_errors(spec, v, tyre_mismatch: float = 0.0, no_yaw: bool = False) -> d
         for s, te, tn in ready:
             for name, tr in (("hermite", cubic), ("yaw", yaw)):
                 p = tr.position(s)
-                assert p is not None and p.method in ("bridge", "yaw_bridge"), (name, p)
+                assert p is not None and p.method in ("bridge", "yaw_bridge", "dead_reckoning",
+                                                      "yaw_dead_reckoning"), (name, p)
                 out[name].append(float(np.hypot((p.lon - lon0) * m_lon - te, (p.lat - lat0) * m_lat - tn)))
-            if p.method == "bridge":
+            if p.method != "yaw_bridge":
                 out["yaw_fallback"].append(1.0)
             e, n = straight_bridge(S, E, N, s, w)
             out["straight"].append(float(np.hypot(e - te, n - tn)))
@@ -121,6 +126,10 @@ def main() -> None:
     ap.add_argument("--seed0", type=int, default=200, help="first seed (default 200: the second set)")
     ap.add_argument("--urban", action="store_true", help="drive in town: stops and right-angle turns "
                     "(replay/sim/urban.py), as detection_accuracy.py --urban")
+    ap.add_argument("--outage", type=outage_range, default=None, metavar="LO,HI",
+                    help="one GPS outage of LO to HI seconds a drive (default: the suite's 0-2 of 3-12 s); "
+                         "past max_bridge_m (400 m) the Hermite curve is not drawn and that track dead-reckons, "
+                         "while the yaw bridge spans up to max_yaw_bridge_m (2 km)")
     ap.add_argument("--tyre-mismatch", type=float, default=0.0,
                     help="the right rear tyre's radius this much larger than the left's (0.003: 0.3 %%)")
     ap.add_argument("--wheels-without-yaw", action="store_true",
@@ -133,11 +142,13 @@ def main() -> None:
     logging.basicConfig(level=logging.WARNING)
     v = load_vehicle()
     errs: dict[str, list[float]] = {"straight": [], "hermite": [], "yaw": [], "yaw_fallback": []}
-    for spec in tqdm(list(suite(args.drives, 120.0, seed0=args.seed0,
-                                urban=UrbanSpec() if args.urban else None)), desc="drives", file=sys.stderr):
+    outages = dict(gps_outages=1, gps_outage_s=args.outage) if args.outage else {}
+    for spec in tqdm(list(suite(args.drives, 120.0, seed0=args.seed0, urban=UrbanSpec() if args.urban else None,
+                                **outages)), desc="drives", file=sys.stderr):
         for k, e in drive_errors(spec, v, args.tyre_mismatch, args.wheels_without_yaw).items():
             errs[k] += e
     print(f"{args.drives} drives from seed {args.seed0}{' in town' if args.urban else ''}"
+          f"{f', one GPS outage of {args.outage[0]:g}-{args.outage[1]:g} s' if args.outage else ''}"
           f"{f', right rear tyre {args.tyre_mismatch:+.1%}' if args.tyre_mismatch else ''}"
           f"{', wheel speeds without yaw' if args.wheels_without_yaw else ''}: "
           f"{len(errs['yaw'])} road features inside a bridged GPS outage")
@@ -152,7 +163,7 @@ def main() -> None:
               f"largest {e.max():5.1f} m  more than 8 m off: {int(np.sum(e > 8))} ({np.mean(e > 8):.0%})  "
               f"median / baseline's {np.median(e) / max(np.median(base), 1e-9):.2f}")
     print(f"  the shipped bridge placed {len(errs['yaw_fallback'])} of {len(errs['yaw'])} by the Hermite curve "
-          f"(the yaw angle not shown to follow the GPS course, or its fit disagreeing with the fixes)")
+          f"or dead reckoning (the yaw angle not shown to follow the GPS course, or its fit disagreeing with the fixes)")
 
 
 if __name__ == "__main__":

@@ -24,9 +24,9 @@ class RuntimeConfig:
     stale_periods: float = 3.0           # a message is stale after this many cycle times without a frame
     warmup_s: float = 2.0                # detection waits this long after a (re)start of the estimator
     coast_s: float = 0.5                 # after a pause this short, estimator and detector go on from their state (0: always restart)
-    gps_wait_s: float = 15.0             # a report waits this long for a later GPS fix before dead reckoning
+    gps_wait_s: float = 60.0             # a report waits this long for the fixes after a GPS outage before dead reckoning
     phase_probe_s: float = 1.0           # the loop watches the frames this long to tick where none comes (0: half a period after the first)
-    yaw_bridge: bool = True              # across a GPS outage, follow the car's turns by the rear wheel speeds (where it has them)
+    yaw_bridge: bool = True              # across a GPS outage and after the last fix, follow the car's turns by the rear wheel speeds (where it has them)
 
     def __post_init__(self) -> None:
         for name in ("period_s", "stale_periods"):

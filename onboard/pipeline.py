@@ -407,7 +407,7 @@ class OnboardPipeline:
                 self.stats.unlocated += 1
                 log.info("t=%.2f: %s not reported: no GPS fix to locate it", d.t_onset, d.label)
                 continue
-            if pos.method == "dead_reckoning":
+            if pos.method in ("dead_reckoning", "yaw_dead_reckoning"):
                 self.stats.dead_reckoned += 1
             rid = make_report_id(self.cfg.runtime.vehicle_id, d.t_onset, d.label)
             rep = Report(rid, self.cfg.runtime.vehicle_id, d.t_onset, pos.lat, pos.lon, d.label, d.speed_mps,

@@ -18,8 +18,10 @@ at a past time is found by odometer, not by clock:
   keeps a town's right-angle turn inside an outage (the cubic cuts the corner by metres).  Not
   where :class:`~onboard.heading.YawCheck` has seen the angle fail to follow the GPS course
   through a turn, and before it has seen any turn only where the fit is as close as a right one;
-* after the last fix (outage not yet over, or longer than that), dead
-  reckoning along the heading of the last fixes by the distance travelled.
+* after the last fix (outage not yet over, or longer than that), dead reckoning by the distance
+  travelled: where the yaw angle is known from the fixes on, along it (:func:`onboard.heading.yaw_reckon`,
+  fitted to the last ``RECKON_FIT_M`` of fixes; not where the check has shown the angle wrong), else
+  along the heading of the last fixes.
 
 A query can say how long to wait for later fixes (:meth:`GpsTrack.resolvable`):
 the runtime holds a report until its position can be interpolated (across an
@@ -34,7 +36,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from onboard.heading import BridgeCurve, HeadingTrack, YawCheck, yaw_bridge
+from onboard.heading import BridgeCurve, HeadingTrack, YawCheck, yaw_bridge, yaw_reckon
 
 EARTH_R = 6_378_137.0
 
@@ -43,7 +45,7 @@ EARTH_R = 6_378_137.0
 class Position:
     lat: float
     lon: float
-    method: str          # "fit", "bridge", "yaw_bridge", "dead_reckoning"
+    method: str          # "fit", "bridge", "yaw_bridge", "dead_reckoning", "yaw_dead_reckoning"
     heading_deg: float | None = None   # direction of travel, clockwise from north (from the fit's slope)
 
 
@@ -96,14 +98,24 @@ class GpsTrack:
     #: simulated drives stay under 1.1 m; wheel speeds that carry no yaw fit a changing bend worse
     YAW_UNCHECKED_RMS_M = 1.25
     YAW_GRID_M = 0.5
+    #: dead reckoning along the yaw angle fits it to the fixes this far before the last one (as far as
+    #: the angle is known): 200 m pin the heading better than 30, 60 or 100 (benchmarks/dead_reckoning.py)
+    RECKON_FIT_M = 200.0
 
     def __init__(self, fit_half_window_m: float = 15.0, max_bridge_m: float = 400.0, keep_m: float = 2000.0,
-                 heading: HeadingTrack | None = None, heading_lead_m: float = 0.0) -> None:
+                 heading: HeadingTrack | None = None, heading_lead_m: float = 0.0,
+                 max_yaw_bridge_m: float = 2000.0) -> None:
         """``heading``: the car's yaw angle by odometer (None: bridges are cubic curves);
         ``heading_lead_m``: how far on the body's heading is the front axle's direction of travel
-        (the wheelbase: the body points where the rear axle rolls)."""
+        (the wheelbase: the body points where the rear axle rolls); an outage longer than
+        ``max_bridge_m`` and up to ``max_yaw_bridge_m`` is bridged by the yaw angle alone (where it
+        fits), else dead-reckoned."""
+        if not 0 < max_bridge_m <= max_yaw_bridge_m <= keep_m:
+            raise ValueError(f"GpsTrack: need 0 < max_bridge_m <= max_yaw_bridge_m <= keep_m, got "
+                             f"{max_bridge_m}, {max_yaw_bridge_m}, {keep_m}")
         self.fit_half_window_m = fit_half_window_m
         self.max_bridge_m = max_bridge_m
+        self.max_yaw_bridge_m = max_yaw_bridge_m
         self.keep_m = keep_m
         self.heading = heading
         self.heading_lead_m = heading_lead_m
@@ -201,9 +213,17 @@ class GpsTrack:
                 return self._fit(min(lo, i - 1), max(hi, i + 1), s, "fit")
             if gap <= self.max_bridge_m:
                 return self._bridge(i, s)
+            if gap <= self.max_yaw_bridge_m and self.heading is not None:
+                curve = self._yaw_curve(i)              # longer than a cubic can bridge: the yaw alone
+                if curve is not None:
+                    return self._on_curve(curve, s)
         # extrapolate from the fixes before (or after) s
         if len(before):
             hi = i
+            if self.heading is not None:
+                pos = self._yaw_reckon(hi, s)
+                if pos is not None:
+                    return pos
             lo = int(np.searchsorted(S, S[hi - 1] - 2 * w))
             return self._fit(lo, hi, s, "dead_reckoning")
         lo = 0
@@ -227,6 +247,9 @@ class GpsTrack:
         curve = self._yaw_curve(i) if self.heading is not None else None
         if curve is None:
             return self._cubic(i, s)
+        return self._on_curve(curve, s)
+
+    def _on_curve(self, curve: BridgeCurve, s: float) -> Position:
         e, n, d = curve.at(s)
         lat, lon = self._to_latlon(e, n)
         return Position(lat, lon, "yaw_bridge", (90.0 - math.degrees(d)) % 360.0)
@@ -267,6 +290,40 @@ class GpsTrack:
                 self._curves.clear()
             self._curves[key] = curve
         return curve
+
+    def _yaw_reckon(self, hi: int, s: float) -> Position | None:
+        """Dead reckoning to ``s`` past fix ``hi - 1`` along the yaw angle
+        (:func:`onboard.heading.yaw_reckon`), fitted to the fixes within ``RECKON_FIT_M`` before it over
+        which the angle is known unbroken; None (dead reckoning along the last fixes' heading) where
+        the check has shown the angle wrong, it does not reach the last fix, fewer than five fixes over
+        ``2 · fit_half_window_m`` lie under it, or the fit disagrees with them.  Past the angle's
+        latest reading (the car is wanted a wheelbase on) it is held."""
+        hd, chk = self.heading, self.yaw_check
+        assert hd is not None and chk is not None
+        if chk.follows is False:
+            return None
+        lead, last = self.heading_lead_m, hd.last_s
+        s_last = self._s[hi - 1]
+        if last is None or last < s_last or s < s_last:
+            return None
+        end = min(s + lead, last)
+        first = hd.unbroken_from(end)
+        if first is None or not hd.covers(max(first, s_last), end):
+            return None
+        lo = bisect_left(self._s, max(s_last - self.RECKON_FIT_M, first - lead))
+        if hi - lo < 5 or s_last - self._s[lo] < 2 * self.fit_half_window_m:
+            return None
+        s0 = self._s[lo]
+        n = max(int(math.ceil((s - s0) / self.YAW_GRID_M)) + 1, 2)
+        grid = np.linspace(s0, s, n)
+        psi = hd.angles(np.clip(grid + lead, first, end))
+        fit = yaw_reckon(np.asarray(self._s[lo:hi]), np.asarray(self._e[lo:hi]), np.asarray(self._n[lo:hi]),
+                         grid, psi, chk.drift_estimate())
+        if not fit.rms_m <= self.YAW_MAX_RMS_M:
+            return None
+        e, n_, d = float(fit.east[-1]), float(fit.north[-1]), float(fit.direction[-1])
+        lat, lon = self._to_latlon(e, n_)
+        return Position(lat, lon, "yaw_dead_reckoning", (90.0 - math.degrees(d)) % 360.0)
 
     def _cubic(self, i: int, s: float) -> Position:
         """Across the outage between fixes ``i - 1`` and ``i``: the cubic Hermite curve between the

@@ -368,3 +368,129 @@ def test_a_position_across_an_outage_waits_for_a_fit_window_of_fixes_after_it():
         assert tr.resolvable(120.0) == (s >= 180.0)
     tr.add_fix(180.0, LAT0 + 180.0 / M_LAT, LON0)
     assert tr.resolvable(120.0) and tr.resolvable(170.5)
+
+
+def _turn_then_outage(wheels_yaw: bool = True) -> GpsTrack:
+    """The corner path with fixes every metre up to 90 m (10 m before the turn) and none after, and
+    the yaw angle on to 260 m: the car turns left inside the outage."""
+    hd = HeadingTrack()
+    ss = np.arange(0.0, 260.0, 0.1)
+    _, _, d = corner_path(ss - 2.87)
+    tr = GpsTrack(heading=hd, heading_lead_m=2.87)
+    for k in range(1, len(ss)):
+        hd.add(float(ss[k]), (d[k] - d[k - 1]) / 0.01 if wheels_yaw else 0.0, 0.01)
+        s = float(ss[k])
+        if abs(s - round(s)) < 1e-6 and s <= 90.0:
+            e, n, _ = corner_path(ss[k:k + 1])
+            tr.add_fix(s, LAT0 + n[0] / M_LAT, LON0 + e[0] / M_LON)
+    return tr
+
+
+def test_dead_reckoning_after_the_last_fix_follows_the_yaw_angle_round_a_turn():
+    """GPS lost 10 m before a left right-angle turn: 100 m on, dead reckoning along the yaw angle is
+    on the road after the turn; along the last fixes' heading it would be 70 m off, straight on
+    north.  With the wheel speeds' yaw switched off it is that straight line."""
+    tr = _turn_then_outage()
+    p = tr.position(200.0)
+    assert p.method == "yaw_dead_reckoning" and err_m(p, 200.0) < 0.5
+    assert abs(p.heading_deg - 270.0) < 2.0                  # heading west after the turn
+    straight = GpsTrack()
+    for s, e, n in zip(tr._s, tr._e, tr._n):
+        straight.add_fix(s, LAT0 + n / M_LAT, LON0 + e / M_LON)
+    q = straight.position(200.0)
+    assert q.method == "dead_reckoning" and err_m(q, 200.0) > 50.0
+    off = GpsTrack(heading=None)
+    for s, e, n in zip(tr._s, tr._e, tr._n):
+        off.add_fix(s, LAT0 + n / M_LAT, LON0 + e / M_LON)
+    assert off.position(200.0).method == "dead_reckoning"
+
+
+def test_dead_reckoning_does_not_follow_an_angle_shown_wrong():
+    """Wheel speeds without yaw after the check showed them wrong (a turn among the fixes): the dead
+    reckoning is the straight line along the last fixes."""
+    hd = HeadingTrack()
+    for k in range(1, 5200):
+        hd.add(k * 0.1, 0.0, 0.01)
+    tr = GpsTrack(heading=hd, heading_lead_m=2.87)
+    pts = [(0.0, float(s)) for s in np.arange(0.0, 100.0, 1.0)]
+    pts += [(-float(d), 100.0) for d in np.arange(0.0, 300.0, 1.0)]
+    for j, (e, n) in enumerate(pts):
+        tr.add_fix(float(j), LAT0 + n / M_LAT, LON0 + e / M_LON)
+    assert tr.yaw_check.follows is False
+    assert tr.position(450.0).method == "dead_reckoning"
+
+
+def test_dead_reckoning_fits_only_the_fixes_under_an_unbroken_angle():
+    """The wheel speeds were lost for a moment 40 m before the last fix: the angle before the break is
+    not comparable with the one after, so the fit takes the 40 m after it, and still follows the turn."""
+    hd = HeadingTrack()
+    ss = np.arange(0.0, 260.0, 0.1)
+    _, _, d = corner_path(ss - 2.87)
+    tr = GpsTrack(heading=hd, heading_lead_m=2.87)
+    for k in range(1, len(ss)):
+        s = float(ss[k])
+        if 49.95 < s < 50.25:
+            hd.gap()
+        else:
+            hd.add(s, (d[k] - d[k - 1]) / 0.01 + (0.5 if s < 50 else 0.0), 0.01)   # wrong before the break
+        if abs(s - round(s)) < 1e-6 and s <= 90.0:
+            e, n, _ = corner_path(ss[k:k + 1])
+            tr.add_fix(s, LAT0 + n[0] / M_LAT, LON0 + e[0] / M_LON)
+    assert 50.0 <= hd.unbroken_from(150.0) <= 50.5
+    p = tr.position(200.0)
+    assert p.method == "yaw_dead_reckoning" and err_m(p, 200.0) < 0.5
+
+
+def test_the_yaw_drift_to_dead_reckon_by_is_measured_and_shrunk_by_its_error():
+    """A right rear tyre that drifts the angle by 0.002 rad a metre: 4 km of pairs measure the drift to
+    a few per cent; from five noisy pairs it is shrunk toward 0 by its standard error."""
+    rng = np.random.default_rng(5)
+    chk = YawCheck()
+    for s in np.arange(10.0, 4000.0, 20.0):
+        course = float(_zigzag(np.array([s]))[0]) + 0.04 * rng.normal()
+        chk.add(float(s), course, course - 0.3 + 0.002 * s + 0.04 * rng.normal())
+    assert chk.drift_estimate() == pytest.approx(-0.002, rel=0.05)   # course − ψ falls 0.002 a metre
+    few = YawCheck()
+    for s in np.arange(10.0, 110.0, 20.0):
+        course = 0.3 + 0.2 * rng.normal()
+        few.add(float(s), course, course - 0.002 * s + 0.04 * rng.normal())
+    assert abs(few.drift_estimate()) < abs(few.recent_drift_per_m)
+    assert YawCheck().drift_estimate() == 0.0
+
+
+def test_a_town_drive_with_a_long_outage_bridges_or_dead_reckons_its_reports_along_the_yaw(vehicle):
+    """A town drive with GPS lost for 45 s (about 460 m, longer than the Hermite curve spans).  With
+    ``gps_wait_s`` 15 s the reports inside it go out dead-reckoned: along the yaw angle within 15 m
+    (1.8 m at the first, 12.8 m at the last, 45 s into the outage), where the straight line along the
+    last fixes (the same drive without the yaw bridge) leaves the road by up to 120 m.  With the
+    default wait (60 s) they wait for the fixes after the outage and the yaw bridge spans it: every
+    one within 4 m.  The same reports at the same times in all three runs."""
+    spec = DriveSpec(duration_s=120, seed=103, road_class="B", gps_outages=1, gps_outage_s=(45.0, 45.0),
+                     urban=UrbanSpec())
+    sim = simulate_drive(spec, vehicle)
+    frames = drive_frames(sim)
+    truth = [f for f in sim.truth_features if f["anomaly"] and f["time"] is not None]
+    runs = {}
+    for name, yb, wait in (("reckon", True, 15.0), ("straight", False, 15.0), ("default", True, None)):
+        cfg = PipelineConfig()
+        rt = dataclasses.replace(cfg.runtime, yaw_bridge=yb)
+        if wait is not None:
+            rt = dataclasses.replace(rt, gps_wait_s=wait)
+        cfg = dataclasses.replace(cfg, runtime=rt)
+        runs[name] = replay_frames(frames, vehicle, cfg, make_tracker(vehicle, cfg))
+    a, b, c = runs["reckon"], runs["straight"], runs["default"]
+    for run in (a, b, c):       # a report after the outage goes out before those waiting inside it
+        run.reports.sort(key=lambda r: r.time)
+    assert [(r.time, r.label) for r in a.reports] == [(r.time, r.label) for r in b.reports] \
+        == [(r.time, r.label) for r in c.reports]
+    inside = [k for k, x in enumerate(a.reports) if x.position_method == "yaw_dead_reckoning"]
+    assert inside and all(b.reports[k].position_method == "dead_reckoning" for k in inside)
+    assert a.pipeline.dead_reckoned == len(inside) and c.pipeline.dead_reckoned == 0
+    assert all(c.reports[k].position_method == "yaw_bridge" for k in inside)
+
+    def off(r) -> float:
+        f = min(truth, key=lambda f: abs(f["time"] - r.time))
+        return dist_m(f["lat"], f["lon"], r.lat, r.lon)
+    ea, eb, ec = ([off(run.reports[k]) for k in inside] for run in (a, b, c))
+    assert max(ea) < 15.0 and max(ea) < max(eb) / 4 and sum(ea) < sum(eb), (ea, eb)
+    assert max(ec) < 4.0, ec

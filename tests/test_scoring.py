@@ -57,6 +57,19 @@ def test_reports_placed_across_a_gps_outage_are_counted_with_those_that_match_no
     assert "GPS outage" not in fmt("x", score(truth, [report(100.0)]))
 
 
+def test_reports_dead_reckoned_after_the_last_fix_are_counted_apart_from_the_bridged():
+    truth = [feature("small_pothole_left", 100.0, True), feature("speed_bump", 300.0, True)]
+    reps = [dict(report(102.0), position_method="yaw_dead_reckoning"),   # found
+            dict(report(330.0, "speed_bump"), position_method="dead_reckoning"),   # 30 m off
+            dict(report(300.0, "speed_bump"), position_method="bridge")]
+    sc = score(truth, reps)
+    assert (sc["tp"], sc["fp"], sc["bridged"], sc["reckoned"]) == (2, 1, [1, 0], [2, 1])
+    both = merge(sc, score(truth, [dict(report(100.0), position_method="dead_reckoning")]))
+    assert both["reckoned"] == [3, 1]
+    assert "dead-reckoned after the last fix: 3 reports, 1 of them matching nothing" in fmt("x", both)
+    assert "dead-reckoned" not in fmt("x", score(truth, [report(100.0)]))
+
+
 def test_false_reports_the_map_helped_make_carry_their_cluster():
     truth = [feature("small_pothole_left", 100.0, True), feature("manhole", 200.0, False)]
     reps = [dict(report(101.0), known_cluster="c-1"),     # found with the map's help: not false

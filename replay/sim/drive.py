@@ -65,6 +65,7 @@ class DriveSpec:
     gps_sigma_m: float = 1.5                  # slowly varying GPS error (Gauss–Markov, τ = 20 s)
     gps_white_m: float = 0.5
     gps_outages: int | None = None            # None: random 0..2
+    gps_outage_s: tuple[float, float] = (3.0, 12.0)   # each outage's length, uniform in this range
     damping_mode: int | None = None           # None: the vehicle's default
     undulation: tuple[float, ...] | None = None     # (amplitude m, wavelength m[, from m, to m]): a long-wave swell
     ranges: FeatureRanges = field(default_factory=FeatureRanges)
@@ -371,9 +372,12 @@ def simulate_drive(spec: DriveSpec, plant_vehicle: Vehicle, sensors_vehicle: Veh
     err += rng.normal(0, spec.gps_white_m, (G, 2))
     lat, lon = enu_to_latlon(east[gidx] + err[:, 0], north[gidx] + err[:, 1], spec.origin_latlon)
     valid = np.ones(G, bool)
+    lo_s, hi_s = spec.gps_outage_s
+    if not 0.0 < lo_s <= hi_s < math.inf:
+        raise ValueError(f"gps_outage_s must be (min, max) seconds with 0 < min <= max, got {spec.gps_outage_s}")
     n_out = spec.gps_outages if spec.gps_outages is not None else int(rng.integers(0, 3))
     for _ in range(n_out):
-        dur = rng.uniform(3.0, 12.0)
+        dur = rng.uniform(*spec.gps_outage_s)
         t0 = rng.uniform(5.0, max(spec.duration_s - dur - 5.0, 6.0))
         valid[(gidx * dt >= t0) & (gidx * dt < t0 + dur)] = False
     gps = {"GpsLatitude": np.where(valid, lat, 0.0), "GpsLongitude": np.where(valid, lon, 0.0),

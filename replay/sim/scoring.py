@@ -25,7 +25,9 @@ def score(truth: list[dict], reports: list[dict], match_m: float = 8.0, attribut
     ``bridged``: the reports placed across a GPS outage (``position_method`` "bridge" or "yaw_bridge") and how
     many of them matched nothing: a report found at the right time but placed too far off counts
     as a miss and a false report; ``bridged_off`` says, for each of those, how far the nearest true
-    anomaly lies, of what kind, and its time less the report's (s). ``false_assisted``: the ``known_cluster`` of each false report the
+    anomaly lies, of what kind, and its time less the report's (s). ``reckoned``: the same count for
+    the reports dead-reckoned after the last fix (``position_method`` "dead_reckoning" or
+    "yaw_dead_reckoning": a longer outage than the report's wait for fixes). ``false_assisted``: the ``known_cluster`` of each false report the
     cloud's map helped make (the map's cluster that lowered its threshold).
     """
     anomalies = [f for f in truth if f["anomaly"] and f["time"] is not None]
@@ -70,9 +72,11 @@ def score(truth: list[dict], reports: list[dict], match_m: float = 8.0, attribut
         d, f = min(((dist_m(f["lat"], f["lon"], r["lat"], r["lon"]), f) for f in anomalies), key=lambda x: x[0])
         bridged_off.append((round(d, 1), f["kind"], round(float(f["time"]) - float(r["time"]), 2))
                            if "time" in r else (round(d, 1), f["kind"], math.nan))
+    reckoned = [i for i, r in enumerate(reports) if r.get("position_method") in ("dead_reckoning", "yaw_dead_reckoning")]
     return {"tp": tp, "fp": fp, "n_true": len(anomalies), "correct": correct, "errs": errs, "per_class": per_class,
             "matched": matched, "false_near": false_near, "false_assisted": false_assisted,
-            "bridged": [len(bridged), sum(i not in used for i in bridged)], "bridged_off": bridged_off}
+            "bridged": [len(bridged), sum(i not in used for i in bridged)], "bridged_off": bridged_off,
+            "reckoned": [len(reckoned), sum(i not in used for i in reckoned)]}
 
 
 def merge(a: dict, b: dict) -> dict:
@@ -88,6 +92,7 @@ def merge(a: dict, b: dict) -> dict:
     out["false_assisted"] = list(a.get("false_assisted", [])) + list(b.get("false_assisted", []))
     out["bridged_off"] = list(a.get("bridged_off", [])) + list(b.get("bridged_off", []))
     out["bridged"] = [x + y for x, y in zip(a.get("bridged", (0, 0)), b.get("bridged", (0, 0)))]
+    out["reckoned"] = [x + y for x, y in zip(a.get("reckoned", (0, 0)), b.get("reckoned", (0, 0)))]
     return out
 
 
@@ -125,6 +130,9 @@ def fmt(name: str, s: dict, width: int = 28) -> str:
         off = s.get("bridged_off")
         if off:
             false += " (nearest anomaly: " + ", ".join(f"{k} {d:g} m, {dt:+.2f} s" for d, k, dt in sorted(off)) + ")"
+    nr, nr_false = s.get("reckoned", (0, 0))
+    if nr:
+        false += f"\n{'':{width}s} dead-reckoned after the last fix: {nr} reports, {nr_false} of them matching nothing"
     return (f"{name:{width}s} recall {rec:.3f} [{rl:.2f}, {rh:.2f}]  precision {prec:.3f} [{pl:.2f}, {ph:.2f}]  "
             f"label acc {lab:.3f}{loc}  (tp {s['tp']}, fp {s['fp']}, true {s['n_true']})"
             f"\n{'':{width}s} per class: {pcs}{false}")

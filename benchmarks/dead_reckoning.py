@@ -1,0 +1,161 @@
+"""Where the car is during a long GPS outage: dead reckoning along the yaw angle against a straight line.
+
+After the last fix the runtime places the car (and a report whose wait for later fixes,
+``runtime.gps_wait_s``, ran out) by dead reckoning from the fixes before the outage
+(``onboard/positioning.py``).  The cloud map's lookups (``pipeline._known_threshold``), the tile
+subscription and the mode requests (``gateway/link/vehicle.py``) all ask for the car's position now.
+This drives the benchmark suite's drives with one GPS outage of ``--outage`` seconds each (30–60 s by
+default: a tunnel, an urban canyon) and, every second of the outage, compares the position a
+``GpsTrack`` gives for the front axle *now* (from the fixes before the outage and the yaw angle up to
+now, as the runtime has them) with the true one, for two dead reckonings measured in the same run:
+
+* a straight line along the heading of the last 30 m of fixes (the only dead reckoning before the
+  forty-first session; still that of a car whose wheel speeds carry no yaw), the baseline;
+* the shipped one: the path the yaw angle from the rear wheel speeds (rounded to the DBC's 0.01 rad/s)
+  draws, fitted by a rotation and a shift to the last ``GpsTrack.RECKON_FIT_M`` of fixes
+  (``onboard.heading.yaw_reckon``).
+
+Errors are grouped by the distance travelled since the last fix.  ``--tyre-mismatch X`` makes the
+right rear tyre's rolling radius X larger than the left's (the yaw angle drifts; the check measures
+the drift before the outage); ``--wheels-without-yaw`` sends the left rear wheel's speed for the right.
+
+Run: python benchmarks/dead_reckoning.py [--drives 24] [--seed0 200] [--urban] [--outage 30,60]
+     [--tyre-mismatch 0.003] [--wheels-without-yaw]
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import logging
+import sys
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from onboard.heading import HeadingTrack, rear_yaw_rate
+from onboard.positioning import EARTH_R, GpsTrack
+from onboard.vehicle import load_vehicle
+from replay.sim.drive import enu_to_latlon, route, simulate_drive
+from replay.sim.urban import UrbanSpec
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from detection_accuracy import suite  # noqa: E402
+
+#: distance since the last fix, metres: the bins the errors are grouped in
+BINS = (0.0, 50.0, 100.0, 200.0, 400.0, np.inf)
+
+
+def outage_range(text: str) -> tuple[float, float]:
+    try:
+        lo, hi = (float(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"LO,HI seconds, got {text!r}") from None
+    if not 5.0 <= lo <= hi <= 100.0:
+        raise argparse.ArgumentTypeError(f"need 5 <= LO <= HI <= 100 s (a 120 s drive), got {text!r}")
+    return lo, hi
+
+
+def drive_errors(spec, v, tyre_mismatch: float = 0.0, no_yaw: bool = False) -> tuple[dict[str, list], Counter]:
+    """Per dead reckoning ("straight", "shipped"), (distance since the last fix, error) pairs, metres,
+    every second of the drive's longest outage; and how the shipped track placed the car
+    (``Position.method`` counts)."""
+    r = simulate_drive(spec, v, v)
+    tt = r.truth_traces
+    odo = np.concatenate([[0.0], np.cumsum(0.5 * (tt["speed"][1:] + tt["speed"][:-1]) * np.diff(tt["t"]))])
+    valid = r.gps["GpsFixValid"].astype(bool)
+    lat, lon = r.gps["GpsLatitude"][valid], r.gps["GpsLongitude"][valid]
+    T = r.gps_t[valid]
+    S = np.interp(T, tt["t"], odo)
+    out: dict[str, list] = {"straight": [], "shipped": []}
+    methods: Counter = Counter()
+    gaps = np.diff(T)
+    if not len(gaps) or gaps.max() < 5.0:
+        return out, methods
+    j = int(np.argmax(gaps))
+    # the truth: the route at the simulator's own distance (it starts a wheelbase and 5 m on)
+    te, tn = route(spec, odo + v.wheelbase_m + 5.0)
+    tla, tlo = enu_to_latlon(te, tn, spec.origin_latlon)
+    lat0 = float(lat[0])
+    m_lat = np.radians(1.0) * EARTH_R
+    m_lon = m_lat * np.cos(np.radians(lat0))
+    heading = HeadingTrack()
+    rl = np.round(r.signals["WheelSpeedRL"] / 0.01) * 0.01
+    rr = rl.copy() if no_yaw else np.round(r.signals["WheelSpeedRR"] / (1.0 + tyre_mismatch) / 0.01) * 0.01
+    yaw_rate = rear_yaw_rate(rl, rr, v.effective_radius_m, v.cg_to_left_m + v.cg_to_right_m)
+    dts = np.diff(tt["t"], prepend=tt["t"][0] - 0.01)
+    straight, shipped = GpsTrack(), GpsTrack(heading=heading, heading_lead_m=v.wheelbase_m)
+    k = 0
+    for t_fix, s_fix, la, lo in zip(T[:j + 1], S[:j + 1], lat[:j + 1], lon[:j + 1]):
+        while k < len(odo) and tt["t"][k] <= t_fix:              # the yaw angle up to this fix
+            heading.add(float(odo[k]), float(yaw_rate[k]), float(dts[k]))
+            k += 1
+        straight.add_fix(float(s_fix), float(la), float(lo))
+        shipped.add_fix(float(s_fix), float(la), float(lo))
+    due = T[j] + 1.0
+    while k < len(odo) and tt["t"][k] < T[j + 1]:
+        heading.add(float(odo[k]), float(yaw_rate[k]), float(dts[k]))
+        if tt["t"][k] >= due:
+            due += 1.0
+            s = float(odo[k])
+            for name, tr in (("straight", straight), ("shipped", shipped)):
+                p = tr.position(s)
+                assert p is not None
+                err = float(np.hypot((p.lon - tlo[k]) * m_lon, (p.lat - tla[k]) * m_lat))
+                out[name].append((s - S[j], err))
+                if name == "shipped":
+                    methods[p.method] += 1
+        k += 1
+    return out, methods
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--drives", type=int, default=24)
+    ap.add_argument("--seed0", type=int, default=200, help="first seed (default 200: the second set)")
+    ap.add_argument("--urban", action="store_true", help="drive in town: stops and right-angle turns "
+                    "(replay/sim/urban.py), as detection_accuracy.py --urban")
+    ap.add_argument("--outage", type=outage_range, default=(30.0, 60.0), metavar="LO,HI",
+                    help="each drive's one GPS outage lasts between LO and HI seconds (default 30,60)")
+    ap.add_argument("--tyre-mismatch", type=float, default=0.0,
+                    help="the right rear tyre's radius this much larger than the left's (0.003: 0.3 %%)")
+    ap.add_argument("--wheels-without-yaw", action="store_true",
+                    help="the right rear wheel speed is the left's: wheel speeds that carry no yaw")
+    args = ap.parse_args()
+    if args.drives < 1:
+        ap.error("--drives: at least 1")
+    if not abs(args.tyre_mismatch) < 0.05:
+        ap.error("--tyre-mismatch: |X| < 0.05")
+    logging.basicConfig(level=logging.WARNING)
+    v = load_vehicle()
+    errs: dict[str, list] = {"straight": [], "shipped": []}
+    methods: Counter = Counter()
+    specs = [dataclasses.replace(s, gps_outages=1, gps_outage_s=args.outage)
+             for s in suite(args.drives, 120.0, seed0=args.seed0, urban=UrbanSpec() if args.urban else None)]
+    for spec in tqdm(specs, desc="drives", file=sys.stderr):
+        e, m = drive_errors(spec, v, args.tyre_mismatch, args.wheels_without_yaw)
+        for name in errs:
+            errs[name] += e[name]
+        methods += m
+    print(f"{args.drives} drives from seed {args.seed0}{' in town' if args.urban else ''}, one GPS outage of "
+          f"{args.outage[0]:g}-{args.outage[1]:g} s each{f', right rear tyre {args.tyre_mismatch:+.1%}' if args.tyre_mismatch else ''}"
+          f"{', wheel speeds without yaw' if args.wheels_without_yaw else ''}: the car's position every second "
+          f"of the outage, error in metres (median / 90th percentile / largest) by distance since the last fix")
+    for name, key in (("straight line (baseline)", "straight"), ("shipped", "shipped")):
+        a = np.asarray(errs[key]).reshape(-1, 2)
+        cells = []
+        for lo, hi in zip(BINS, BINS[1:]):
+            e = a[(a[:, 0] >= lo) & (a[:, 0] < hi), 1]
+            label = f"{lo:g}-{hi:g} m" if np.isfinite(hi) else f"{lo:g} m-"
+            cells.append(f"{label} ({len(e)}): {np.median(e):5.1f} / {np.percentile(e, 90):5.1f} / {e.max():6.1f}"
+                         if len(e) else f"{label}: none")
+        print(f"  {name:26s} " + "   ".join(cells))
+    a, b = np.asarray(errs["straight"]).reshape(-1, 2), np.asarray(errs["shipped"]).reshape(-1, 2)
+    if len(a):
+        print(f"  median error, shipped / baseline: {np.median(b[:, 1]) / max(np.median(a[:, 1]), 1e-9):.2f}; "
+              f"the shipped track placed the car by {dict(methods)}")
+
+
+if __name__ == "__main__":
+    main()
