@@ -2,6 +2,7 @@
 (onboard/heading.py, onboard/positioning.py)."""
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import math
 
@@ -494,3 +495,19 @@ def test_a_town_drive_with_a_long_outage_bridges_or_dead_reckons_its_reports_alo
     ea, eb, ec = ([off(run.reports[k]) for k in inside] for run in (a, b, c))
     assert max(ea) < 15.0 and max(ea) < max(eb) / 4 and sum(ea) < sum(eb), (ea, eb)
     assert max(ec) < 4.0, ec
+
+
+def test_bad_outage_and_track_settings_are_refused():
+    """An outage length that is not (min, max) seconds with 0 < min <= max, a yaw bridge shorter than
+    the cubic's, a verdict window longer than the drift's: each a clear error, not a silent default."""
+    with pytest.raises(ValueError, match="gps_outage_s"):
+        DriveSpec(gps_outage_s=(0.0, 5.0))
+    with pytest.raises(ValueError, match="max_yaw_bridge_m"):
+        GpsTrack(max_bridge_m=500.0, max_yaw_bridge_m=400.0)
+    with pytest.raises(ValueError, match="drift_window"):
+        YawCheck(window=300)
+    from benchmarks.dead_reckoning import outage_range
+    assert outage_range("30,60") == (30.0, 60.0)
+    for bad in ("60,30", "x", "1,2", "30"):
+        with pytest.raises(argparse.ArgumentTypeError):
+            outage_range(bad)

@@ -78,6 +78,11 @@ class DriveSpec:
     #: reads ``cg_height_m``); always on for a town drive
     load_transfer: bool = False
 
+    def __post_init__(self) -> None:
+        lo, hi = self.gps_outage_s
+        if not 0.0 < lo <= hi < math.inf:
+            raise ValueError(f"gps_outage_s must be (min, max) seconds with 0 < min <= max, got {self.gps_outage_s}")
+
     @property
     def loads(self) -> bool:
         """Whether the plant takes this drive's load transfer."""
@@ -372,9 +377,6 @@ def simulate_drive(spec: DriveSpec, plant_vehicle: Vehicle, sensors_vehicle: Veh
     err += rng.normal(0, spec.gps_white_m, (G, 2))
     lat, lon = enu_to_latlon(east[gidx] + err[:, 0], north[gidx] + err[:, 1], spec.origin_latlon)
     valid = np.ones(G, bool)
-    lo_s, hi_s = spec.gps_outage_s
-    if not 0.0 < lo_s <= hi_s < math.inf:
-        raise ValueError(f"gps_outage_s must be (min, max) seconds with 0 < min <= max, got {spec.gps_outage_s}")
     n_out = spec.gps_outages if spec.gps_outages is not None else int(rng.integers(0, 3))
     for _ in range(n_out):
         dur = rng.uniform(*spec.gps_outage_s)
