@@ -20,7 +20,7 @@ right rear tyre's rolling radius X larger than the left's (the yaw angle drifts;
 the drift before the outage); ``--wheels-without-yaw`` sends the left rear wheel's speed for the right.
 
 Run: python benchmarks/dead_reckoning.py [--drives 24] [--seed0 200] [--urban] [--outage 30,60]
-     [--tyre-mismatch 0.003] [--wheels-without-yaw]
+     [--tyre-mismatch 0.003] [--wheels-without-yaw] [--plot dr.png]
 """
 from __future__ import annotations
 
@@ -57,10 +57,12 @@ def outage_range(text: str) -> tuple[float, float]:
     return lo, hi
 
 
-def drive_errors(spec, v, tyre_mismatch: float = 0.0, no_yaw: bool = False) -> tuple[dict[str, list], Counter]:
+def drive_errors(spec, v, tyre_mismatch: float = 0.0, no_yaw: bool = False,
+                 paths: dict[str, list] | None = None) -> tuple[dict[str, list], Counter]:
     """Per dead reckoning ("straight", "shipped"), (distance since the last fix, error) pairs, metres,
     every second of the drive's longest outage; and how the shipped track placed the car
-    (``Position.method`` counts)."""
+    (``Position.method`` counts).  ``paths`` (a dict to fill), for a plot: east/north in metres of
+    the truth ("truth", every sample), the fixes ("fixes") and each dead reckoning's positions."""
     r = simulate_drive(spec, v, v)
     tt = r.truth_traces
     odo = np.concatenate([[0.0], np.cumsum(0.5 * (tt["speed"][1:] + tt["speed"][:-1]) * np.diff(tt["t"]))])
@@ -86,6 +88,11 @@ def drive_errors(spec, v, tyre_mismatch: float = 0.0, no_yaw: bool = False) -> t
     yaw_rate = rear_yaw_rate(rl, rr, v.effective_radius_m, v.cg_to_left_m + v.cg_to_right_m)
     dts = np.diff(tt["t"], prepend=tt["t"][0] - 0.01)
     straight, shipped = GpsTrack(), GpsTrack(heading=heading, heading_lead_m=v.wheelbase_m)
+    if paths is not None:
+        lo0 = float(lon[0])
+        paths["truth"] = list(zip((tlo - lo0) * m_lon, (tla - lat0) * m_lat))
+        paths["fixes"] = list(zip((lon - lo0) * m_lon, (lat - lat0) * m_lat))
+        paths["straight"], paths["shipped"] = [], []
     k = 0
     for t_fix, s_fix, la, lo in zip(T[:j + 1], S[:j + 1], lat[:j + 1], lon[:j + 1]):
         while k < len(odo) and tt["t"][k] <= t_fix:              # the yaw angle up to this fix
@@ -106,8 +113,33 @@ def drive_errors(spec, v, tyre_mismatch: float = 0.0, no_yaw: bool = False) -> t
                 out[name].append((s - S[j], err))
                 if name == "shipped":
                     methods[p.method] += 1
+                if paths is not None:
+                    paths[name].append(((p.lon - float(lon[0])) * m_lon, (p.lat - lat0) * m_lat))
         k += 1
     return out, methods
+
+
+def plot_paths(path: str, paths: dict[str, list], title: str) -> None:
+    """The drive's true path, its fixes, and each dead reckoning's positions every second of the outage."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(8, 7))
+    tr, fx = np.asarray(paths["truth"]), np.asarray(paths["fixes"])
+    ax.plot(tr[:, 0], tr[:, 1], color="0.6", lw=1, label="true path")
+    ax.plot(fx[:, 0], fx[:, 1], ".", ms=2, color="k", label="GPS fixes")
+    for key, colour, label in (("straight", "tab:red", "straight line along the last fixes"),
+                               ("shipped", "tab:blue", "along the yaw angle (shipped)")):
+        q = np.asarray(paths[key]).reshape(-1, 2)
+        ax.plot(q[:, 0], q[:, 1], "o-", ms=3, lw=0.8, color=colour, label=label)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("east, m")
+    ax.set_ylabel("north, m")
+    ax.set_title(title)
+    ax.legend(loc="best", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
 
 
 def main() -> None:
@@ -122,6 +154,8 @@ def main() -> None:
                     help="the right rear tyre's radius this much larger than the left's (0.003: 0.3 %%)")
     ap.add_argument("--wheels-without-yaw", action="store_true",
                     help="the right rear wheel speed is the left's: wheel speeds that carry no yaw")
+    ap.add_argument("--plot", metavar="PNG", help="draw the drive with the longest dead-reckoned stretch: its "
+                    "path, its fixes and both dead reckonings every second of the outage")
     args = ap.parse_args()
     if args.drives < 1:
         ap.error("--drives: at least 1")
@@ -133,11 +167,16 @@ def main() -> None:
     methods: Counter = Counter()
     specs = [dataclasses.replace(s, gps_outages=1, gps_outage_s=args.outage)
              for s in suite(args.drives, 120.0, seed0=args.seed0, urban=UrbanSpec() if args.urban else None)]
+    best: tuple[float, dict, int] = (-1.0, {}, -1)
     for spec in tqdm(specs, desc="drives", file=sys.stderr):
-        e, m = drive_errors(spec, v, args.tyre_mismatch, args.wheels_without_yaw)
+        paths: dict[str, list] | None = {} if args.plot else None
+        e, m = drive_errors(spec, v, args.tyre_mismatch, args.wheels_without_yaw, paths)
         for name in errs:
             errs[name] += e[name]
         methods += m
+        far = max((d for d, _ in e["shipped"]), default=-1.0)
+        if paths is not None and far > best[0]:
+            best = (far, paths, spec.seed)
     print(f"{args.drives} drives from seed {args.seed0}{' in town' if args.urban else ''}, one GPS outage of "
           f"{args.outage[0]:g}-{args.outage[1]:g} s each{f', right rear tyre {args.tyre_mismatch:+.1%}' if args.tyre_mismatch else ''}"
           f"{', wheel speeds without yaw' if args.wheels_without_yaw else ''}: the car's position every second "
@@ -151,6 +190,9 @@ def main() -> None:
             cells.append(f"{label} ({len(e)}): {np.median(e):5.1f} / {np.percentile(e, 90):5.1f} / {e.max():6.1f}"
                          if len(e) else f"{label}: none")
         print(f"  {name:26s} " + "   ".join(cells))
+    if args.plot and best[2] >= 0:
+        plot_paths(args.plot, best[1], f"seed {best[2]}: {best[0]:.0f} m without GPS")
+        print(f"  wrote {args.plot} (seed {best[2]}, {best[0]:.0f} m dead-reckoned)")
     a, b = np.asarray(errs["straight"]).reshape(-1, 2), np.asarray(errs["shipped"]).reshape(-1, 2)
     if len(a):
         print(f"  median error, shipped / baseline: {np.median(b[:, 1]) / max(np.median(a[:, 1]), 1e-9):.2f}; "
