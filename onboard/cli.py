@@ -100,19 +100,42 @@ def cmd_onboard_replay(args: argparse.Namespace) -> int:
     return 0
 
 
+def _non_negative_int(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"an integer, got {text!r}") from None
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"0 or more, got {n}")
+    return n
+
+
+def _seconds_range(text: str) -> tuple[float, float]:
+    try:
+        lo, hi = (float(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"LO,HI seconds, got {text!r}") from None
+    if not 0 < lo <= hi < float("inf"):
+        raise argparse.ArgumentTypeError(f"need 0 < LO <= HI, got {text!r}")
+    return lo, hi
+
+
 def cmd_sim_drive(args: argparse.Namespace) -> int:
     from onboard.vehicle import load_vehicle
     from replay.logs import drive_frames, write_log
     from replay.sim.drive import DriveSpec, simulate_drive
+    from replay.sim.urban import UrbanSpec
 
     vehicle = load_vehicle(args.vehicle)
     plant = vehicle
     if args.plant_off:
         f = 1.0 + args.plant_off
         plant = vehicle.scaled(sprung_mass_kg=f, spring_rate_n_per_m=1 / f, damping_modes_ns_per_m=f)
+    outages = {} if args.gps_outage_s is None else {"gps_outage_s": args.gps_outage_s}
     spec = DriveSpec(duration_s=args.duration, seed=args.seed, road_class=args.road_class,
                      speed_mps=args.speed, speed_range_mps=(args.min_speed, args.max_speed),
-                     pothole_model=args.pothole_model)
+                     pothole_model=args.pothole_model, urban=UrbanSpec() if args.urban else None,
+                     gps_outages=args.gps_outages, **outages)
     res = simulate_drive(spec, plant, vehicle)
     write_log(drive_frames(res, rng_seed=args.seed), args.out)
     truth = Path(args.truth_out) if args.truth_out else Path(args.out).with_suffix(".truth.json")
@@ -448,6 +471,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--plant-off", type=float, default=0.0, help="plant parameters off the file by this fraction")
     s.add_argument("--pothole-model", choices=("envelope", "multiphase"), default="envelope",
                    help="how pothole crossings are rendered: tyre enveloping, or the chapter 2 multi-phase model")
+    s.add_argument("--urban", action="store_true",
+                   help="drive in town: stops, braking, pulling away and right-angle turns (a speed range, not --speed)")
+    s.add_argument("--gps-outages", type=_non_negative_int, default=None, metavar="N",
+                   help="GPS outages in the drive (default: 0-2 at random)")
+    s.add_argument("--gps-outage-s", type=_seconds_range, default=None, metavar="LO,HI",
+                   help="each GPS outage lasts between LO and HI seconds (default 3,12; 30,60: a tunnel)")
     s.set_defaults(func=cmd_sim_drive)
     from replay.sim.train_detector import add_parser as _train_parser
     _train_parser(sm)

@@ -114,6 +114,27 @@ def test_cli_bad_input_is_a_clear_error(tmp_path):
     assert cp.returncode == 2 and "not found" in cp.stderr
 
 
+def test_cli_makes_a_town_log_with_a_tunnel_and_replays_it(tmp_path):
+    """``v2c2v sim drive --urban --gps-outages 1 --gps-outage-s 40,40``: a town log with GPS lost for
+    40 s; replayed, the reports inside the outage are placed by the yaw bridge across it.  Bad outage
+    settings and a town drive at one constant speed are clear errors."""
+    log = tmp_path / "town.log"
+    cmd = [sys.executable, "-m", "onboard.cli", "sim", "drive", "--out", str(log), "--duration", "90", "--seed", "7",
+           "--urban", "--gps-outages", "1", "--gps-outage-s", "40,40"]
+    cp = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert cp.returncode == 0, cp.stderr
+    out = tmp_path / "r.jsonl"
+    cp = subprocess.run([sys.executable, "-m", "onboard.cli", "onboard", "replay", str(log), "--reports-out", str(out)],
+                        capture_output=True, text=True, timeout=300)
+    assert cp.returncode == 0, cp.stderr
+    methods = [json.loads(x)["position_method"] for x in out.read_text().splitlines()]
+    assert "yaw_bridge" in methods and not {"dead_reckoning", "yaw_dead_reckoning"} & set(methods)
+    for bad, why in ((["--gps-outage-s", "40,30"], "LO <= HI"), (["--gps-outages", "-1"], "0 or more"),
+                     (["--speed", "10"], "speed range")):
+        cp = subprocess.run(cmd[:-4] + bad, capture_output=True, text=True, timeout=120)
+        assert cp.returncode == 2 and why in cp.stderr, (bad, cp.stderr)
+
+
 def test_report_validation_refuses_bad_reports():
     good = {"schema": 1, "report_id": "a", "vehicle_id": "v", "time": 1.7e9, "lat": 42.0, "lon": -83.0,
             "label": "speed_bump", "speed_mps": 8.0, "peak_left_mps": 0.1, "peak_right_mps": 0.2, "extra": 1}
