@@ -18,9 +18,11 @@ now, as the runtime has them) with the true one, for two dead reckonings measure
 Errors are grouped by the distance travelled since the last fix.  ``--tyre-mismatch X`` makes the
 right rear tyre's rolling radius X larger than the left's (the yaw angle drifts; the check measures
 the drift before the outage); ``--wheels-without-yaw`` sends the left rear wheel's speed for the right.
+``--yaw-scale-error X`` makes the wheel speeds' yaw rate (1 + X) times the car's (a rolling radius or
+a track off the vehicle file).
 
 Run: python benchmarks/dead_reckoning.py [--drives 24] [--seed0 200] [--urban] [--outage 30,60]
-     [--tyre-mismatch 0.003] [--wheels-without-yaw] [--plot dr.png]
+     [--tyre-mismatch 0.003] [--yaw-scale-error 0.03] [--wheels-without-yaw] [--plot dr.png]
 """
 from __future__ import annotations
 
@@ -58,7 +60,7 @@ def outage_range(text: str) -> tuple[float, float]:
 
 
 def drive_errors(spec, v, tyre_mismatch: float = 0.0, no_yaw: bool = False,
-                 paths: dict[str, list] | None = None) -> tuple[dict[str, list], Counter]:
+                 paths: dict[str, list] | None = None, yaw_scale_error: float = 0.0) -> tuple[dict[str, list], Counter]:
     """Per dead reckoning ("straight", "shipped"), (distance since the last fix, error) pairs, metres,
     every second of the drive's longest outage; and how the shipped track placed the car
     (``Position.method`` counts).  ``paths`` (a dict to fill), for a plot: east/north in metres of
@@ -85,7 +87,7 @@ def drive_errors(spec, v, tyre_mismatch: float = 0.0, no_yaw: bool = False,
     heading = HeadingTrack()
     rl = np.round(r.signals["WheelSpeedRL"] / 0.01) * 0.01
     rr = rl.copy() if no_yaw else np.round(r.signals["WheelSpeedRR"] / (1.0 + tyre_mismatch) / 0.01) * 0.01
-    yaw_rate = rear_yaw_rate(rl, rr, v.effective_radius_m, v.cg_to_left_m + v.cg_to_right_m)
+    yaw_rate = rear_yaw_rate(rl, rr, v.effective_radius_m, v.cg_to_left_m + v.cg_to_right_m) * (1.0 + yaw_scale_error)
     dts = np.diff(tt["t"], prepend=tt["t"][0] - 0.01)
     straight, shipped = GpsTrack(), GpsTrack(heading=heading, heading_lead_m=v.wheelbase_m)
     if paths is not None:
@@ -152,6 +154,8 @@ def main() -> None:
                     help="each drive's one GPS outage lasts between LO and HI seconds (default 30,60)")
     ap.add_argument("--tyre-mismatch", type=float, default=0.0,
                     help="the right rear tyre's radius this much larger than the left's (0.003: 0.3 %%)")
+    ap.add_argument("--yaw-scale-error", type=float, default=0.0, metavar="X",
+                    help="the wheel speeds' yaw rate (1 + X) times the car's: a rolling radius or a track off the file")
     ap.add_argument("--wheels-without-yaw", action="store_true",
                     help="the right rear wheel speed is the left's: wheel speeds that carry no yaw")
     ap.add_argument("--plot", metavar="PNG", help="draw the drive with the longest dead-reckoned stretch: its "
@@ -170,7 +174,7 @@ def main() -> None:
     best: tuple[float, dict, int] = (-1.0, {}, -1)
     for spec in tqdm(specs, desc="drives", file=sys.stderr):
         paths: dict[str, list] | None = {} if args.plot else None
-        e, m = drive_errors(spec, v, args.tyre_mismatch, args.wheels_without_yaw, paths)
+        e, m = drive_errors(spec, v, args.tyre_mismatch, args.wheels_without_yaw, paths, args.yaw_scale_error)
         for name in errs:
             errs[name] += e[name]
         methods += m
@@ -179,7 +183,8 @@ def main() -> None:
             best = (far, paths, spec.seed)
     print(f"{args.drives} drives from seed {args.seed0}{' in town' if args.urban else ''}, one GPS outage of "
           f"{args.outage[0]:g}-{args.outage[1]:g} s each{f', right rear tyre {args.tyre_mismatch:+.1%}' if args.tyre_mismatch else ''}"
-          f"{', wheel speeds without yaw' if args.wheels_without_yaw else ''}: the car's position every second "
+          f"{', wheel speeds without yaw' if args.wheels_without_yaw else ''}"
+          f"{f', yaw rate {args.yaw_scale_error:+.1%} off' if args.yaw_scale_error else ''}: the car's position every second "
           f"of the outage, error in metres (median / 90th percentile / largest) by distance since the last fix")
     for name, key in (("straight line (baseline)", "straight"), ("shipped", "shipped")):
         a = np.asarray(errs[key]).reshape(-1, 2)

@@ -20,13 +20,14 @@ canyon): past 400 m (``GpsTrack.max_bridge_m``) the Hermite curve is not drawn a
 dead-reckons along the last fixes, while the yaw bridge spans up to 2 km (``max_yaw_bridge_m``).
 ``--tyre-mismatch X`` makes the right rear tyre's rolling radius X larger than the left's (0.003:
 0.3 %), which the wheel speeds do not know: the yaw angle drifts, what the yaw bridge's fit
-takes out.  ``--wheels-without-yaw`` sends the left rear wheel's speed for the right (a log whose
+takes out.  ``--yaw-scale-error X`` makes the wheel speeds' yaw rate (1 + X) times the car's (a rolling radius or a
+track off the vehicle file).  ``--wheels-without-yaw`` sends the left rear wheel's speed for the right (a log whose
 wheel speeds carry no yaw): the runtime's check finds the angle does not follow the GPS course and
 bridges by the Hermite curve.  The detection benchmark matches a report within 8 m, so a bridge error above that
 turns a found anomaly into a miss and a false report.
 
 Run: python benchmarks/gps_bridge.py [--drives 24] [--seed0 200] [--urban] [--outage 30,60]
-     [--tyre-mismatch 0.003] [--wheels-without-yaw]
+     [--tyre-mismatch 0.003] [--yaw-scale-error 0.03] [--wheels-without-yaw]
 """
 from __future__ import annotations
 
@@ -62,7 +63,8 @@ def straight_bridge(S: np.ndarray, E: np.ndarray, N: np.ndarray, s: float, w: fl
             float(np.linalg.lstsq(A, N[lo:hi], rcond=None)[0][0]))
 
 
-def drive_errors(spec, v, tyre_mismatch: float = 0.0, no_yaw: bool = False) -> dict[str, list[float]]:
+def drive_errors(spec, v, tyre_mismatch: float = 0.0, no_yaw: bool = False,
+                 yaw_scale_error: float = 0.0) -> dict[str, list[float]]:
     """Position errors, metres, of the drive's features inside outages, per bridge: "straight",
     "hermite", "yaw" (the shipped bridge: the cubic where the yaw angle is not shown to follow the
     course; "yaw_fallback" counts those, one 1.0 each).  As the runtime does, each feature is placed
@@ -80,7 +82,7 @@ def drive_errors(spec, v, tyre_mismatch: float = 0.0, no_yaw: bool = False) -> d
     heading = HeadingTrack()
     rl = np.round(r.signals["WheelSpeedRL"] / 0.01) * 0.01
     rr = rl.copy() if no_yaw else np.round(r.signals["WheelSpeedRR"] / (1.0 + tyre_mismatch) / 0.01) * 0.01
-    yaw_rate = rear_yaw_rate(rl, rr, v.effective_radius_m, v.cg_to_left_m + v.cg_to_right_m)
+    yaw_rate = rear_yaw_rate(rl, rr, v.effective_radius_m, v.cg_to_left_m + v.cg_to_right_m) * (1.0 + yaw_scale_error)
     dts = np.diff(tt["t"], prepend=tt["t"][0] - 0.01)
     cubic, yaw = GpsTrack(), GpsTrack(heading=heading, heading_lead_m=v.wheelbase_m)
     lat0, lon0 = float(lat[0]), float(lon[0])                     # the track's own local plane
@@ -132,6 +134,8 @@ def main() -> None:
                          "while the yaw bridge spans up to max_yaw_bridge_m (2 km)")
     ap.add_argument("--tyre-mismatch", type=float, default=0.0,
                     help="the right rear tyre's radius this much larger than the left's (0.003: 0.3 %%)")
+    ap.add_argument("--yaw-scale-error", type=float, default=0.0, metavar="X",
+                    help="the wheel speeds' yaw rate (1 + X) times the car's: a rolling radius or a track off the file")
     ap.add_argument("--wheels-without-yaw", action="store_true",
                     help="the right rear wheel speed is the left's: wheel speeds that carry no yaw")
     args = ap.parse_args()
@@ -145,12 +149,13 @@ def main() -> None:
     outages = dict(gps_outages=1, gps_outage_s=args.outage) if args.outage else {}
     for spec in tqdm(list(suite(args.drives, 120.0, seed0=args.seed0, urban=UrbanSpec() if args.urban else None,
                                 **outages)), desc="drives", file=sys.stderr):
-        for k, e in drive_errors(spec, v, args.tyre_mismatch, args.wheels_without_yaw).items():
+        for k, e in drive_errors(spec, v, args.tyre_mismatch, args.wheels_without_yaw, args.yaw_scale_error).items():
             errs[k] += e
     print(f"{args.drives} drives from seed {args.seed0}{' in town' if args.urban else ''}"
           f"{f', one GPS outage of {args.outage[0]:g}-{args.outage[1]:g} s' if args.outage else ''}"
           f"{f', right rear tyre {args.tyre_mismatch:+.1%}' if args.tyre_mismatch else ''}"
-          f"{', wheel speeds without yaw' if args.wheels_without_yaw else ''}: "
+          f"{', wheel speeds without yaw' if args.wheels_without_yaw else ''}"
+          f"{f', yaw rate {args.yaw_scale_error:+.1%} off' if args.yaw_scale_error else ''}: "
           f"{len(errs['yaw'])} road features inside a bridged GPS outage")
     base = np.asarray(errs["straight"])
     for name, key in (("straight line (baseline)", "straight"), ("Hermite curve", "hermite"),
