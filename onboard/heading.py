@@ -20,6 +20,9 @@ squares in the complex ``t`` and ``c``).  ``b`` is the yaw angle's drift per met
 tyre radii give (0.3 % between the rear tyres drifts about 0.002 rad a metre); it is chosen by the
 fit, against a prior of ``bias_sd``.  A town's right-angle turn inside an outage then stays a
 right-angle turn (a cubic curve between the two sides' directions cuts the corner by metres).
+Past the last fix, :func:`yaw_reckon` draws the same path on from the fixes of one side, fitted by a
+rotation and a shift, turning by the drift :class:`YawCheck` measured (dead reckoning that follows
+the road's bends and corners, not the last fixes' heading).
 
 Wheel speeds need not carry the yaw (a car, or a log, that sends one speed for all four wheels; a
 wrong track width): :class:`YawCheck` compares the yaw angle with the GPS course while there are

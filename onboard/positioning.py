@@ -18,6 +18,7 @@ at a past time is found by odometer, not by clock:
   keeps a town's right-angle turn inside an outage (the cubic cuts the corner by metres).  Not
   where :class:`~onboard.heading.YawCheck` has seen the angle fail to follow the GPS course
   through a turn, and before it has seen any turn only where the fit is as close as a right one;
+  and so across an outage longer than a cubic can span, up to ``max_yaw_bridge_m`` (2 km);
 * after the last fix (outage not yet over, or longer than that), dead reckoning by the distance
   travelled: where the yaw angle is known from the fixes on, along it (:func:`onboard.heading.yaw_reckon`,
   fitted to the last ``RECKON_FIT_M`` of fixes; not where the check has shown the angle wrong), else
@@ -99,7 +100,8 @@ class GpsTrack:
     YAW_UNCHECKED_RMS_M = 1.25
     YAW_GRID_M = 0.5
     #: dead reckoning along the yaw angle fits it to the fixes this far before the last one (as far as
-    #: the angle is known): 200 m pin the heading better than 30, 60 or 100 (benchmarks/dead_reckoning.py)
+    #: the angle is known): over 200 m the heading is pinned better, all in all, than over 30 to 150 m
+    #: (benchmarks/dead_reckoning.py, docs/estimation.md)
     RECKON_FIT_M = 200.0
 
     def __init__(self, fit_half_window_m: float = 15.0, max_bridge_m: float = 400.0, keep_m: float = 2000.0,
