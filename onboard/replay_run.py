@@ -19,6 +19,7 @@ import dataclasses
 import itertools
 import logging
 import math
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterable
@@ -62,6 +63,9 @@ class ReplayResult:
                 "paused_ticks": self.pipeline.paused_ticks, "reports": len(self.reports),
                 "unlocated_detections": self.pipeline.unlocated,
                 "reports_by_label": dict(sorted(self.pipeline.by_label.items())),
+                # how each report was placed: "fit" between fixes, "bridge"/"yaw_bridge" across a GPS
+                # outage, "dead_reckoning"/"yaw_dead_reckoning" past the last fix
+                "reports_by_position": dict(sorted(Counter(r.position_method for r in self.reports).items())),
                 "accepted_near_known_anomalies": self.pipeline.known_accepted,
                 "roughness_segments": len(self.segments)}
 

@@ -129,6 +129,7 @@ def test_cli_makes_a_town_log_with_a_tunnel_and_replays_it(tmp_path):
     assert cp.returncode == 0, cp.stderr
     methods = [json.loads(x)["position_method"] for x in out.read_text().splitlines()]
     assert "yaw_bridge" in methods and not {"dead_reckoning", "yaw_dead_reckoning"} & set(methods)
+    assert json.loads(cp.stdout)["reports_by_position"] == {m: methods.count(m) for m in sorted(set(methods))}
     for bad, why in ((["--gps-outage-s", "40,30"], "LO <= HI"), (["--gps-outages", "-1"], "0 or more"),
                      (["--speed", "10"], "speed range")):
         cp = subprocess.run(cmd[:-4] + bad, capture_output=True, text=True, timeout=120)
