@@ -36,27 +36,18 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from onboard.heading import HeadingTrack, rear_yaw_rate
+from onboard.heading import HeadingTrack
 from onboard.positioning import EARTH_R, GpsTrack
 from onboard.vehicle import load_vehicle
-from replay.sim.drive import enu_to_latlon, route, simulate_drive
+from replay.sim.drive import enu_to_latlon, route
 from replay.sim.urban import UrbanSpec
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from detection_accuracy import suite  # noqa: E402
+from outage_drives import drive_fixes, outage_range  # noqa: E402
 
 #: distance since the last fix, metres: the bins the errors are grouped in
 BINS = (0.0, 50.0, 100.0, 200.0, 400.0, np.inf)
-
-
-def outage_range(text: str) -> tuple[float, float]:
-    try:
-        lo, hi = (float(x) for x in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"LO,HI seconds, got {text!r}") from None
-    if not 5.0 <= lo <= hi <= 100.0:
-        raise argparse.ArgumentTypeError(f"need 5 <= LO <= HI <= 100 s (a 120 s drive), got {text!r}")
-    return lo, hi
 
 
 def drive_errors(spec, v, tyre_mismatch: float = 0.0, no_yaw: bool = False,
@@ -65,13 +56,8 @@ def drive_errors(spec, v, tyre_mismatch: float = 0.0, no_yaw: bool = False,
     every second of the drive's longest outage; and how the shipped track placed the car
     (``Position.method`` counts).  ``paths`` (a dict to fill), for a plot: east/north in metres of
     the truth ("truth", every sample), the fixes ("fixes") and each dead reckoning's positions."""
-    r = simulate_drive(spec, v, v)
-    tt = r.truth_traces
-    odo = np.concatenate([[0.0], np.cumsum(0.5 * (tt["speed"][1:] + tt["speed"][:-1]) * np.diff(tt["t"]))])
-    valid = r.gps["GpsFixValid"].astype(bool)
-    lat, lon = r.gps["GpsLatitude"][valid], r.gps["GpsLongitude"][valid]
-    T = r.gps_t[valid]
-    S = np.interp(T, tt["t"], odo)
+    d = drive_fixes(spec, v, tyre_mismatch, no_yaw, yaw_scale_error)
+    T, S, lat, lon, odo, t_s = d.fix_t, d.fix_s, d.lat, d.lon, d.odo, d.t
     out: dict[str, list] = {"straight": [], "shipped": []}
     methods: Counter = Counter()
     gaps = np.diff(T)
@@ -85,10 +71,7 @@ def drive_errors(spec, v, tyre_mismatch: float = 0.0, no_yaw: bool = False,
     m_lat = np.radians(1.0) * EARTH_R
     m_lon = m_lat * np.cos(np.radians(lat0))
     heading = HeadingTrack()
-    rl = np.round(r.signals["WheelSpeedRL"] / 0.01) * 0.01
-    rr = rl.copy() if no_yaw else np.round(r.signals["WheelSpeedRR"] / (1.0 + tyre_mismatch) / 0.01) * 0.01
-    yaw_rate = rear_yaw_rate(rl, rr, v.effective_radius_m, v.cg_to_left_m + v.cg_to_right_m) * (1.0 + yaw_scale_error)
-    dts = np.diff(tt["t"], prepend=tt["t"][0] - 0.01)
+    yaw_rate, dts = d.yaw_rate, d.dt
     straight, shipped = GpsTrack(), GpsTrack(heading=heading, heading_lead_m=v.wheelbase_m)
     if paths is not None:
         lo0 = float(lon[0])
@@ -97,15 +80,15 @@ def drive_errors(spec, v, tyre_mismatch: float = 0.0, no_yaw: bool = False,
         paths["straight"], paths["shipped"] = [], []
     k = 0
     for t_fix, s_fix, la, lo in zip(T[:j + 1], S[:j + 1], lat[:j + 1], lon[:j + 1]):
-        while k < len(odo) and tt["t"][k] <= t_fix:              # the yaw angle up to this fix
+        while k < len(odo) and t_s[k] <= t_fix:              # the yaw angle up to this fix
             heading.add(float(odo[k]), float(yaw_rate[k]), float(dts[k]))
             k += 1
         straight.add_fix(float(s_fix), float(la), float(lo))
         shipped.add_fix(float(s_fix), float(la), float(lo))
     due = T[j] + 1.0
-    while k < len(odo) and tt["t"][k] < T[j + 1]:
+    while k < len(odo) and t_s[k] < T[j + 1]:
         heading.add(float(odo[k]), float(yaw_rate[k]), float(dts[k]))
-        if tt["t"][k] >= due:
+        if t_s[k] >= due:
             due += 1.0
             s = float(odo[k])
             for name, tr in (("straight", straight), ("shipped", shipped)):

@@ -41,6 +41,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from onboard.cli import seconds_range
 from onboard.config import PipelineConfig
 from onboard.replay_run import make_tracker, replay_frames
 from onboard.errors import ConfigError
@@ -119,16 +120,6 @@ def speed_range(text: str) -> tuple[float, float]:
         raise argparse.ArgumentTypeError(f"LO,HI in m/s, got {text!r}") from None
     if not 1.0 <= lo < hi <= 40.0:
         raise argparse.ArgumentTypeError(f"1 <= LO < HI <= 40 m/s, got {text!r}")
-    return lo, hi
-
-
-def outage_seconds(text: str) -> tuple[float, float]:
-    try:
-        lo, hi = (float(x) for x in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"LO,HI seconds, got {text!r}") from None
-    if not 0 < lo <= hi:
-        raise argparse.ArgumentTypeError(f"need 0 < LO <= HI, got {text!r}")
     return lo, hi
 
 
@@ -374,7 +365,7 @@ def main() -> None:
                          "bends) pitch and roll its body")
     ap.add_argument("--gps-outages", type=int, default=None, metavar="N",
                     help="GPS outages per drive (default: 0-2 at random, as the suite)")
-    ap.add_argument("--gps-outage-s", type=outage_seconds, default=DriveSpec.gps_outage_s, metavar="LO,HI",
+    ap.add_argument("--gps-outage-s", type=seconds_range, default=DriveSpec.gps_outage_s, metavar="LO,HI",
                     help="each GPS outage lasts between LO and HI seconds (default 3,12, the suite's; "
                          "longer than runtime.gps_wait_s, a report inside one is dead-reckoned)")
     ap.add_argument("--damping-mode", type=int, default=None, metavar="M",

@@ -39,15 +39,14 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from onboard.heading import HeadingTrack, rear_yaw_rate
+from onboard.heading import HeadingTrack
 from onboard.positioning import EARTH_R, GpsTrack
 from onboard.vehicle import load_vehicle
-from replay.sim.drive import simulate_drive
 from replay.sim.urban import UrbanSpec
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from dead_reckoning import outage_range  # noqa: E402
 from detection_accuracy import suite  # noqa: E402
+from outage_drives import drive_fixes, outage_range  # noqa: E402
 
 
 def straight_bridge(S: np.ndarray, E: np.ndarray, N: np.ndarray, s: float, w: float) -> tuple[float, float]:
@@ -72,18 +71,11 @@ def drive_errors(spec, v, tyre_mismatch: float = 0.0, no_yaw: bool = False,
     reach a fit window past it), from the fixes and the yaw angle up to then (the straight baseline
     takes the fixes on both sides whenever they come).  ``no_yaw``: the right rear wheel's
     speed is the left's (wheel speeds that carry no yaw)."""
-    r = simulate_drive(spec, v, v)
+    d = drive_fixes(spec, v, tyre_mismatch, no_yaw, yaw_scale_error)
+    r, odo, T, S, lat, lon = d.r, d.odo, d.fix_t, d.fix_s, d.lat, d.lon
     tt = r.truth_traces
-    odo = np.concatenate([[0.0], np.cumsum(0.5 * (tt["speed"][1:] + tt["speed"][:-1]) * np.diff(tt["t"]))])
-    valid = r.gps["GpsFixValid"].astype(bool)
-    lat, lon = r.gps["GpsLatitude"][valid], r.gps["GpsLongitude"][valid]
-    T = r.gps_t[valid]
-    S = np.interp(T, tt["t"], odo)
     heading = HeadingTrack()
-    rl = np.round(r.signals["WheelSpeedRL"] / 0.01) * 0.01
-    rr = rl.copy() if no_yaw else np.round(r.signals["WheelSpeedRR"] / (1.0 + tyre_mismatch) / 0.01) * 0.01
-    yaw_rate = rear_yaw_rate(rl, rr, v.effective_radius_m, v.cg_to_left_m + v.cg_to_right_m) * (1.0 + yaw_scale_error)
-    dts = np.diff(tt["t"], prepend=tt["t"][0] - 0.01)
+    yaw_rate, dts = d.yaw_rate, d.dt
     cubic, yaw = GpsTrack(), GpsTrack(heading=heading, heading_lead_m=v.wheelbase_m)
     lat0, lon0 = float(lat[0]), float(lon[0])                     # the track's own local plane
     m_lat = np.radians(1.0) * EARTH_R

@@ -110,7 +110,8 @@ def _non_negative_int(text: str) -> int:
     return n
 
 
-def _seconds_range(text: str) -> tuple[float, float]:
+def seconds_range(text: str) -> tuple[float, float]:
+    """A ``LO,HI`` seconds flag: 0 < LO <= HI (argparse type; the benchmarks use it too)."""
     try:
         lo, hi = (float(x) for x in text.split(","))
     except ValueError:
@@ -475,7 +476,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="drive in town: stops, braking, pulling away and right-angle turns (a speed range, not --speed)")
     s.add_argument("--gps-outages", type=_non_negative_int, default=None, metavar="N",
                    help="GPS outages in the drive (default: 0-2 at random)")
-    s.add_argument("--gps-outage-s", type=_seconds_range, default=None, metavar="LO,HI",
+    s.add_argument("--gps-outage-s", type=seconds_range, default=None, metavar="LO,HI",
                    help="each GPS outage lasts between LO and HI seconds (default 3,12; 30,60: a tunnel)")
     s.set_defaults(func=cmd_sim_drive)
     from replay.sim.train_detector import add_parser as _train_parser

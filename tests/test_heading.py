@@ -306,18 +306,25 @@ def test_yaw_check_refuses_thresholds_out_of_order():
         YawCheck(max_share=0.5, wrong_share=0.4)
 
 
+def _no_yaw_after_a_left_turn(west_m: float) -> GpsTrack:
+    """Wheel speeds equal left and right (no yaw) to 520 m of odometer, and fixes every metre: north
+    100 m, a left turn, then ``west_m`` west."""
+    hd = HeadingTrack()
+    for k in range(1, 5200):
+        hd.add(k * 0.1, 0.0, 0.01)
+    tr = GpsTrack(heading=hd, heading_lead_m=2.87)
+    pts = [(0.0, float(s)) for s in np.arange(0.0, 100.0, 1.0)]
+    pts += [(-float(d), 100.0) for d in np.arange(0.0, west_m, 1.0)]
+    for j, (e, n) in enumerate(pts):
+        tr.add_fix(float(j), LAT0 + n / M_LAT, LON0 + e / M_LON)
+    return tr
+
+
 def test_wheel_speeds_without_yaw_leave_the_bridge_to_the_cubic():
     """Wheel speeds equal left and right (a log that carries no yaw) through a turn before the outage:
     the check shows the angle wrong, and the outage's bridge is the cubic, not a straight path."""
-    hd = HeadingTrack()
-    for k in range(1, 4200):
-        hd.add(k * 0.1, 0.0, 0.01)
-    tr = GpsTrack(heading=hd, heading_lead_m=2.87)
-    # north 100 m, a left turn, west 150 m (fixes throughout), then north-west: an outage over a bend
-    pts = [(0.0, float(s)) for s in np.arange(0.0, 100.0, 1.0)]
-    pts += [(-float(d), 100.0) for d in np.arange(0.0, 150.0, 1.0)]
-    for j, (e, n) in enumerate(pts):
-        tr.add_fix(float(j), LAT0 + n / M_LAT, LON0 + e / M_LON)
+    tr = _no_yaw_after_a_left_turn(150.0)
+    # then north-west: an outage over a bend
     assert tr.yaw_check.follows is False
     for j in range(250, 400):
         a = (j - 250) / 200.0                # a 200 m-radius bend to the right
@@ -409,14 +416,7 @@ def test_dead_reckoning_after_the_last_fix_follows_the_yaw_angle_round_a_turn():
 def test_dead_reckoning_does_not_follow_an_angle_shown_wrong():
     """Wheel speeds without yaw after the check showed them wrong (a turn among the fixes): the dead
     reckoning is the straight line along the last fixes."""
-    hd = HeadingTrack()
-    for k in range(1, 5200):
-        hd.add(k * 0.1, 0.0, 0.01)
-    tr = GpsTrack(heading=hd, heading_lead_m=2.87)
-    pts = [(0.0, float(s)) for s in np.arange(0.0, 100.0, 1.0)]
-    pts += [(-float(d), 100.0) for d in np.arange(0.0, 300.0, 1.0)]
-    for j, (e, n) in enumerate(pts):
-        tr.add_fix(float(j), LAT0 + n / M_LAT, LON0 + e / M_LON)
+    tr = _no_yaw_after_a_left_turn(300.0)
     assert tr.yaw_check.follows is False
     assert tr.position(450.0).method == "dead_reckoning"
 
@@ -506,7 +506,7 @@ def test_bad_outage_and_track_settings_are_refused():
         GpsTrack(max_bridge_m=500.0, max_yaw_bridge_m=400.0)
     with pytest.raises(ValueError, match="drift_window"):
         YawCheck(window=300)
-    from benchmarks.dead_reckoning import outage_range
+    from benchmarks.outage_drives import outage_range
     assert outage_range("30,60") == (30.0, 60.0)
     for bad in ("60,30", "x", "1,2", "30"):
         with pytest.raises(argparse.ArgumentTypeError):
